@@ -1,0 +1,15 @@
+# The two README commands are `make run` and `make test`; each bootstraps .venv on first use.
+.PHONY: run test bench venv
+ARGS ?=
+
+venv:
+	scripts/bootstrap
+
+run:
+	scripts/run $(ARGS)
+
+test:
+	scripts/test $(ARGS)
+
+bench: venv
+	. scripts/ros-env && .venv/bin/python bench/closed_loop_speed.py $(ARGS)

@@ -1,0 +1,189 @@
+"""Launcher: run the closed-loop ROS 2 simulation and print its summary (ROS 2 `launch` stand-in).
+
+By default the plant, household playback, agent and tariff monitor run as separate processes
+(as `ros2 run` would start them); `--one-process` runs them in this process on one executor.
+A collector node here records every step's records, so the summary is computed from what went
+over the wire, and the tariff monitor's own final figures are checked against it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ewh_control.simulation import Scenario, Trace, format_summary, make_scenario, meter_trace, summarize
+
+NODES = {  # node name -> (module whose main() runs it, its Node class)
+    "plant": ("ewh_sim.plant_node", "PlantNode"),
+    "playback": ("ewh_sim.playback_node", "PlaybackNode"),
+    "agent": ("ewh_control.agent_node", "AgentNode"),
+    "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
+}
+
+
+def node_parameters(scenario: Scenario, args) -> dict[str, dict]:
+    """ROS parameters of each node for this scenario (all on simulated time)."""
+    house = scenario.house
+    common = {"use_sim_time": True}
+    return {
+        "plant": {**common, "start_s": house.start_s, "n_steps": len(house),
+                  "t_init_c": scenario.t_init_c, "min_power_subscribers": 2,
+                  "timeout_s": args.step_timeout},
+        "playback": {**common, "house": args.house, "days": math.ceil(args.first_day + args.days), "seed": args.seed},
+        "agent": {**common, "controller": scenario.controller},
+        "tariff_monitor": {**common},
+    }
+
+
+def ros_args(params: dict, log_level: str) -> list[str]:
+    out = ["--ros-args", "--log-level", log_level]
+    for name, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else repr(value) if isinstance(
+            value, float) else str(value)
+        out += ["-p", f"{name}:={text}"]
+    return out
+
+
+def write_json_atomically(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0])
+    p.add_argument("--days", type=float, default=365, help="simulated period (default 365 days)")
+    p.add_argument("--first-day", type=float, default=0, help="days into the house data to start")
+    p.add_argument("--house", default="default", help="built-in house name")
+    p.add_argument("--seed", type=int, default=0, help="seed of the built-in house data")
+    p.add_argument("--controller", default="hc", help="agent controller (default hc)")
+    p.add_argument("--one-process", action="store_true", help="all nodes in this process")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this run (default: environment)")
+    p.add_argument("--step-timeout", type=float, default=1.0,
+                   help="wall seconds the plant waits for a step's inputs before asking again")
+    p.add_argument("--timeout", type=float, help="wall seconds before the run is abandoned")
+    p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
+    p.add_argument("--log-level", default="warn", help="ROS log level of the nodes")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.domain_id is not None:
+        os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
+    scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
+                             controller=args.controller)
+    timeout = args.timeout or 60.0 + 0.1 * scenario.n_steps
+    params = node_parameters(scenario, args)
+    result = run_ros(scenario, params, args.one_process, timeout, args.log_level)
+    if result is None:
+        return 1
+    trace, tariff_last, wall_s = result
+    meter = meter_trace(trace, scenario.tariff, scenario.house.step_s)
+    summary = summarize(trace, meter, scenario.band, scenario.house.step_s)
+    summary.update(steps_per_s=len(trace) / wall_s, wall_s=wall_s,
+                   mode="one process" if args.one_process else "separate processes",
+                   tariff_monitor={"bill_eur": tariff_last["bill_eur"], "mmp_kw": tariff_last["mmp_kw"]})
+    print(format_summary(summary))
+    agrees = (tariff_last["bill_eur"] == summary["bill_eur"]["total_eur"]
+              and tariff_last["mmp_kw"] == summary["mmp_kw"])
+    print("tariff monitor agrees with the recorded trace" if agrees else
+          f"WARNING: tariff monitor says bill {tariff_last['bill_eur']}, MMP {tariff_last['mmp_kw']}")
+    if args.json:
+        write_json_atomically(args.json, summary)
+    return 0 if agrees else 1
+
+
+def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str):
+    """Run the nodes until the collector has every step; (trace, last tariff record, wall s)."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+
+    from ewh_control.collector import Collector
+
+    rclpy.init()
+    executor = EventsExecutor()
+    collector = Collector(scenario.house.start_s, scenario.house.step_s, scenario.n_steps)
+    executor.add_node(collector)
+    nodes, children = [], {}
+    try:
+        if one_process:
+            nodes = start_in_process(params)
+            for node in nodes:
+                executor.add_node(node)
+        else:
+            children = start_processes(params, log_level)
+        deadline = time.monotonic() + timeout
+        while not collector.done:
+            executor.spin_once(timeout_sec=0.1)
+            failed = {n: c.returncode for n, c in children.items() if c.poll() is not None}
+            if failed:
+                print(f"error: node(s) exited early: {failed}", file=sys.stderr)
+                return None
+            if time.monotonic() > deadline:
+                print(f"error: run did not finish within {timeout:.0f} s: "
+                      f"{collector.complete_steps}/{scenario.n_steps} steps recorded", file=sys.stderr)
+                return None
+        return collector.trace, collector.tariff_last, collector.wall_s
+    finally:
+        stop_processes(children)
+        for node in nodes + [collector]:
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+
+
+def start_in_process(params: dict) -> list:
+    from importlib import import_module
+
+    from rclpy.parameter import Parameter
+
+    return [getattr(import_module(module), cls)(
+                parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()])
+            for name, (module, cls) in NODES.items()]
+
+
+def start_processes(params: dict, log_level: str) -> dict[str, subprocess.Popen]:
+    """Start each node with this interpreter and environment (the ROS wheels need both)."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return {name: subprocess.Popen([sys.executable, "-m", module, *ros_args(params[name], log_level)],
+                                   env=env, stdin=subprocess.DEVNULL)
+            for name, (module, _) in NODES.items()}
+
+
+def stop_processes(children: dict[str, subprocess.Popen], grace_s: float = 10.0) -> None:
+    """SIGINT every node, so each shuts down cleanly; escalate only for one that hangs."""
+    for child in children.values():
+        if child.poll() is None:
+            child.send_signal(signal.SIGINT)
+    for name, child in children.items():
+        try:
+            child.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            print(f"warning: node {name} ignored SIGINT, terminating", file=sys.stderr)
+            child.terminate()
+            try:
+                child.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

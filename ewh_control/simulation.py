@@ -1,0 +1,168 @@
+"""The closed loop without ROS: the same step, policy and tariff calls the nodes make, in order.
+
+Per step k (semantics in msg_schemas.contract): read the tank at t_k, the household inputs of
+step k, decide (policy + backup, Eq. 7), step the plant with that command and the step's draw,
+meter the step (Eq. 6, 9, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
+equivalence test compares the two step for step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
+from ewh_sim.household import HouseholdData, builtin_house
+from ewh_sim.plant import Plant
+from ewh_sim.tank import TankParams
+from tariff_monitor.tariff import TariffMeter, TariffParams
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything that defines a run: data window, controller, plant, comfort band and tariff."""
+
+    house: HouseholdData
+    controller: str = "hc"
+    tank: TankParams = TankParams()
+    band: ComfortBand = ComfortBand()
+    tariff: TariffParams = TariffParams()
+    t_init_c: float = 50.0
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.house)
+
+
+def make_scenario(house: str = "default", days: float = 365, first_day: float = 0,
+                  seed: int = 0, **kwargs) -> Scenario:
+    """A scenario on `days` days of a built-in house, starting `first_day` days into its data."""
+    data = builtin_house(house, days=int(np.ceil(first_day + days)), seed=seed)
+    steps_per_day = round(86400 / data.step_s)
+    n = int(round(days * steps_per_day))
+    if n < 1:
+        raise ValueError(f"days must cover at least one step, got {days}")
+    return Scenario(house=data.window(int(round(first_day * steps_per_day)), n), **kwargs)
+
+
+@dataclass
+class Trace:
+    """Per-step record of a run; field names match the contract's record fields."""
+
+    stamp_s: np.ndarray
+    pv_w: np.ndarray
+    load_w: np.ndarray
+    draw_l: np.ndarray
+    t_top_c: np.ndarray
+    t_bottom_c: np.ndarray
+    t_backup_c: np.ndarray
+    t_mean_c: np.ndarray
+    u: np.ndarray
+    u_policy: np.ndarray
+    fallback: np.ndarray
+    p_ewh_w: np.ndarray
+    t_outlet_c: np.ndarray
+    cutout: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> "Trace":
+        return cls(**{f.name: np.full(n, np.nan) for f in fields(cls)})
+
+    def set_step(self, k: int, values: dict[str, float]) -> None:
+        """Fill step k from any mapping with (some of) the trace's field names."""
+        for name, value in values.items():
+            if name in self.__dataclass_fields__:
+                getattr(self, name)[k] = value
+
+    def __len__(self) -> int:
+        return len(self.stamp_s)
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    trace: Trace
+    meter: TariffMeter = field(repr=False)
+
+
+def meter_trace(trace: Trace, params: TariffParams, step_s: float) -> TariffMeter:
+    """Meter a whole trace (how the summary is computed for any run, ROS or in-process)."""
+    meter = TariffMeter(params, step_s=step_s)
+    meter.add_many(trace.stamp_s, trace.p_ewh_w, trace.load_w, trace.pv_w)
+    return meter
+
+
+def run_in_process(scenario: Scenario) -> RunResult:
+    """Run the closed loop in this process with the nodes' own core calls."""
+    house = scenario.house
+    controller = make_controller(scenario.controller)
+    plant = Plant(scenario.tank, t_init_c=scenario.t_init_c)
+    meter = TariffMeter(scenario.tariff, step_s=house.step_s)
+    trace = Trace.empty(len(house))
+    u_prev = 0
+    for k in range(len(house)):
+        stamp = house.stamp_s(k)
+        state = plant.readings(stamp)
+        inputs = {"stamp_s": stamp, "pv_w": float(house.pv_w[k]), "load_w": float(house.load_w[k]),
+                  "draw_l": float(house.draw_l[k])}
+        decision = decide(controller, Observation.from_records(state, inputs, u_prev), scenario.band)
+        power = plant.step(stamp, decision.u, inputs["draw_l"])
+        meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])
+        for values in (state, inputs, power):
+            trace.set_step(k, values)
+        trace.set_step(k, {"u": decision.u, "u_policy": decision.u_policy,
+                           "fallback": float(decision.fallback)})
+        u_prev = decision.u
+    return RunResult(scenario, trace, meter)
+
+
+def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float) -> dict:
+    """Run metrics: energy, monthly peaks, MMP, bill, self-consumption, comfort violations.
+
+    A comfort violation is a step in which hot water was drawn below T_min at the outlet.
+    """
+    h = step_s / 3600.0
+    drawn = trace.draw_l > 0
+    bill = meter.bill()
+    return {
+        "steps": len(trace),
+        "days": len(trace) * step_s / 86400.0,
+        "ewh_kwh": float(np.nansum(trace.p_ewh_w) * h / 1000.0),
+        "load_kwh": float(np.nansum(trace.load_w) * h / 1000.0),
+        "pv_kwh": float(np.nansum(trace.pv_w) * h / 1000.0),
+        "draw_l_per_day": float(np.nansum(trace.draw_l) / (len(trace) * step_s / 86400.0)),
+        "offtake_kwh": meter.offtake_kwh,
+        "injection_kwh": meter.injection_kwh,
+        "monthly_peaks_kw": meter.monthly_peaks_kw,
+        "mmp_kw": meter.mmp_kw,
+        "bill_eur": {name: getattr(bill, name) for name in bill.__dataclass_fields__},
+        "self_consumed_kwh": meter.self_consumed_kwh,
+        "self_consumption_ratio": meter.self_consumption_ratio,
+        "comfort_violations": int(np.sum(drawn & (trace.t_outlet_c < band.t_min_c))),
+        "fallback_steps": int(np.nansum(trace.fallback)),
+        "cutout_steps": int(np.nansum(trace.cutout)),
+    }
+
+
+def format_summary(summary: dict) -> str:
+    """Human-readable summary for the launcher's terminal output."""
+    b = summary["bill_eur"]
+    lines = [
+        f"steps {summary['steps']} ({summary['days']:.1f} days)",
+        f"energy: EWH {summary['ewh_kwh']:.1f} kWh, load {summary['load_kwh']:.1f} kWh, "
+        f"PV {summary['pv_kwh']:.1f} kWh, grid offtake {summary['offtake_kwh']:.1f} kWh, "
+        f"injection {summary['injection_kwh']:.1f} kWh; hot water {summary['draw_l_per_day']:.1f} L/day",
+        "monthly peaks [kW]: " + ", ".join(f"{m} {p:.2f}" for m, p in summary["monthly_peaks_kw"]),
+        f"MMP {summary['mmp_kw']:.3f} kW",
+        f"bill {b['total_eur']:.2f} EUR (energy {b['energy_eur']:.2f}, capacity {b['capacity_eur']:.2f}, "
+        f"energy tax {b['energy_tax_eur']:.2f}, fixed {b['fixed_tax_eur']:.2f}, "
+        f"injection credit {b['injection_credit_eur']:.2f})",
+        f"EWH self-consumption {summary['self_consumed_kwh']:.1f} kWh, "
+        f"ratio {summary['self_consumption_ratio']:.3f}",
+        f"comfort violations {summary['comfort_violations']} steps; fallback steps "
+        f"{summary['fallback_steps']}; safety cut-out steps {summary['cutout_steps']}",
+    ]
+    if "steps_per_s" in summary:
+        lines.append(f"simulation speed {summary['steps_per_s']:.0f} steps/s ({summary['mode']})")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Simulation components of ewh_control that do not depend on ROS."""

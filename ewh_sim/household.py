@@ -1,0 +1,418 @@
+"""Uncontrollable household inputs (PV, inflexible load, hot-water draws) per 15-min step.
+
+The built-in ``default`` house is a synthetic stand-in for the measured datasets of
+Peirelinck et al. (Table 1, training data: ~3,780 kWh load, ~3,770 kWh PV, ~189 l/day
+hot water). It is seeded and vectorised so a simulated year is cheap and repeatable,
+and its load is spiky at quarter-hour resolution because that is what the capacity
+tariff bills. Time-of-day behaviour follows local (Europe/Brussels) clock time, while
+the series itself advances in uniform UTC steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+STEP_S = 900
+
+LOCAL_TZ = ZoneInfo("Europe/Brussels")
+LATITUDE_DEG = 51.0
+LONGITUDE_DEG = 4.4
+
+_STEPS_PER_DAY = 86400 // STEP_S
+_MINUTES_PER_STEP = STEP_S // 60
+_J_PER_KWH = 3.6e6
+
+
+@dataclass(frozen=True)
+class HouseholdData:
+    """One household's uncontrollable inputs per 15-min step: mean PV power, mean inflexible load, hot-water draw."""
+
+    name: str
+    start_s: float
+    pv_w: np.ndarray
+    load_w: np.ndarray
+    draw_l: np.ndarray
+    step_s: float = STEP_S
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.start_s):
+            raise ValueError(f"start_s must be finite, got {self.start_s}")
+        if not (math.isfinite(self.step_s) and self.step_s > 0):
+            raise ValueError(f"step_s must be positive, got {self.step_s}")
+        n_steps = None
+        for field in ("pv_w", "load_w", "draw_l"):
+            # Copy so later changes to the caller's array cannot alter this record.
+            arr = np.array(getattr(self, field), dtype=np.float64)
+            if arr.ndim != 1:
+                raise ValueError(f"{field} must be 1-D, got shape {arr.shape}")
+            if arr.size == 0:
+                raise ValueError(f"{field} is empty")
+            if n_steps is None:
+                n_steps = arr.size
+            elif arr.size != n_steps:
+                raise ValueError(f"{field} has {arr.size} steps, pv_w has {n_steps}")
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                raise ValueError(f"{field} is not finite at index {bad[0]}: {arr[bad[0]]}")
+            bad = np.flatnonzero(arr < 0)
+            if bad.size:
+                raise ValueError(f"{field} is negative at index {bad[0]}: {arr[bad[0]]}")
+            arr.setflags(write=False)
+            object.__setattr__(self, field, arr)
+
+    def __len__(self) -> int:
+        return self.pv_w.size
+
+    def stamp_s(self, k: int) -> float:
+        """Start of step k in UTC epoch seconds; k == len(self) gives the end of the series."""
+        if not 0 <= k <= len(self):
+            raise ValueError(f"step {k} outside 0..{len(self)}")
+        return self.start_s + k * self.step_s
+
+    def window(self, first_step: int, n_steps: int) -> HouseholdData:
+        """Steps first_step .. first_step + n_steps - 1 as a new record with its own start."""
+        if n_steps < 1 or first_step < 0 or first_step + n_steps > len(self):
+            raise ValueError(
+                f"window of {n_steps} steps from {first_step} outside 0..{len(self)}"
+            )
+        part = slice(first_step, first_step + n_steps)
+        return HouseholdData(
+            name=self.name,
+            start_s=self.stamp_s(first_step),
+            pv_w=self.pv_w[part],
+            load_w=self.load_w[part],
+            draw_l=self.draw_l[part],
+            step_s=self.step_s,
+        )
+
+    def summary(self) -> dict:
+        """Totals comparable with Table 1 of the paper."""
+        days = len(self) * self.step_s / 86400
+        return {
+            "days": days,
+            "pv_kwh": float(self.pv_w.sum() * self.step_s / _J_PER_KWH),
+            "load_kwh": float(self.load_w.sum() * self.step_s / _J_PER_KWH),
+            "draw_l_per_day": float(self.draw_l.sum() / days),
+            "load_peak_kw": float(self.load_w.max() / 1000),
+        }
+
+
+@dataclass(frozen=True)
+class _LocalTime:
+    """Local clock features of each step's start, used for all behavioural timing."""
+
+    hour: np.ndarray  # fractional local hour of day, 0 <= hour < 24
+    weekend: np.ndarray  # bool, local Saturday or Sunday
+    day_of_year: np.ndarray  # local day of year, 0-based
+
+
+def _local_time(start_s: float, n_steps: int) -> _LocalTime:
+    """Per-step UTC offsets from zoneinfo, so daylight-saving switches land on the right step."""
+    stamps_s = start_s + STEP_S * np.arange(n_steps)
+    offsets_s = np.array(
+        [
+            datetime.fromtimestamp(t, LOCAL_TZ).utcoffset().total_seconds()
+            for t in stamps_s.tolist()
+        ]
+    )
+    local_s = stamps_s + offsets_s
+    local_day = np.floor(local_s / 86400).astype(np.int64)
+    dates = local_day.astype("datetime64[D]")
+    return _LocalTime(
+        hour=(local_s - local_day * 86400) / 3600,
+        weekend=(local_day + 3) % 7 >= 5,  # 1970-01-01 was a Thursday (weekday 3)
+        day_of_year=(dates - dates.astype("datetime64[Y]")).astype(np.int64),
+    )
+
+
+_Windows = tuple[tuple[float, float, float], ...]  # (from_h, to_h, weight) on the local clock
+
+
+def _window_density(hour: np.ndarray, windows: _Windows) -> np.ndarray:
+    """Share of a day's events starting in each step, from weighted local clock windows."""
+    total_weight = sum(w for _, _, w in windows)
+    density = np.zeros_like(hour)
+    for from_h, to_h, weight in windows:
+        steps_in_window = (to_h - from_h) * 3600 / STEP_S
+        inside = (hour >= from_h) & (hour < to_h)
+        density[inside] += weight / total_weight / steps_in_window
+    return density
+
+
+def _event_counts(
+    rng: np.random.Generator,
+    local: _LocalTime,
+    per_day: tuple[float, float],
+    windows: _Windows,
+) -> np.ndarray:
+    """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
+    rate = np.where(local.weekend, per_day[1], per_day[0])
+    return rng.poisson(rate * _window_density(local.hour, windows))
+
+
+def _ar1(rng: np.random.Generator, n: int, phi: float) -> np.ndarray:
+    """Unit-variance stationary AR(1) series; a plain loop is fast enough for a year of steps."""
+    shocks = (rng.standard_normal(n) * math.sqrt(1 - phi * phi)).tolist()
+    out = [0.0] * n
+    x = rng.standard_normal()
+    for k, e in enumerate(shocks):
+        x = phi * x + e
+        out[k] = x
+    return np.array(out)
+
+
+# --- PV -------------------------------------------------------------------------------
+
+PV_PEAK_W = 4000.0
+PV_TILT_DEG = 35.0  # facing due south
+PV_PERFORMANCE_RATIO = 0.85  # inverter, wiring, temperature and soiling losses
+_SOLAR_CONSTANT_W_M2 = 1361.0
+_GROUND_ALBEDO = 0.2
+# Cloud process: a daily weather level plus faster intra-day variation, mapped to a
+# cloud fraction and then to the Kasten-Czeplak clear-sky index 1 - 0.75 c^3.4.
+_CLOUD_MEAN = 2.55  # logit of typical cloud fraction; sets the annual yield
+_CLOUD_WINTER_EXTRA = 1.0  # winters in Flanders are cloudier than summers
+_CLOUD_DAILY_SD, _CLOUD_DAILY_PHI = 1.0, 0.3
+_CLOUD_STEP_SD, _CLOUD_STEP_PHI = 1.5, 0.8
+
+
+def _clear_sky_poa_w_m2(mid_s: np.ndarray) -> np.ndarray:
+    """Clear-sky irradiance on the module: NOAA sun position, Meinel beam, isotropic diffuse."""
+    days = mid_s / 86400
+    utc_day = np.floor(days)
+    utc_hour = (days - utc_day) * 24
+    dates = utc_day.astype(np.int64).astype("datetime64[D]")
+    doy = (dates - dates.astype("datetime64[Y]")).astype(np.float64)
+    gamma = 2 * np.pi / 365 * (doy + (utc_hour - 12) / 24)
+    decl = (
+        0.006918 - 0.399912 * np.cos(gamma) + 0.070257 * np.sin(gamma)
+        - 0.006758 * np.cos(2 * gamma) + 0.000907 * np.sin(2 * gamma)
+        - 0.002697 * np.cos(3 * gamma) + 0.00148 * np.sin(3 * gamma)
+    )
+    eq_time_min = 229.18 * (
+        0.000075 + 0.001868 * np.cos(gamma) - 0.032077 * np.sin(gamma)
+        - 0.014615 * np.cos(2 * gamma) - 0.040849 * np.sin(2 * gamma)
+    )
+    solar_time_min = utc_hour * 60 + eq_time_min + 4 * LONGITUDE_DEG
+    hour_angle = np.radians(solar_time_min / 4 - 180)
+    lat = math.radians(LATITUDE_DEG)
+    tilt = math.radians(PV_TILT_DEG)
+    cos_zenith = np.sin(lat) * np.sin(decl) + np.cos(lat) * np.cos(decl) * np.cos(hour_angle)
+    # A south-facing plane tilted by beta sees the sun as a horizontal plane at latitude - beta.
+    cos_incidence = (
+        np.sin(lat - tilt) * np.sin(decl) + np.cos(lat - tilt) * np.cos(decl) * np.cos(hour_angle)
+    )
+    up = cos_zenith > 0
+    mu = np.where(up, cos_zenith, 1.0)
+    zenith_deg = np.degrees(np.arccos(np.clip(mu, -1, 1)))
+    air_mass = 1 / (mu + 0.50572 * (96.07995 - zenith_deg) ** -1.6364)  # Kasten-Young
+    beam = _SOLAR_CONSTANT_W_M2 * 0.7 ** (air_mass**0.678)
+    diffuse = 0.1 * beam
+    horizontal = beam * mu + diffuse
+    poa = (
+        beam * np.maximum(cos_incidence, 0)
+        + diffuse * (1 + math.cos(tilt)) / 2
+        + horizontal * _GROUND_ALBEDO * (1 - math.cos(tilt)) / 2
+    )
+    return np.where(up, poa, 0.0)
+
+
+def _pv_w(rng: np.random.Generator, start_s: float, local: _LocalTime) -> np.ndarray:
+    n_steps = local.hour.size
+    mid_s = start_s + STEP_S * (np.arange(n_steps) + 0.5)
+    n_days = -(-n_steps // _STEPS_PER_DAY)
+    daily = _CLOUD_DAILY_SD * _ar1(rng, n_days, _CLOUD_DAILY_PHI)
+    season = _CLOUD_WINTER_EXTRA * np.cos(2 * np.pi * (local.day_of_year - 15) / 365)
+    logit = (
+        _CLOUD_MEAN + season
+        + np.repeat(daily, _STEPS_PER_DAY)[:n_steps]
+        + _CLOUD_STEP_SD * _ar1(rng, n_steps, _CLOUD_STEP_PHI)
+    )
+    cloud_fraction = 1 / (1 + np.exp(-logit))
+    clear_sky_index = 1 - 0.75 * cloud_fraction**3.4
+    return PV_PEAK_W * PV_PERFORMANCE_RATIO * _clear_sky_poa_w_m2(mid_s) / 1000 * clear_sky_index
+
+
+# --- Inflexible load -------------------------------------------------------------------
+
+_STANDBY_W = 135.0  # fridge, freezer, routers and standby, always on
+# Occupant activity (lighting, TV, computers) by local clock: (from_h, to_h, weekday W, weekend W).
+_ACTIVITY_W = (
+    (0.0, 6.0, 20.0, 20.0),
+    (6.0, 8.5, 200.0, 120.0),
+    (8.5, 17.0, 60.0, 160.0),
+    (17.0, 23.0, 350.0, 350.0),
+    (23.0, 24.0, 100.0, 150.0),
+)
+_ACTIVITY_WINTER_EXTRA = 0.3  # relative: more lighting and indoor time in winter
+_ACTIVITY_NOISE_SD = 0.35  # lognormal step-to-step scatter of the activity load
+
+
+@dataclass(frozen=True)
+class _Appliance:
+    """An appliance run as consecutive phases of (power range W, duration range min)."""
+
+    per_day: tuple[float, float]  # expected runs on a weekday, on a weekend day
+    windows: _Windows
+    phases: tuple[tuple[tuple[float, float], tuple[int, int]], ...]
+
+
+_APPLIANCES = (
+    _Appliance(  # kettle
+        per_day=(3.0, 4.0),
+        windows=((6.5, 9.0, 3.0), (10.0, 17.0, 1.5), (17.0, 22.0, 2.0)),
+        phases=(((2000.0, 2400.0), (2, 4)),),
+    ),
+    _Appliance(  # microwave
+        per_day=(1.0, 1.0),
+        windows=((7.0, 9.0, 1.0), (12.0, 13.5, 1.0), (17.5, 20.0, 2.0)),
+        phases=(((900.0, 1300.0), (2, 6)),),
+    ),
+    _Appliance(  # hob
+        per_day=(0.8, 0.9),
+        windows=((11.5, 13.0, 1.0), (17.5, 19.5, 4.0)),
+        phases=(((1500.0, 2500.0), (10, 30)),),
+    ),
+    _Appliance(  # oven: preheat, then bake with the thermostat cycling
+        per_day=(0.35, 0.6),
+        windows=((11.5, 13.0, 1.0), (17.0, 19.5, 4.0)),
+        phases=(((2200.0, 2800.0), (10, 15)), ((1000.0, 1400.0), (20, 50))),
+    ),
+    _Appliance(  # washing machine: heat the water, then tumble and spin
+        per_day=(0.5, 1.0),
+        windows=((8.0, 12.0, 2.0), (12.0, 17.0, 1.0), (18.0, 21.0, 1.0)),
+        phases=(((1800.0, 2200.0), (12, 20)), ((150.0, 300.0), (50, 80))),
+    ),
+    _Appliance(  # dishwasher: heat, wash, heat the rinse
+        per_day=(0.7, 0.7),
+        windows=((13.0, 15.0, 1.0), (19.5, 22.5, 4.0)),
+        phases=(
+            ((1800.0, 2200.0), (15, 25)),
+            ((100.0, 200.0), (30, 45)),
+            ((1800.0, 2200.0), (8, 15)),
+        ),
+    ),
+    _Appliance(  # tumble dryer
+        per_day=(0.3, 0.6),
+        windows=((9.0, 13.0, 1.0), (14.0, 20.0, 1.0)),
+        phases=(((2000.0, 2600.0), (40, 70)),),
+    ),
+    _Appliance(  # hair dryer
+        per_day=(0.7, 0.7),
+        windows=((6.5, 8.5, 2.0), (19.0, 22.0, 1.0)),
+        phases=(((1500.0, 2000.0), (3, 8)),),
+    ),
+)
+
+
+def _activity_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
+    level = np.zeros_like(local.hour)
+    for from_h, to_h, weekday_w, weekend_w in _ACTIVITY_W:
+        inside = (local.hour >= from_h) & (local.hour < to_h)
+        level[inside] = np.where(local.weekend[inside], weekend_w, weekday_w)
+    season = 1 + _ACTIVITY_WINTER_EXTRA * np.cos(2 * np.pi * (local.day_of_year - 15) / 365)
+    sd = _ACTIVITY_NOISE_SD
+    scatter = rng.lognormal(-sd * sd / 2, sd, local.hour.size)  # mean 1
+    return level * season * scatter
+
+
+def _appliances_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
+    """Runs are placed per minute and then averaged per step, so short runs give partial peaks."""
+    n_steps = local.hour.size
+    n_minutes = n_steps * _MINUTES_PER_STEP
+    power_change_w = np.zeros(n_minutes + 1)
+    for appliance in _APPLIANCES:
+        counts = _event_counts(rng, local, appliance.per_day, appliance.windows)
+        steps = np.repeat(np.arange(n_steps), counts)
+        begin = steps * _MINUTES_PER_STEP + rng.integers(0, _MINUTES_PER_STEP, steps.size)
+        for (p_lo, p_hi), (d_lo, d_hi) in appliance.phases:
+            power = rng.uniform(p_lo, p_hi, steps.size)
+            end = begin + rng.integers(d_lo, d_hi + 1, steps.size)
+            np.add.at(power_change_w, np.minimum(begin, n_minutes), power)
+            np.add.at(power_change_w, np.minimum(end, n_minutes), -power)
+            begin = end
+    per_minute_w = np.cumsum(power_change_w[:-1])
+    # Cumulative sums leave round-off of ~1e-12 W where runs end; it must not read as negative.
+    return np.maximum(per_minute_w.reshape(n_steps, _MINUTES_PER_STEP).mean(axis=1), 0.0)
+
+
+def _load_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
+    return _STANDBY_W + _activity_w(rng, local) + _appliances_w(rng, local)
+
+
+# --- Hot-water draws -------------------------------------------------------------------
+
+DAILY_DRAW_L = 190.0  # long-run mean, matching the paper's training data
+_DRAW_WEEKEND_FACTOR = 1.3  # more people at home, baths
+_DRAW_SHAPE = 4.0  # gamma shape of single draw volumes (coefficient of variation 0.5)
+# Draw kinds: (events per weekday, relative mean volume, (from_h, to_h, weight) local windows).
+_DRAW_KINDS = (
+    (2.0, 40.0, ((6.5, 8.0, 1.0),)),  # morning showers
+    (1.0, 40.0, ((18.0, 22.0, 1.0),)),  # evening shower or bath
+    (2.0, 10.0, ((18.0, 22.0, 1.0),)),  # dishes, cleaning
+    (5.0, 3.0, ((8.0, 18.0, 1.0),)),  # hand washing, small kitchen draws
+)
+_DRAW_WEEK_MEAN_FACTOR = (5 + 2 * _DRAW_WEEKEND_FACTOR) / 7
+# Volumes are scaled so the expected daily total equals DAILY_DRAW_L exactly.
+_DRAW_VOLUME_SCALE = DAILY_DRAW_L / (
+    _DRAW_WEEK_MEAN_FACTOR * sum(per_day * volume for per_day, volume, _ in _DRAW_KINDS)
+)
+
+
+def _draw_l(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
+    """Litres drawn per step; every draw is booked whole in the step it starts in."""
+    draw = np.zeros_like(local.hour)
+    for per_day, volume_l, windows in _DRAW_KINDS:
+        counts = _event_counts(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
+        # A sum of n gamma(k, theta) volumes is gamma(n k, theta); n = 0 gives exactly 0.
+        theta = volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE
+        draw += rng.gamma(_DRAW_SHAPE * counts, theta)
+    return draw
+
+
+# --- Built-in houses -------------------------------------------------------------------
+
+DEFAULT_START = datetime(2021, 10, 1, tzinfo=LOCAL_TZ)  # the paper's test phase starts 1 October
+
+
+def default_house(start: datetime | None = None, days: int = 365, seed: int = 0) -> HouseholdData:
+    """Synthetic Flemish household resembling the paper's training data; deterministic per seed."""
+    if start is None:
+        start = DEFAULT_START
+    if start.tzinfo is None or start.utcoffset() is None:
+        raise ValueError(f"start must be timezone-aware, got {start!r}")
+    if isinstance(days, bool) or not isinstance(days, int) or days < 1:
+        raise ValueError(f"days must be an integer >= 1, got {days!r}")
+    start_s = start.timestamp()
+    local = _local_time(start_s, days * _STEPS_PER_DAY)
+    # Independent streams, so changing one model does not reshuffle the others.
+    pv_rng, load_rng, draw_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
+    )
+    return HouseholdData(
+        name="default",
+        start_s=start_s,
+        pv_w=_pv_w(pv_rng, start_s, local),
+        load_w=_load_w(load_rng, local),
+        draw_l=_draw_l(draw_rng, local),
+    )
+
+
+BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {"default": default_house}
+
+
+def builtin_house(name: str, **kwargs) -> HouseholdData:
+    """Build a built-in household by name, passing kwargs to its factory."""
+    try:
+        factory = BUILTIN_HOUSES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown household {name!r}; known: {', '.join(sorted(BUILTIN_HOUSES))}"
+        ) from None
+    return factory(**kwargs)

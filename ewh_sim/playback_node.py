@@ -1,0 +1,44 @@
+"""Household data playback: publishes the inputs of the step that /clock has reached.
+
+Driven by simulated time: every /clock tick at a step start t_k publishes that step's PV, load
+and hot-water draw. A repeated tick (the plant asking again) publishes the step again.
+"""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from ewh_sim.household import builtin_house
+from msg_schemas.contract import HOUSEHOLD
+from msg_schemas.convert import clock_seconds, to_msg
+from msg_schemas.rosnode import clock_subscription, declare, record_publisher, run
+
+
+class PlaybackNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("household_playback", **kwargs)
+        self.data = builtin_house(declare(self, "house", "default"), days=declare(self, "days", 365),
+                                  seed=declare(self, "seed", 0))
+        self.household_pub = record_publisher(self, HOUSEHOLD)
+        self.clock_sub = clock_subscription(self, self.on_clock)
+
+    def on_clock(self, msg) -> None:
+        stamp = clock_seconds(msg)
+        k = (stamp - self.data.start_s) / self.data.step_s
+        if k != int(k) or not 0 <= k < len(self.data):
+            self.get_logger().error(
+                f"/clock {stamp:.3f} is not a step start inside the data "
+                f"({len(self.data)} steps from {self.data.start_s:.0f})", throttle_duration_sec=5.0)
+            return
+        k = int(k)
+        self.household_pub.publish(to_msg(HOUSEHOLD, {
+            "stamp_s": stamp, "pv_w": self.data.pv_w[k], "load_w": self.data.load_w[k],
+            "draw_l": self.data.draw_l[k]}))
+
+
+def main(args=None) -> None:
+    run(PlaybackNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,220 @@
+"""Two-layer electric water heater (EWH) model, vectorised over N tanks.
+
+The paper (Sec. 2.2) uses a two-layer model built on the heat-balance equations (details in
+Peirelinck et al. 2020, "Domain randomization for demand response of an electric water heater").
+Layers here follow the usual two-node convention (NREL OCHRE, GridLAB-D): the top layer holds
+1/3 of the volume, the bottom layer 2/3 and the heating element. Per layer i with heat capacity
+C_i = rho * c_p * V_i [J/K]:
+
+    C_top dT_top/dt = m_dot c_p (T_bot - T_top)                     - UA_top (T_top - T_amb)
+    C_bot dT_bot/dt = m_dot c_p (T_in  - T_bot) + P_el               - UA_bot (T_bot - T_amb)
+
+Hot water leaves at the top and is replaced by inlet water at the bottom (plug flow), the element
+heats the bottom layer, and when the bottom layer becomes warmer than the top (heating, or a cold
+top after a draw) buoyancy mixes the two. Each 15-min control step is integrated in substeps:
+the draw is moved as an exact volume exchange, heating and standby loss are integrated exactly
+per layer (exponential solution of the linear ODE), then inversions are mixed. Every substep's
+energy terms are computed independently, so `StepResult` lets a caller check the balance
+dU = E_el - E_loss - E_draw to round-off.
+
+The backup sensor T_b sits at mid-height (Sec. 2.2, Eq. 7), which lies in the bottom layer.
+An independent safety cut-out (the heater's own thermostat at the element) switches the element
+off within a step whenever the bottom layer has reached `cutout_c`, whatever the controller asks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+WATER_DENSITY_KG_PER_L = 0.988  # at about 50 C
+WATER_HEAT_CAPACITY_J_PER_KGK = 4181.0
+
+
+@dataclass(frozen=True)
+class TankParams:
+    """Physical parameters of one EWH, SI-ish units in the names.
+
+    Defaults describe a common Belgian 200 L wall heater: 2.4 kW element, 1.2 m high; U chosen so
+    the standby loss at 55 C in an 18 C room is about 1.7 kWh/day, in line with EU energy label
+    class C (EU 812/2013 standing loss limit S <= 16.66 + 8.33 V^0.4 W, about 86 W at 45 K).
+    Inlet 10 C is the Flemish mains-water annual mean.
+    """
+
+    volume_l: float = 200.0
+    rated_power_w: float = 2400.0
+    height_m: float = 1.2
+    u_w_per_m2k: float = 0.9
+    top_volume_fraction: float = 1.0 / 3.0
+    inlet_c: float = 10.0
+    ambient_c: float = 18.0
+    cutout_c: float = 65.0
+    step_s: float = 900.0
+    substep_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        positive = ("volume_l", "rated_power_w", "height_m", "u_w_per_m2k", "step_s", "substep_s")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"tank parameter {name} must be a finite number > 0, got {value!r}")
+        for name in ("inlet_c", "ambient_c", "cutout_c"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and -20.0 <= value <= 100.0):
+                raise ValueError(f"tank parameter {name} must be within [-20, 100] C, got {value!r}")
+        if not 0.0 < self.top_volume_fraction < 1.0:
+            raise ValueError(
+                f"tank parameter top_volume_fraction must be in (0, 1), got {self.top_volume_fraction!r}")
+        n_sub = self.step_s / self.substep_s
+        if abs(n_sub - round(n_sub)) > 1e-9:
+            raise ValueError(
+                f"tank parameter substep_s ({self.substep_s}) must divide step_s ({self.step_s})")
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.step_s / self.substep_s))
+
+    @property
+    def diameter_m(self) -> float:
+        """Inner diameter of a cylinder of `volume_l` and `height_m`."""
+        return math.sqrt(4.0 * self.volume_l / 1000.0 / (math.pi * self.height_m))
+
+    @property
+    def top_volume_l(self) -> float:
+        return self.volume_l * self.top_volume_fraction
+
+    @property
+    def bottom_volume_l(self) -> float:
+        return self.volume_l - self.top_volume_l
+
+    @property
+    def ua_top_w_per_k(self) -> float:
+        """Loss coefficient of the top layer: its share of the side plus the lid."""
+        d = self.diameter_m
+        side = math.pi * d * self.height_m * self.top_volume_fraction
+        return self.u_w_per_m2k * (side + math.pi * d * d / 4.0)
+
+    @property
+    def ua_bottom_w_per_k(self) -> float:
+        """Loss coefficient of the bottom layer: its share of the side plus the base."""
+        d = self.diameter_m
+        side = math.pi * d * self.height_m * (1.0 - self.top_volume_fraction)
+        return self.u_w_per_m2k * (side + math.pi * d * d / 4.0)
+
+    @property
+    def max_draw_l_per_step(self) -> float:
+        """Largest draw one step can take: one substep may move at most the top layer's volume."""
+        return self.top_volume_l * self.n_substeps
+
+
+def heat_capacity_j_per_k(volume_l: float) -> float:
+    return volume_l * WATER_DENSITY_KG_PER_L * WATER_HEAT_CAPACITY_J_PER_KGK
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one control step did, per tank (arrays of shape (N,))."""
+
+    p_el_w: np.ndarray        # mean electric power over the step
+    e_el_j: np.ndarray        # electric energy into the element
+    e_loss_j: np.ndarray      # standby heat loss to ambient
+    e_draw_j: np.ndarray      # heat carried away by the drawn water, relative to inlet water
+    t_outlet_c: np.ndarray    # volume-weighted temperature of the drawn water (NaN without draw)
+    cutout: np.ndarray        # True where the safety cut-out held the element off in some substep
+
+
+class TwoLayerTank:
+    """N independent two-layer tanks stepped together; state in `t_top_c`, `t_bottom_c`."""
+
+    def __init__(self, params: TankParams = TankParams(), n: int = 1, t_init_c: float = 50.0):
+        if n < 1:
+            raise ValueError(f"tank count n must be >= 1, got {n}")
+        if not (math.isfinite(t_init_c) and 0.0 < t_init_c < 100.0):
+            raise ValueError(f"tank parameter t_init_c must be within (0, 100) C, got {t_init_c!r}")
+        self.params = params
+        self.n = n
+        self.t_top_c = np.full(n, float(t_init_c))
+        self.t_bottom_c = np.full(n, float(t_init_c))
+        self._c_top = heat_capacity_j_per_k(params.top_volume_l)
+        self._c_bot = heat_capacity_j_per_k(params.bottom_volume_l)
+        dt = params.substep_s
+        # Exact solution of C dT/dt = P - UA (T - T_amb) over dt: T' = T_inf + (T - T_inf) a,
+        # a = exp(-dt / tau). Its loss integral is UA [(T_inf - T_amb) dt + (T - T_inf) tau (1 - a)].
+        self._tau_top = self._c_top / params.ua_top_w_per_k
+        self._tau_bot = self._c_bot / params.ua_bottom_w_per_k
+        self._a_top = math.exp(-dt / self._tau_top)
+        self._a_bot = math.exp(-dt / self._tau_bot)
+
+    @property
+    def t_backup_c(self) -> np.ndarray:
+        """Backup sensor at mid-height (Eq. 7): inside the bottom layer."""
+        return self.t_bottom_c.copy()
+
+    @property
+    def t_mean_c(self) -> np.ndarray:
+        """Volume-weighted mean tank temperature, mu^T of Eq. 4."""
+        f = self.params.top_volume_fraction
+        return f * self.t_top_c + (1.0 - f) * self.t_bottom_c
+
+    @property
+    def heat_content_j(self) -> np.ndarray:
+        """Sensible heat relative to 0 C water."""
+        return self._c_top * self.t_top_c + self._c_bot * self.t_bottom_c
+
+    def step(self, on, draw_l) -> StepResult:
+        """Advance one control step with element command `on` (0/1) and `draw_l` litres drawn.
+
+        The draw is spread evenly over the step. Draws above `max_draw_l_per_step` are refused:
+        callers validate inputs (the plant node clips and logs) before they reach the physics.
+        """
+        p = self.params
+        on = np.broadcast_to(np.asarray(on, dtype=float), (self.n,))
+        draw = np.broadcast_to(np.asarray(draw_l, dtype=float), (self.n,))
+        if not np.all(np.isfinite(draw)) or np.any(draw < 0) or np.any(draw > p.max_draw_l_per_step):
+            raise ValueError(
+                f"draw_l must be finite and within [0, {p.max_draw_l_per_step:g}] L per step, got {draw}")
+        if np.any((on != 0.0) & (on != 1.0)):
+            raise ValueError(f"element command must be 0 or 1, got {on}")
+
+        dt = p.substep_s
+        dv_l = draw / p.n_substeps
+        mix_top = dv_l / p.top_volume_l
+        mix_bot = dv_l / p.bottom_volume_l
+        c_draw = heat_capacity_j_per_k(1.0) * dv_l  # J/K of water moved per substep
+        ua_top, ua_bot = p.ua_top_w_per_k, p.ua_bottom_w_per_k
+        t_top, t_bot = self.t_top_c.copy(), self.t_bottom_c.copy()
+        e_el = np.zeros(self.n)
+        e_loss = np.zeros(self.n)
+        e_draw = np.zeros(self.n)
+        outlet_heat = np.zeros(self.n)
+        cutout = np.zeros(self.n, dtype=bool)
+        for _ in range(p.n_substeps):
+            # 1. Plug flow: dv leaves the top, the bottom's dv rises, inlet water enters the bottom.
+            e_draw += c_draw * (t_top - p.inlet_c)
+            outlet_heat += dv_l * t_top
+            t_top = t_top + mix_top * (t_bot - t_top)
+            t_bot = t_bot + mix_bot * (p.inlet_c - t_bot)
+            # 2. Element (bottom layer, unless the safety cut-out holds it off) and standby loss.
+            blocked = t_bot >= p.cutout_c
+            cutout |= blocked & (on > 0)
+            p_el = p.rated_power_w * on * ~blocked
+            t_inf_top = p.ambient_c
+            t_inf_bot = p.ambient_c + p_el / ua_bot
+            e_loss += ua_top * (t_top - t_inf_top) * self._tau_top * (1.0 - self._a_top)
+            e_loss += ua_bot * ((t_inf_bot - p.ambient_c) * dt
+                                + (t_bot - t_inf_bot) * self._tau_bot * (1.0 - self._a_bot))
+            t_top = t_inf_top + (t_top - t_inf_top) * self._a_top
+            t_bot = t_inf_bot + (t_bot - t_inf_bot) * self._a_bot
+            e_el += p_el * dt
+            # 3. Buoyancy: a warmer bottom layer mixes with the top (heat-conserving).
+            inverted = t_bot > t_top
+            t_mix = (self._c_top * t_top + self._c_bot * t_bot) / (self._c_top + self._c_bot)
+            t_top = np.where(inverted, t_mix, t_top)
+            t_bot = np.where(inverted, t_mix, t_bot)
+        self.t_top_c, self.t_bottom_c = t_top, t_bot
+        t_outlet = np.full(self.n, np.nan)
+        np.divide(outlet_heat, draw, out=t_outlet, where=draw > 0)
+        return StepResult(p_el_w=e_el / p.step_s, e_el_j=e_el, e_loss_j=e_loss, e_draw_j=e_draw,
+                          t_outlet_c=t_outlet, cutout=cutout)

@@ -1,0 +1,96 @@
+"""Topics of the closed loop, as plain data.
+
+Only std_msgs, sensor_msgs and rosgraph_msgs types are used (no custom IDL). A lockstep record is a
+std_msgs/Float64MultiArray whose single layout dimension is labelled with the comma-separated
+field names (units in the names), so a log is self-describing and a receiver can refuse a record
+of another schema. The first field of every record is `stamp_s`: the UTC epoch seconds of the start
+of the 15-min step the record belongs to; nodes join records of one step by this stamp.
+
+Step semantics, written once: for step k starting at stamp t_k,
+- /ewh/state carries the tank temperatures at t_k (before the step),
+- /household/inputs carries mean PV and load power over [t_k, t_k + 900 s) and litres drawn then,
+- /ewh/command carries the element command applied over [t_k, t_k + 900 s),
+- /ewh/power carries the mean element power over [t_k, t_k + 900 s) (what the meter sees),
+- /tariff/summary carries the tariff after metering step k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """QoS as plain data; `convert.qos_profile` turns it into an rclpy QoSProfile."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = 1000
+
+
+# Lockstep records: reliable, and transient-local so a node that joins late still gets the
+# first steps (receivers drop records whose stamp they have already handled).
+LOCKSTEP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+# /clock: reliable publisher (compatible with rclpy's best-effort time-source subscription),
+# depth 1 as by convention; the lockstep loop never relies on every tick arriving.
+CLOCK_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
+
+
+@dataclass(frozen=True)
+class Record:
+    """A stamped vector of named float64 fields on one topic."""
+
+    topic: str
+    fields: tuple[str, ...]
+    description: str
+    qos: QosSpec = LOCKSTEP_QOS
+    msg_type: str = "std_msgs/msg/Float64MultiArray"
+
+    @property
+    def label(self) -> str:
+        return ",".join(self.fields)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic carrying a standard message as it is."""
+
+    topic: str
+    msg_type: str
+    description: str
+    qos: QosSpec
+
+
+CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock",
+              "Simulated time, published by the plant simulator at each step start.", CLOCK_QOS)
+
+HOUSEHOLD = Record(
+    "/household/inputs",
+    ("stamp_s", "pv_w", "load_w", "draw_l"),
+    "Household inputs of one step: mean PV power [W], mean inflexible load [W], hot water drawn [L].",
+)
+EWH_STATE = Record(
+    "/ewh/state",
+    ("stamp_s", "t_top_c", "t_bottom_c", "t_backup_c", "t_mean_c"),
+    "Tank temperatures [C] at the step start: layers, backup sensor T_b (Eq. 7), mean mu^T (Eq. 4).",
+)
+EWH_COMMAND = Record(
+    "/ewh/command",
+    ("stamp_s", "u", "u_policy", "fallback"),
+    "Element command for the step: u applied after the backup controller (0/1), what the policy "
+    "asked (0/1), and 1 when a bad reading forced the safe action.",
+)
+EWH_POWER = Record(
+    "/ewh/power",
+    ("stamp_s", "p_ewh_w", "t_outlet_c", "cutout"),
+    "Mean element power of the step [W], temperature of the drawn water [C] (NaN without draw), "
+    "1 when the heater's own safety cut-out acted.",
+)
+TARIFF = Record(
+    "/tariff/summary",
+    ("stamp_s", "month_peak_kw", "mmp_kw", "bill_eur", "offtake_kwh", "self_consumption_ratio"),
+    "Tariff after the step: current month peak [kW] (Eq. 1 inner max), mean month peak [kW] (Eq. 1), "
+    "bill to date [EUR] (Eq. 3), net offtake [kWh], EWH self-consumption ratio (Eq. 9).",
+)
+
+RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER, TARIFF)

@@ -1,0 +1,36 @@
+"""Joining the records of one step: each node acts once per stamp, when all it needs has arrived."""
+
+from __future__ import annotations
+
+
+class StepJoin:
+    """Collect records of the named streams by `stamp_s`; release each stamp once, complete.
+
+    Records of a stamp already released (a resend, or transient-local history) are ignored, and
+    pending partial steps older than the last released one are dropped, so memory stays bounded.
+    """
+
+    def __init__(self, *streams: str):
+        self.streams = frozenset(streams)
+        self.last_stamp_s: float | None = None
+        self._pending: dict[float, dict[str, dict[str, float]]] = {}
+
+    def is_released(self, stamp_s: float) -> bool:
+        return self.last_stamp_s is not None and stamp_s <= self.last_stamp_s
+
+    def add(self, stream: str, values: dict[str, float]) -> dict[str, dict[str, float]] | None:
+        """Store one record; return all records of its step when this one completed it."""
+        if stream not in self.streams:
+            raise KeyError(f"unknown stream {stream!r}, expected one of {sorted(self.streams)}")
+        stamp = values["stamp_s"]
+        if self.is_released(stamp):
+            return None
+        step = self._pending.setdefault(stamp, {})
+        step[stream] = values
+        if step.keys() != self.streams:
+            return None
+        del self._pending[stamp]
+        self.last_stamp_s = stamp
+        for old in [s for s in self._pending if s <= stamp]:
+            del self._pending[old]
+        return step

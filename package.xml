@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ewh_control</name>
+  <version>0.1.0</version>
+  <description>
+    Electric water heater control under the Flemish capacity tariff: a two-layer plant simulator,
+    household data playback, the agent (backup hysteresis and learning controllers) and a tariff
+    monitor, running in simulated or wall-clock time.
+  </description>
+  <maintainer email="maintainers@ewh-control.invalid">ewh_control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

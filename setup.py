@@ -1,0 +1,29 @@
+"""ament_python package `ewh_control`: one ROS package holding the four Python packages."""
+from setuptools import setup
+
+PACKAGE = "ewh_control"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=["ewh_control", "ewh_sim", "tariff_monitor", "msg_schemas"],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy"],
+    zip_safe=True,
+    maintainer="ewh_control maintainers",
+    maintainer_email="maintainers@ewh-control.invalid",
+    description="Electric water heater control under the Flemish capacity tariff (ROS 2).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "agent = ewh_control.agent_node:main",
+            "plant = ewh_sim.plant_node:main",
+            "playback = ewh_sim.playback_node:main",
+            "tariff_monitor = tariff_monitor.monitor_node:main",
+            "simulate = ewh_control.launch:main",
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Capacity-tariff metering and billing for ewh_control."""
