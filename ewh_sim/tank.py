@@ -139,13 +139,16 @@ class TwoLayerTank:
         self.t_bottom_c = np.full(n, float(t_init_c))
         self._c_top = heat_capacity_j_per_k(params.top_volume_l)
         self._c_bot = heat_capacity_j_per_k(params.bottom_volume_l)
+        # Exact solution of C dT/dt = P - UA (T - T_amb) over a substep dt, with tau = C / UA,
+        # g = 1 - exp(-dt / tau) and D = T - T_amb, written to stay exact when UA is tiny:
+        #   C (T' - T) = -C g D + P tau g,   E_loss = C g D + P (dt - tau g).
         dt = params.substep_s
-        # Exact solution of C dT/dt = P - UA (T - T_amb) over dt: T' = T_inf + (T - T_inf) a,
-        # a = exp(-dt / tau). Its loss integral is UA [(T_inf - T_amb) dt + (T - T_inf) tau (1 - a)].
-        self._tau_top = self._c_top / params.ua_top_w_per_k
-        self._tau_bot = self._c_bot / params.ua_bottom_w_per_k
-        self._a_top = math.exp(-dt / self._tau_top)
-        self._a_bot = math.exp(-dt / self._tau_bot)
+        tau_top = self._c_top / params.ua_top_w_per_k
+        tau_bot = self._c_bot / params.ua_bottom_w_per_k
+        self._g_top = -math.expm1(-dt / tau_top)
+        self._g_bot = -math.expm1(-dt / tau_bot)
+        self._tau_g_bot = tau_bot * self._g_bot
+        self._rest_bot = dt - self._tau_g_bot
 
     @property
     def t_backup_c(self) -> np.ndarray:
@@ -183,7 +186,6 @@ class TwoLayerTank:
         mix_top = dv_l / p.top_volume_l
         mix_bot = dv_l / p.bottom_volume_l
         c_draw = heat_capacity_j_per_k(1.0) * dv_l  # J/K of water moved per substep
-        ua_top, ua_bot = p.ua_top_w_per_k, p.ua_bottom_w_per_k
         t_top, t_bot = self.t_top_c.copy(), self.t_bottom_c.copy()
         e_el = np.zeros(self.n)
         e_loss = np.zeros(self.n)
@@ -200,13 +202,12 @@ class TwoLayerTank:
             blocked = t_bot >= p.cutout_c
             cutout |= blocked & (on > 0)
             p_el = p.rated_power_w * on * ~blocked
-            t_inf_top = p.ambient_c
-            t_inf_bot = p.ambient_c + p_el / ua_bot
-            e_loss += ua_top * (t_top - t_inf_top) * self._tau_top * (1.0 - self._a_top)
-            e_loss += ua_bot * ((t_inf_bot - p.ambient_c) * dt
-                                + (t_bot - t_inf_bot) * self._tau_bot * (1.0 - self._a_bot))
-            t_top = t_inf_top + (t_top - t_inf_top) * self._a_top
-            t_bot = t_inf_bot + (t_bot - t_inf_bot) * self._a_bot
+            d_top = t_top - p.ambient_c
+            d_bot = t_bot - p.ambient_c
+            e_loss += self._c_top * self._g_top * d_top
+            e_loss += self._c_bot * self._g_bot * d_bot + p_el * self._rest_bot
+            t_top = t_top - self._g_top * d_top
+            t_bot = t_bot - self._g_bot * d_bot + p_el * self._tau_g_bot / self._c_bot
             e_el += p_el * dt
             # 3. Buoyancy: a warmer bottom layer mixes with the top (heat-conserving).
             inverted = t_bot > t_top

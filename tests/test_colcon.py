@@ -1,0 +1,34 @@
+"""`colcon build` of the repo yields what `ros2 run ewh_control agent` resolves."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "ewh_control", "ewh_sim",
+                 "tariff_monitor", "msg_schemas"]
+
+
+def test_colcon_build_installs_the_ros_executables(tmp_path):
+    src = tmp_path / "ws" / "src" / "ewh_control"
+    src.mkdir(parents=True)
+    for name in PACKAGE_FILES:
+        copy = shutil.copytree if (ROOT / name).is_dir() else shutil.copy
+        copy(ROOT / name, src / name)
+    colcon = Path(sys.executable).parent / "colcon"
+    subprocess.run([str(colcon), "build"], cwd=tmp_path / "ws", check=True, capture_output=True,
+                   timeout=300)
+    install = tmp_path / "ws" / "install" / "ewh_control"
+    for exe in ("agent", "plant", "playback", "tariff_monitor", "simulate"):
+        assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
+    assert (install / "share" / "ament_index" / "resource_index" / "packages" / "ewh_control").is_file()
+    assert (install / "share" / "ewh_control" / "package.xml").is_file()
+    # the installed agent runs from the install space (here: refusing a bad parameter)
+    site = next(install.glob("lib/python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    out = subprocess.run([str(install / "lib" / "ewh_control" / "agent"), "--ros-args", "-p",
+                          "controller:=nope"], capture_output=True, text=True, env=env, timeout=60,
+                         cwd=tmp_path)
+    assert out.returncode == 2 and "controller" in out.stderr, out.stderr

@@ -1,0 +1,58 @@
+"""Backup controller (Eq. 7), hysteresis controller, and the safe action on bad readings."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ewh_control.controllers import (ComfortBand, HysteresisController, Observation, backup_action,
+                                     decide, make_controller)
+
+BAND = ComfortBand()
+
+
+def obs(t_backup_c, t_mean_c=None, u_prev=0):
+    return Observation(stamp_s=0.0, t_backup_c=t_backup_c,
+                       t_mean_c=t_backup_c if t_mean_c is None else t_mean_c,
+                       pv_w=0.0, load_w=300.0, u_prev=u_prev)
+
+
+@pytest.mark.parametrize("t, u, expected", [(44.0, 0, 1), (45.0, 0, 1), (45.01, 0, 0), (50.0, 1, 1),
+                                            (54.99, 1, 1), (55.0, 1, 0), (70.0, 1, 0)])
+def test_backup_controller_eq7(t, u, expected):
+    assert backup_action(t, u, BAND) == expected
+
+
+def test_backup_is_vectorised():
+    np.testing.assert_array_equal(backup_action([40.0, 50.0, 60.0], [0, 1, 1], BAND), [1, 1, 0])
+
+
+def test_hysteresis_heats_from_tmin_to_tmax_then_rests():
+    hc = HysteresisController()
+    u, trail = 0, []
+    for t in [50, 47, 45, 48, 52, 55, 53, 46, 45]:
+        u = decide(hc, obs(float(t), u_prev=u), BAND).u
+        trail.append(u)
+    assert trail == [0, 0, 1, 1, 1, 0, 0, 0, 1]
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, -5.0, 130.0])
+def test_bad_backup_reading_falls_back_to_safe_action(bad):
+    cold = decide(HysteresisController(), obs(bad, t_mean_c=40.0, u_prev=0), BAND)
+    assert cold.fallback and cold.u == 1                       # heat below T_min
+    hot = decide(HysteresisController(), obs(bad, t_mean_c=58.0, u_prev=1), BAND)
+    assert hot.fallback and hot.u == 0                         # never above T_max
+    mid = decide(HysteresisController(), obs(bad, t_mean_c=50.0, u_prev=1), BAND)
+    assert mid.fallback and mid.u == 0
+    blind = decide(HysteresisController(), obs(bad, t_mean_c=math.nan, u_prev=1), BAND)
+    assert blind.fallback and blind.u == 0 and "no valid temperature" in blind.reason
+
+
+def test_controller_names_and_band_validation():
+    assert make_controller("hc").name == "hc"
+    with pytest.raises(ValueError, match="controller.*'nope'"):
+        make_controller("nope")
+    with pytest.raises(ValueError, match="t_min_c"):
+        ComfortBand(t_min_c=55.0, t_max_c=55.0)
+    with pytest.raises(ValueError, match="t_max_c"):
+        ComfortBand(t_max_c=math.nan)
