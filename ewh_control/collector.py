@@ -45,6 +45,10 @@ class Collector(Node):
             self.tariff_last = values
             self.last_wall = time.monotonic()
 
+    def counts(self) -> str:
+        """Steps seen per topic, for error messages."""
+        return ", ".join(f"{topic} {len(steps)}" for topic, steps in self.seen.items())
+
     @property
     def complete_steps(self) -> int:
         return min(len(s) for s in self.seen.values())

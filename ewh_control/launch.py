@@ -135,7 +135,8 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                 return None
             if time.monotonic() > deadline:
                 print(f"error: run did not finish within {timeout:.0f} s: "
-                      f"{collector.complete_steps}/{scenario.n_steps} steps recorded", file=sys.stderr)
+                      f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
+                      f"({collector.counts()})", file=sys.stderr)
                 return None
         return collector.trace, collector.tariff_last, collector.wall_s
     finally:

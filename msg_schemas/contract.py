@@ -28,9 +28,11 @@ class QosSpec:
     depth: int = 1000
 
 
-# Lockstep records: reliable, and transient-local so a node that joins late still gets the
-# first steps (receivers drop records whose stamp they have already handled).
-LOCKSTEP_QOS = QosSpec(reliable=True, transient_local=True, depth=1000)
+# Lockstep records: reliable, transient-local so a node that joins late still gets the first
+# steps (receivers drop records whose stamp they have already handled), and deep enough on both
+# sides for a simulated year: observers (tariff monitor, collector) may fall behind the loop on a
+# busy machine, and a KEEP_LAST writer or reader silently drops what overflows its depth.
+LOCKSTEP_QOS = QosSpec(reliable=True, transient_local=True, depth=100_000)
 # /clock: reliable publisher (compatible with rclpy's best-effort time-source subscription),
 # depth 1 as by convention; the lockstep loop never relies on every tick arriving.
 CLOCK_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
