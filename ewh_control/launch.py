@@ -121,7 +121,7 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
     nodes, children = [], {}
     try:
         if one_process:
-            nodes = start_in_process(params)
+            nodes = start_in_process(params, log_level)
             for node in nodes:
                 executor.add_node(node)
         else:
@@ -148,14 +148,18 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
         rclpy.try_shutdown()
 
 
-def start_in_process(params: dict) -> list:
+def start_in_process(params: dict, log_level: str) -> list:
     from importlib import import_module
 
+    from rclpy.logging import LoggingSeverity
     from rclpy.parameter import Parameter
 
-    return [getattr(import_module(module), cls)(
-                parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()])
-            for name, (module, cls) in NODES.items()]
+    nodes = [getattr(import_module(module), cls)(
+                 parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()])
+             for name, (module, cls) in NODES.items()]
+    for node in nodes:
+        node.get_logger().set_level(LoggingSeverity[log_level.upper()])
+    return nodes
 
 
 def start_processes(params: dict, log_level: str) -> dict[str, subprocess.Popen]:

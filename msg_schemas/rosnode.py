@@ -36,7 +36,12 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
         except SchemaError as err:
             node.get_logger().error(str(err))
             return
-        callback(values)
+        try:
+            callback(values)
+        except Exception:
+            if node.context.ok():
+                raise
+            # SIGINT/SIGTERM shut the context down while a record was being handled: drop it.
 
     return node.create_subscription(Float64MultiArray, record.topic, receive, qos_profile(record.qos))
 
