@@ -27,6 +27,7 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
     "agent": ("ewh_control.agent_node", "AgentNode"),
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
 }
+SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 
 
 def node_parameters(scenario: Scenario, args) -> dict[str, dict]:
@@ -138,6 +139,8 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                       f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
                       f"({collector.counts()})", file=sys.stderr)
                 return None
+        # the monitor's last publish() may still be returning when its record has arrived here
+        time.sleep(SETTLE_S)
         return collector.trace, collector.tariff_last, collector.wall_s
     finally:
         stop_processes(children)

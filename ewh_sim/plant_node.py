@@ -125,6 +125,7 @@ class PlantNode(Node):
             self.publish_step()
             return
         self.finished = True
+        self.watchdog.cancel()
         wall = time.monotonic() - self.wall_start
         self.get_logger().info(f"finished {self.n_steps} steps in {wall:.2f} s "
                                f"({self.n_steps / wall:.0f} steps/s)")

@@ -36,12 +36,7 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
         except SchemaError as err:
             node.get_logger().error(str(err))
             return
-        try:
-            callback(values)
-        except Exception:
-            if node.context.ok():
-                raise
-            # SIGINT/SIGTERM shut the context down while a record was being handled: drop it.
+        callback(values)
 
     return node.create_subscription(Float64MultiArray, record.topic, receive, qos_profile(record.qos))
 
