@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
-from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
+from ewh_control.controllers import ComfortBand, Observation, controller_class, decide
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE, HOUSEHOLD
 from msg_schemas.convert import to_msg
 from msg_schemas.lockstep import StepJoin
@@ -20,7 +20,7 @@ class AgentNode(Node):
     def __init__(self, **kwargs):
         super().__init__("ewh_agent", **kwargs)
         self.band = dataclass_from_params(self, ComfortBand)
-        self.controller = make_controller(declare(self, "controller", "hc"))
+        self.controller = dataclass_from_params(self, controller_class(declare(self, "controller", "hc")))
         self.command_pub = record_publisher(self, EWH_COMMAND)
         self.join = StepJoin("state", "household")
         self.state_sub = record_subscription(self, EWH_STATE, self.on_state)

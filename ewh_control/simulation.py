@@ -25,6 +25,7 @@ class Scenario:
 
     house: HouseholdData
     controller: str = "hc"
+    controller_params: dict = field(default_factory=dict)
     tank: TankParams = TankParams()
     band: ComfortBand = ComfortBand()
     tariff: TariffParams = TariffParams()
@@ -96,7 +97,7 @@ def meter_trace(trace: Trace, params: TariffParams, step_s: float) -> TariffMete
 def run_in_process(scenario: Scenario) -> RunResult:
     """Run the closed loop in this process with the nodes' own core calls."""
     house = scenario.house
-    controller = make_controller(scenario.controller)
+    controller = make_controller(scenario.controller, **scenario.controller_params)
     plant = Plant(scenario.tank, t_init_c=scenario.t_init_c)
     meter = TariffMeter(scenario.tariff, step_s=house.step_s)
     trace = Trace.empty(len(house))

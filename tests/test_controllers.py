@@ -56,3 +56,40 @@ def test_controller_names_and_band_validation():
         ComfortBand(t_min_c=55.0, t_max_c=55.0)
     with pytest.raises(ValueError, match="t_max_c"):
         ComfortBand(t_max_c=math.nan)
+
+
+def at_local(text, u_prev=0):
+    """An observation at a Brussels local time, mid-band so the backup does not interfere."""
+    from datetime import datetime
+    from zoneinfo import ZoneInfo
+    stamp = datetime.fromisoformat(text).replace(tzinfo=ZoneInfo("Europe/Brussels")).timestamp()
+    return Observation(stamp_s=stamp, t_backup_c=50.0, t_mean_c=50.0, pv_w=0.0, load_w=0.0,
+                       u_prev=u_prev)
+
+
+def test_rule_based_controller_heats_four_hours_from_t_rbc_local_time():
+    rbc = make_controller("rbc", t_rbc_h=11.0)
+    assert rbc.act(at_local("2022-01-10 10:45")) == 0
+    assert rbc.act(at_local("2022-01-10 11:00")) == 1
+    assert rbc.act(at_local("2022-07-10 14:45")) == 1          # summer time: still local 14:45
+    assert rbc.act(at_local("2022-07-10 15:00")) == 0
+    assert rbc.act(at_local("2022-07-10 15:00", u_prev=1)) == 1  # outside the window it is HC
+    # the spring DST day (23 h): the window is in local time all the same
+    assert rbc.act(at_local("2022-03-27 11:15")) == 1
+    night = make_controller("rbc", t_rbc_h=22.0)
+    assert night.act(at_local("2022-01-10 01:45")) == 1 and night.act(at_local("2022-01-10 02:00")) == 0
+
+
+def test_rule_based_controller_stays_behind_the_backup():
+    d = decide(make_controller("rbc", t_rbc_h=11.0), Observation(
+        stamp_s=at_local("2022-01-10 12:00").stamp_s, t_backup_c=56.0, t_mean_c=56.0, pv_w=0.0,
+        load_w=0.0, u_prev=1), BAND)
+    assert d.u_policy == 1 and d.u == 0
+
+
+@pytest.mark.parametrize("params, named", [({"t_rbc_h": 24.0}, "t_rbc_h"),
+                                           ({"duration_h": 0.0}, "duration_h"),
+                                           ({"timezone": "Mars/Olympus"}, "timezone")])
+def test_rule_based_controller_refuses_bad_parameters(params, named):
+    with pytest.raises(ValueError, match=named):
+        make_controller("rbc", **params)

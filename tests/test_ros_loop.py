@@ -50,6 +50,7 @@ def run_node(module, *params):
 @pytest.mark.parametrize("module, params, named", [
     ("ewh_control.agent_node", ["controller:=nope"], "controller"),
     ("ewh_control.agent_node", ["t_min_c:=60.0", "t_max_c:=50.0"], "t_min_c"),
+    ("ewh_control.agent_node", ["controller:=rbc", "t_rbc_h:=25.0"], "t_rbc_h"),
     ("ewh_sim.plant_node", ["volume_l:=0.0"], "volume_l"),
     ("ewh_sim.plant_node", ["rated_power_w:=-2400"], "rated_power_w"),
     ("ewh_sim.plant_node", ["volume_l:=big"], "volume_l"),
