@@ -1,4 +1,4 @@
-"""Agent node: the controller chosen by the `controller` parameter, guarded by the backup (Eq. 7).
+"""Agent node: the controller chosen by the `controller` parameter, guarded by the backup (Eq. 10).
 
 Each step it joins the tank state and household inputs of one stamp, makes one `decide` call and
 publishes the command. A re-sent state (the plant asking again) gets the same command again.

@@ -1,6 +1,6 @@
 """Controllers that decide the element command each 15-min step, and the backup that guards them.
 
-Every controller proposes u in {0, 1}; `decide` then applies the backup controller H (Eq. 7) on
+Every controller proposes u in {0, 1}; `decide` then applies the backup controller H (Eq. 10) on
 the backup sensor, so no policy can push the tank outside [T_min, T_max]. A NaN, infinite or
 implausible reading never reaches a policy: `decide` takes the safe action instead.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ComfortBand:
-    """Temperature limits of the backup controller, Eq. 7 (paper: 45 C and 55 C).
+    """Temperature limits of the backup controller, Eq. 10 (paper: 45 C and 55 C).
 
     Readings outside [plausible_min_c, plausible_max_c] are treated as sensor faults.
     """
@@ -42,7 +42,7 @@ class ComfortBand:
 
 
 def backup_action(t_backup_c, u, band: ComfortBand):
-    """Eq. 7: u_phys = H(T_b, u): 1 at or below T_min, 0 at or above T_max, else u."""
+    """Eq. 10: u_phys = H(T_b, u): 1 at or below T_min, 0 at or above T_max, else u."""
     t = np.asarray(t_backup_c, dtype=float)
     u = np.asarray(u)
     return np.where(t <= band.t_min_c, 1, np.where(t >= band.t_max_c, 0, u)).astype(np.int8)
@@ -69,7 +69,7 @@ class Observation:
 
 @dataclass(frozen=True)
 class HysteresisController:
-    """HC, the paper's baseline: keep the previous command and let Eq. 7 switch at the limits.
+    """HC, the paper's baseline: keep the previous command and let Eq. 10 switch at the limits.
 
     With H on top this heats from T_min up to T_max and then rests until T_b falls to T_min again.
     """

@@ -1,8 +1,8 @@
 """The closed loop without ROS: the same step, policy and tariff calls the nodes make, in order.
 
 Per step k (semantics in msg_schemas.contract): read the tank at t_k, the household inputs of
-step k, decide (policy + backup, Eq. 7), step the plant with that command and the step's draw,
-meter the step (Eq. 6, 9, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
+step k, decide (policy + backup, Eq. 10), step the plant with that command and the step's draw,
+meter the step (Eq. 5, 6, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
 equivalence test compares the two step for step.
 """
 

@@ -3,7 +3,7 @@
 Each step it publishes /clock and the tank state at t_k, waits for the household inputs and the
 element command of that step, integrates the step and publishes its mean power. A missing input
 is asked for again by re-publishing the step (up to `max_retries` times, `timeout_s` of wall time
-each); after that the heater's own thermostat, the backup H of Eq. 7, decides and zero draw is
+each); after that the heater's own thermostat, the backup H of Eq. 10, decides and zero draw is
 assumed for missing household data, so a lost message never deadlocks the loop.
 """
 

@@ -17,7 +17,7 @@ per layer (exponential solution of the linear ODE), then inversions are mixed. E
 energy terms are computed independently, so `StepResult` lets a caller check the balance
 dU = E_el - E_loss - E_draw to round-off.
 
-The backup sensor T_b sits at mid-height (Sec. 2.2, Eq. 7), which lies in the bottom layer.
+The backup sensor T_b sits at mid-height (Sec. 2.2, Eq. 10), which lies in the bottom layer.
 An independent safety cut-out (the heater's own thermostat at the element) switches the element
 off within a step whenever the bottom layer has reached `cutout_c`, whatever the controller asks.
 """
@@ -152,12 +152,12 @@ class TwoLayerTank:
 
     @property
     def t_backup_c(self) -> np.ndarray:
-        """Backup sensor at mid-height (Eq. 7): inside the bottom layer."""
+        """Backup sensor at mid-height (Eq. 10): inside the bottom layer."""
         return self.t_bottom_c.copy()
 
     @property
     def t_mean_c(self) -> np.ndarray:
-        """Volume-weighted mean tank temperature, mu^T of Eq. 4."""
+        """Volume-weighted mean tank temperature, mu^T of Eq. 7."""
         f = self.params.top_volume_fraction
         return f * self.t_top_c + (1.0 - f) * self.t_bottom_c
 

@@ -74,7 +74,7 @@ HOUSEHOLD = Record(
 EWH_STATE = Record(
     "/ewh/state",
     ("stamp_s", "t_top_c", "t_bottom_c", "t_backup_c", "t_mean_c"),
-    "Tank temperatures [C] at the step start: layers, backup sensor T_b (Eq. 7), mean mu^T (Eq. 4).",
+    "Tank temperatures [C] at the step start: layers, backup sensor T_b (Eq. 10), mean mu^T (Eq. 7).",
 )
 EWH_COMMAND = Record(
     "/ewh/command",
@@ -92,7 +92,7 @@ TARIFF = Record(
     "/tariff/summary",
     ("stamp_s", "month_peak_kw", "mmp_kw", "bill_eur", "offtake_kwh", "self_consumption_ratio"),
     "Tariff after the step: current month peak [kW] (Eq. 1 inner max), mean month peak [kW] (Eq. 1), "
-    "bill to date [EUR] (Eq. 3), net offtake [kWh], EWH self-consumption ratio (Eq. 9).",
+    "bill to date [EUR] (Eq. 3), net offtake [kWh], EWH self-consumption ratio (Eq. 6).",
 )
 
 RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER, TARIFF)

@@ -1,4 +1,4 @@
-"""Tariff monitor node: meters each step (Eq. 6, 9) and publishes month peak, MMP and bill (Eq. 1-3)."""
+"""Tariff monitor node: meters each step (Eq. 5, 6) and publishes month peak, MMP and bill (Eq. 1-3)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Flemish capacity tariff of Peirelinck et al. (Sect. "Tariff Design" and the MDP).
 
 Equation numbers refer to the paper: Eq. 1 monthly mean peak (MMP), Eq. 2 capacity
-fee, Eq. 3 yearly bill, Eq. 6 net power, Eq. 9 EWH self-consumption.
+fee, Eq. 3 yearly bill, Eq. 5 net power, Eq. 6 EWH self-consumption.
 Pure Python + numpy so the ROS node and the in-process simulation share one meter.
 """
 
@@ -24,7 +24,7 @@ def _scalar_or_array(values: np.ndarray):
 
 
 def net_power_w(p_ewh_w, p_load_w, p_pv_w):
-    """Eq. 6: P_net = P_ewh + P_D - P_PV; positive is grid offtake, negative injection."""
+    """Eq. 5: P_net = P_ewh + P_D - P_PV; positive is grid offtake, negative injection."""
     net_w = (
         np.asarray(p_ewh_w, dtype=np.float64)
         + np.asarray(p_load_w, dtype=np.float64)
@@ -34,7 +34,7 @@ def net_power_w(p_ewh_w, p_load_w, p_pv_w):
 
 
 def ewh_self_consumption_w(p_ewh_w, p_load_w, p_pv_w):
-    """Eq. 9: P_sc = min(max(0, P_PV - P_D), P_ewh), the EWH power covered by PV surplus."""
+    """Eq. 6: P_sc = min(max(0, P_PV - P_D), P_ewh), the EWH power covered by PV surplus."""
     surplus_w = np.maximum(
         0.0, np.asarray(p_pv_w, dtype=np.float64) - np.asarray(p_load_w, dtype=np.float64)
     )
@@ -285,7 +285,7 @@ class TariffMeter:
 
     @property
     def self_consumed_kwh(self) -> float:
-        """EWH energy covered by PV surplus, Eq. 9 summed over the intervals."""
+        """EWH energy covered by PV surplus, Eq. 6 summed over the intervals."""
         return self._self_consumed_kwh
 
     @property

@@ -1,4 +1,4 @@
-"""Backup controller (Eq. 7), hysteresis controller, and the safe action on bad readings."""
+"""Backup controller (Eq. 10), hysteresis controller, and the safe action on bad readings."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Tariff module against hand calculations (paper Eq. 1, 2, 3, 6, 9)."""
+"""Tariff module against hand calculations (paper Eq. 1, 2, 3, 5, 6)."""
 
 from datetime import datetime
 from zoneinfo import ZoneInfo
@@ -30,7 +30,7 @@ def local_s(year, month, day, hour=0, minute=0):
     return datetime(year, month, day, hour, minute, tzinfo=BRUSSELS).timestamp()
 
 
-# --- Eq. 6 and Eq. 9 -------------------------------------------------------------
+# --- Eq. 5 and Eq. 6 -------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
