@@ -2,13 +2,15 @@
 
 Driven by simulated time: every /clock tick at a step start t_k publishes that step's PV, load
 and hot-water draw. A repeated tick (the plant asking again) publishes the step again.
+The `house` parameter names a built-in household or a measured data file (ewh_sim/importer.py);
+a file that cannot be read stops the node at start-up with the importer's message.
 """
 
 from __future__ import annotations
 
 from rclpy.node import Node
 
-from ewh_sim.household import builtin_house
+from ewh_sim.importer import load_house
 from msg_schemas.contract import HOUSEHOLD
 from msg_schemas.convert import clock_seconds, to_msg
 from msg_schemas.rosnode import clock_subscription, declare, record_publisher, run
@@ -17,8 +19,13 @@ from msg_schemas.rosnode import clock_subscription, declare, record_publisher, r
 class PlaybackNode(Node):
     def __init__(self, **kwargs):
         super().__init__("household_playback", **kwargs)
-        self.data = builtin_house(declare(self, "house", "default"), days=declare(self, "days", 365),
-                                  seed=declare(self, "seed", 0))
+        # days: for a file, its first `days` days (0 = all); seed: built-in houses only.
+        self.data = load_house(
+            declare(self, "house", "default"), days=declare(self, "days", 365),
+            seed=declare(self, "seed", 0), gap_policy=declare(self, "gap_policy", "refuse"),
+            timezone=declare(self, "timezone", "Europe/Brussels"))
+        self.get_logger().info(f"household {self.data.name}: {len(self.data)} steps of "
+                               f"{self.data.step_s:g} s from {self.data.start_s:.0f} s")
         self.household_pub = record_publisher(self, HOUSEHOLD)
         self.clock_sub = clock_subscription(self, self.on_clock)
 
