@@ -1,11 +1,14 @@
 """Uncontrollable household inputs (PV, inflexible load, hot-water draws) per 15-min step.
 
-The built-in ``default`` house is a synthetic stand-in for the measured datasets of
-Peirelinck et al. (Table 1, training data: ~3,780 kWh load, ~3,770 kWh PV, ~189 l/day
-hot water). It is seeded and vectorised so a simulated year is cheap and repeatable,
-and its load is spiky at quarter-hour resolution because that is what the capacity
-tariff bills. Time-of-day behaviour follows local (Europe/Brussels) clock time, while
-the series itself advances in uniform UTC steps.
+``HouseholdData`` is the record every consumer (simulation, playback node) reads, and
+``builtin_house`` the registry of named houses. The ``default`` house is generated on the fly:
+a synthetic stand-in for the paper's training data (Peirelinck et al., Table 1: ~3,780 kWh
+load, ~3,770 kWh PV, ~189 l/day hot water) with a simple clear-sky-times-cloud PV model and its
+own draw model, seeded and vectorised so a simulated year is cheap and repeatable. The load
+model it uses (``ewh_sim.load``) is the project's load model. ``training`` and ``house1`` ..
+``house5`` are shipped datasets matching Table 1 (``ewh_sim.datasets``; pvlib PV on DWD TRY
+weather, DHWcalc-style draws). Time-of-day behaviour follows local (Europe/Brussels) clock
+time, while the series itself advances in uniform UTC steps.
 """
 
 from __future__ import annotations
@@ -14,18 +17,16 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
-from zoneinfo import ZoneInfo
+from functools import partial
 
 import numpy as np
 
-STEP_S = 900
+from ewh_sim.load import LOCAL_TZ, STEP_S, LocalTime, event_counts, load_w, local_time
 
-LOCAL_TZ = ZoneInfo("Europe/Brussels")
 LATITUDE_DEG = 51.0
 LONGITUDE_DEG = 4.4
 
 _STEPS_PER_DAY = 86400 // STEP_S
-_MINUTES_PER_STEP = STEP_S // 60
 _J_PER_KWH = 3.6e6
 
 
@@ -39,8 +40,11 @@ class HouseholdData:
     load_w: np.ndarray
     draw_l: np.ndarray
     step_s: float = STEP_S
+    inverter_w: float | None = None  # PV inverter limit P_inv (W), for the Eq. 8 forecast feature
 
     def __post_init__(self) -> None:
+        if self.inverter_w is not None and not (math.isfinite(self.inverter_w) and self.inverter_w > 0):
+            raise ValueError(f"inverter_w must be positive, got {self.inverter_w}")
         if not math.isfinite(self.start_s):
             raise ValueError(f"start_s must be finite, got {self.start_s}")
         if not (math.isfinite(self.step_s) and self.step_s > 0):
@@ -89,6 +93,7 @@ class HouseholdData:
             load_w=self.load_w[part],
             draw_l=self.draw_l[part],
             step_s=self.step_s,
+            inverter_w=self.inverter_w,
         )
 
     def summary(self) -> dict:
@@ -101,59 +106,6 @@ class HouseholdData:
             "draw_l_per_day": float(self.draw_l.sum() / days),
             "load_peak_kw": float(self.load_w.max() / 1000),
         }
-
-
-@dataclass(frozen=True)
-class _LocalTime:
-    """Local clock features of each step's start, used for all behavioural timing."""
-
-    hour: np.ndarray  # fractional local hour of day, 0 <= hour < 24
-    weekend: np.ndarray  # bool, local Saturday or Sunday
-    day_of_year: np.ndarray  # local day of year, 0-based
-
-
-def _local_time(start_s: float, n_steps: int) -> _LocalTime:
-    """Per-step UTC offsets from zoneinfo, so daylight-saving switches land on the right step."""
-    stamps_s = start_s + STEP_S * np.arange(n_steps)
-    offsets_s = np.array(
-        [
-            datetime.fromtimestamp(t, LOCAL_TZ).utcoffset().total_seconds()
-            for t in stamps_s.tolist()
-        ]
-    )
-    local_s = stamps_s + offsets_s
-    local_day = np.floor(local_s / 86400).astype(np.int64)
-    dates = local_day.astype("datetime64[D]")
-    return _LocalTime(
-        hour=(local_s - local_day * 86400) / 3600,
-        weekend=(local_day + 3) % 7 >= 5,  # 1970-01-01 was a Thursday (weekday 3)
-        day_of_year=(dates - dates.astype("datetime64[Y]")).astype(np.int64),
-    )
-
-
-_Windows = tuple[tuple[float, float, float], ...]  # (from_h, to_h, weight) on the local clock
-
-
-def _window_density(hour: np.ndarray, windows: _Windows) -> np.ndarray:
-    """Share of a day's events starting in each step, from weighted local clock windows."""
-    total_weight = sum(w for _, _, w in windows)
-    density = np.zeros_like(hour)
-    for from_h, to_h, weight in windows:
-        steps_in_window = (to_h - from_h) * 3600 / STEP_S
-        inside = (hour >= from_h) & (hour < to_h)
-        density[inside] += weight / total_weight / steps_in_window
-    return density
-
-
-def _event_counts(
-    rng: np.random.Generator,
-    local: _LocalTime,
-    per_day: tuple[float, float],
-    windows: _Windows,
-) -> np.ndarray:
-    """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
-    rate = np.where(local.weekend, per_day[1], per_day[0])
-    return rng.poisson(rate * _window_density(local.hour, windows))
 
 
 def _ar1(rng: np.random.Generator, n: int, phi: float) -> np.ndarray:
@@ -223,7 +175,7 @@ def _clear_sky_poa_w_m2(mid_s: np.ndarray) -> np.ndarray:
     return np.where(up, poa, 0.0)
 
 
-def _pv_w(rng: np.random.Generator, start_s: float, local: _LocalTime) -> np.ndarray:
+def _pv_w(rng: np.random.Generator, start_s: float, local: LocalTime) -> np.ndarray:
     n_steps = local.hour.size
     mid_s = start_s + STEP_S * (np.arange(n_steps) + 0.5)
     n_days = -(-n_steps // _STEPS_PER_DAY)
@@ -237,113 +189,6 @@ def _pv_w(rng: np.random.Generator, start_s: float, local: _LocalTime) -> np.nda
     cloud_fraction = 1 / (1 + np.exp(-logit))
     clear_sky_index = 1 - 0.75 * cloud_fraction**3.4
     return PV_PEAK_W * PV_PERFORMANCE_RATIO * _clear_sky_poa_w_m2(mid_s) / 1000 * clear_sky_index
-
-
-# --- Inflexible load -------------------------------------------------------------------
-
-_STANDBY_W = 135.0  # fridge, freezer, routers and standby, always on
-# Occupant activity (lighting, TV, computers) by local clock: (from_h, to_h, weekday W, weekend W).
-_ACTIVITY_W = (
-    (0.0, 6.0, 20.0, 20.0),
-    (6.0, 8.5, 200.0, 120.0),
-    (8.5, 17.0, 60.0, 160.0),
-    (17.0, 23.0, 350.0, 350.0),
-    (23.0, 24.0, 100.0, 150.0),
-)
-_ACTIVITY_WINTER_EXTRA = 0.3  # relative: more lighting and indoor time in winter
-_ACTIVITY_NOISE_SD = 0.35  # lognormal step-to-step scatter of the activity load
-
-
-@dataclass(frozen=True)
-class _Appliance:
-    """An appliance run as consecutive phases of (power range W, duration range min)."""
-
-    per_day: tuple[float, float]  # expected runs on a weekday, on a weekend day
-    windows: _Windows
-    phases: tuple[tuple[tuple[float, float], tuple[int, int]], ...]
-
-
-_APPLIANCES = (
-    _Appliance(  # kettle
-        per_day=(3.0, 4.0),
-        windows=((6.5, 9.0, 3.0), (10.0, 17.0, 1.5), (17.0, 22.0, 2.0)),
-        phases=(((2000.0, 2400.0), (2, 4)),),
-    ),
-    _Appliance(  # microwave
-        per_day=(1.0, 1.0),
-        windows=((7.0, 9.0, 1.0), (12.0, 13.5, 1.0), (17.5, 20.0, 2.0)),
-        phases=(((900.0, 1300.0), (2, 6)),),
-    ),
-    _Appliance(  # hob
-        per_day=(0.8, 0.9),
-        windows=((11.5, 13.0, 1.0), (17.5, 19.5, 4.0)),
-        phases=(((1500.0, 2500.0), (10, 30)),),
-    ),
-    _Appliance(  # oven: preheat, then bake with the thermostat cycling
-        per_day=(0.35, 0.6),
-        windows=((11.5, 13.0, 1.0), (17.0, 19.5, 4.0)),
-        phases=(((2200.0, 2800.0), (10, 15)), ((1000.0, 1400.0), (20, 50))),
-    ),
-    _Appliance(  # washing machine: heat the water, then tumble and spin
-        per_day=(0.5, 1.0),
-        windows=((8.0, 12.0, 2.0), (12.0, 17.0, 1.0), (18.0, 21.0, 1.0)),
-        phases=(((1800.0, 2200.0), (12, 20)), ((150.0, 300.0), (50, 80))),
-    ),
-    _Appliance(  # dishwasher: heat, wash, heat the rinse
-        per_day=(0.7, 0.7),
-        windows=((13.0, 15.0, 1.0), (19.5, 22.5, 4.0)),
-        phases=(
-            ((1800.0, 2200.0), (15, 25)),
-            ((100.0, 200.0), (30, 45)),
-            ((1800.0, 2200.0), (8, 15)),
-        ),
-    ),
-    _Appliance(  # tumble dryer
-        per_day=(0.3, 0.6),
-        windows=((9.0, 13.0, 1.0), (14.0, 20.0, 1.0)),
-        phases=(((2000.0, 2600.0), (40, 70)),),
-    ),
-    _Appliance(  # hair dryer
-        per_day=(0.7, 0.7),
-        windows=((6.5, 8.5, 2.0), (19.0, 22.0, 1.0)),
-        phases=(((1500.0, 2000.0), (3, 8)),),
-    ),
-)
-
-
-def _activity_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
-    level = np.zeros_like(local.hour)
-    for from_h, to_h, weekday_w, weekend_w in _ACTIVITY_W:
-        inside = (local.hour >= from_h) & (local.hour < to_h)
-        level[inside] = np.where(local.weekend[inside], weekend_w, weekday_w)
-    season = 1 + _ACTIVITY_WINTER_EXTRA * np.cos(2 * np.pi * (local.day_of_year - 15) / 365)
-    sd = _ACTIVITY_NOISE_SD
-    scatter = rng.lognormal(-sd * sd / 2, sd, local.hour.size)  # mean 1
-    return level * season * scatter
-
-
-def _appliances_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
-    """Runs are placed per minute and then averaged per step, so short runs give partial peaks."""
-    n_steps = local.hour.size
-    n_minutes = n_steps * _MINUTES_PER_STEP
-    power_change_w = np.zeros(n_minutes + 1)
-    for appliance in _APPLIANCES:
-        counts = _event_counts(rng, local, appliance.per_day, appliance.windows)
-        steps = np.repeat(np.arange(n_steps), counts)
-        begin = steps * _MINUTES_PER_STEP + rng.integers(0, _MINUTES_PER_STEP, steps.size)
-        for (p_lo, p_hi), (d_lo, d_hi) in appliance.phases:
-            power = rng.uniform(p_lo, p_hi, steps.size)
-            end = begin + rng.integers(d_lo, d_hi + 1, steps.size)
-            np.add.at(power_change_w, np.minimum(begin, n_minutes), power)
-            np.add.at(power_change_w, np.minimum(end, n_minutes), -power)
-            begin = end
-    per_minute_w = np.cumsum(power_change_w[:-1])
-    # Cumulative sums leave round-off of ~1e-12 W where runs end; it must not read as negative.
-    return np.maximum(per_minute_w.reshape(n_steps, _MINUTES_PER_STEP).mean(axis=1), 0.0)
-
-
-def _load_w(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
-    return _STANDBY_W + _activity_w(rng, local) + _appliances_w(rng, local)
 
 
 # --- Hot-water draws -------------------------------------------------------------------
@@ -365,11 +210,11 @@ _DRAW_VOLUME_SCALE = DAILY_DRAW_L / (
 )
 
 
-def _draw_l(rng: np.random.Generator, local: _LocalTime) -> np.ndarray:
+def _draw_l(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
     """Litres drawn per step; every draw is booked whole in the step it starts in."""
     draw = np.zeros_like(local.hour)
     for per_day, volume_l, windows in _DRAW_KINDS:
-        counts = _event_counts(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
+        counts = event_counts(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
         # A sum of n gamma(k, theta) volumes is gamma(n k, theta); n = 0 gives exactly 0.
         theta = volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE
         draw += rng.gamma(_DRAW_SHAPE * counts, theta)
@@ -390,7 +235,7 @@ def default_house(start: datetime | None = None, days: int = 365, seed: int = 0)
     if isinstance(days, bool) or not isinstance(days, int) or days < 1:
         raise ValueError(f"days must be an integer >= 1, got {days!r}")
     start_s = start.timestamp()
-    local = _local_time(start_s, days * _STEPS_PER_DAY)
+    local = local_time(start_s, days * _STEPS_PER_DAY)
     # Independent streams, so changing one model does not reshuffle the others.
     pv_rng, load_rng, draw_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
@@ -399,20 +244,39 @@ def default_house(start: datetime | None = None, days: int = 365, seed: int = 0)
         name="default",
         start_s=start_s,
         pv_w=_pv_w(pv_rng, start_s, local),
-        load_w=_load_w(load_rng, local),
+        load_w=load_w(load_rng, local),
         draw_l=_draw_l(draw_rng, local),
+        inverter_w=PV_PEAK_W,
     )
 
 
-BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {"default": default_house}
+def _shipped_house(name: str, days: int | None = None, seed: int = 0) -> HouseholdData:
+    # Imported here: ewh_sim.datasets imports this module for HouseholdData.
+    from ewh_sim.datasets import load_dataset
+
+    return load_dataset(name, days=days, seed=seed)
 
 
-def builtin_house(name: str, **kwargs) -> HouseholdData:
-    """Build a built-in household by name, passing kwargs to its factory."""
+SHIPPED_HOUSES = ("training", "house1", "house2", "house3", "house4", "house5")
+
+BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {
+    "default": default_house,
+    **{name: partial(_shipped_house, name) for name in SHIPPED_HOUSES},
+}
+
+
+def builtin_house(name: str, days: int | None = None, seed: int = 0, **kwargs) -> HouseholdData:
+    """A built-in household by name; days=None gives all its data (365 days for ``default``).
+
+    Shipped datasets are fixed: ``days`` cuts their first days (ValueError beyond the data) and
+    a seed other than 0 or the dataset's own raises ValueError.
+    """
     try:
         factory = BUILTIN_HOUSES[name]
     except KeyError:
         raise ValueError(
             f"unknown household {name!r}; known: {', '.join(sorted(BUILTIN_HOUSES))}"
         ) from None
-    return factory(**kwargs)
+    if days is not None:
+        kwargs["days"] = days
+    return factory(seed=seed, **kwargs)

@@ -53,9 +53,9 @@ def is_household_file(house: str) -> bool:
 
 def load_house(house: str, *, days: int, seed: int = 0, gap_policy: str = "refuse",
                timezone: str = "Europe/Brussels") -> HouseholdData:
-    """A built-in household by name, or a data file cut to its first `days` days (0 = all)."""
+    """A built-in household or a data file, cut to its first `days` days (0 = all of it)."""
     if not is_household_file(house):
-        return builtin_house(house, days=days, seed=seed)
+        return builtin_house(house, days=days or None, seed=seed)
     if isinstance(days, bool) or not isinstance(days, int) or days < 0:
         raise ValueError(f"days must be an integer >= 0 (0 = the whole file), got {days!r}")
     data = read_household(house, gap_policy=gap_policy, timezone=timezone)

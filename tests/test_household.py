@@ -241,9 +241,17 @@ def test_utc_start_is_accepted():
 
 
 def test_builtin_house_by_name():
-    assert set(BUILTIN_HOUSES) == {"default"}
+    assert "default" in BUILTIN_HOUSES
     by_name = builtin_house("default", days=2, seed=3)
     np.testing.assert_array_equal(by_name.load_w, default_house(days=2, seed=3).load_w)
+    assert len(builtin_house("default", days=None)) == 365 * 96
+
+
+def test_default_house_records_its_inverter_limit(year):
+    assert year.inverter_w == 4000.0
+    assert year.window(10, 5).inverter_w == 4000.0
+    with pytest.raises(ValueError, match="inverter_w"):
+        _record(inverter_w=0.0)
 
 
 def test_unknown_builtin_house_lists_known_names():

@@ -1,0 +1,190 @@
+"""Inflexible household load per 15-min step (W), and the local clock all behaviour follows.
+
+The project's load model: an always-on base, occupant activity by local clock time, and
+appliance runs (kettle, oven, washing machine, ...) placed per minute and averaged per step,
+so quarter-hour peaks are as spiky as the capacity tariff sees them. It contains no electric
+water heater and no electric shower (the EWH is the controlled device, simulated separately).
+The series advances in uniform UTC steps; time-of-day behaviour follows Europe/Brussels clock
+time, so a 23 h or 25 h daylight-saving day has 92 or 100 steps of local time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+STEP_S = 900
+LOCAL_TZ = ZoneInfo("Europe/Brussels")
+
+_MINUTES_PER_STEP = STEP_S // 60
+
+
+def utc_offsets_s(stamps_s: np.ndarray) -> np.ndarray:
+    """Europe/Brussels UTC offset (s) at each UTC epoch second, from zoneinfo."""
+    return np.array(
+        [datetime.fromtimestamp(t, LOCAL_TZ).utcoffset().total_seconds() for t in np.asarray(stamps_s).tolist()]
+    )
+
+
+def local_day_index(start_s: float, n_steps: int, step_s: float = STEP_S) -> np.ndarray:
+    """Local calendar day of each step start, in days since 1970-01-01 (local midnight based)."""
+    stamps_s = start_s + step_s * np.arange(n_steps)
+    return np.floor((stamps_s + utc_offsets_s(stamps_s)) / 86400).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class LocalTime:
+    """Local clock features of each step's start, used for all behavioural timing."""
+
+    hour: np.ndarray  # fractional local hour of day, 0 <= hour < 24
+    weekend: np.ndarray  # bool, local Saturday or Sunday
+    day_of_year: np.ndarray  # local day of year, 0-based
+
+
+def local_time(start_s: float, n_steps: int) -> LocalTime:
+    """Per-step UTC offsets from zoneinfo, so daylight-saving switches land on the right step."""
+    stamps_s = start_s + STEP_S * np.arange(n_steps)
+    local_s = stamps_s + utc_offsets_s(stamps_s)
+    local_day = np.floor(local_s / 86400).astype(np.int64)
+    dates = local_day.astype("datetime64[D]")
+    return LocalTime(
+        hour=(local_s - local_day * 86400) / 3600,
+        weekend=(local_day + 3) % 7 >= 5,  # 1970-01-01 was a Thursday (weekday 3)
+        day_of_year=(dates - dates.astype("datetime64[Y]")).astype(np.int64),
+    )
+
+
+Windows = tuple[tuple[float, float, float], ...]  # (from_h, to_h, weight) on the local clock
+
+
+def window_density(hour: np.ndarray, windows: Windows) -> np.ndarray:
+    """Share of a day's events starting in each step, from weighted local clock windows."""
+    total_weight = sum(w for _, _, w in windows)
+    density = np.zeros_like(hour)
+    for from_h, to_h, weight in windows:
+        steps_in_window = (to_h - from_h) * 3600 / STEP_S
+        inside = (hour >= from_h) & (hour < to_h)
+        density[inside] += weight / total_weight / steps_in_window
+    return density
+
+
+def event_counts(
+    rng: np.random.Generator,
+    local: LocalTime,
+    per_day: tuple[float, float],
+    windows: Windows,
+) -> np.ndarray:
+    """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
+    rate = np.where(local.weekend, per_day[1], per_day[0])
+    return rng.poisson(rate * window_density(local.hour, windows))
+
+
+
+_STANDBY_W = 135.0  # fridge, freezer, routers and standby, always on
+# Occupant activity (lighting, TV, computers) by local clock: (from_h, to_h, weekday W, weekend W).
+_ACTIVITY_W = (
+    (0.0, 6.0, 20.0, 20.0),
+    (6.0, 8.5, 200.0, 120.0),
+    (8.5, 17.0, 60.0, 160.0),
+    (17.0, 23.0, 350.0, 350.0),
+    (23.0, 24.0, 100.0, 150.0),
+)
+_ACTIVITY_WINTER_EXTRA = 0.3  # relative: more lighting and indoor time in winter
+_ACTIVITY_NOISE_SD = 0.35  # lognormal step-to-step scatter of the activity load
+
+
+@dataclass(frozen=True)
+class _Appliance:
+    """An appliance run as consecutive phases of (power range W, duration range min)."""
+
+    per_day: tuple[float, float]  # expected runs on a weekday, on a weekend day
+    windows: Windows
+    phases: tuple[tuple[tuple[float, float], tuple[int, int]], ...]
+
+
+_APPLIANCES = (
+    _Appliance(  # kettle
+        per_day=(3.0, 4.0),
+        windows=((6.5, 9.0, 3.0), (10.0, 17.0, 1.5), (17.0, 22.0, 2.0)),
+        phases=(((2000.0, 2400.0), (2, 4)),),
+    ),
+    _Appliance(  # microwave
+        per_day=(1.0, 1.0),
+        windows=((7.0, 9.0, 1.0), (12.0, 13.5, 1.0), (17.5, 20.0, 2.0)),
+        phases=(((900.0, 1300.0), (2, 6)),),
+    ),
+    _Appliance(  # hob
+        per_day=(0.8, 0.9),
+        windows=((11.5, 13.0, 1.0), (17.5, 19.5, 4.0)),
+        phases=(((1500.0, 2500.0), (10, 30)),),
+    ),
+    _Appliance(  # oven: preheat, then bake with the thermostat cycling
+        per_day=(0.35, 0.6),
+        windows=((11.5, 13.0, 1.0), (17.0, 19.5, 4.0)),
+        phases=(((2200.0, 2800.0), (10, 15)), ((1000.0, 1400.0), (20, 50))),
+    ),
+    _Appliance(  # washing machine: heat the water, then tumble and spin
+        per_day=(0.5, 1.0),
+        windows=((8.0, 12.0, 2.0), (12.0, 17.0, 1.0), (18.0, 21.0, 1.0)),
+        phases=(((1800.0, 2200.0), (12, 20)), ((150.0, 300.0), (50, 80))),
+    ),
+    _Appliance(  # dishwasher: heat, wash, heat the rinse
+        per_day=(0.7, 0.7),
+        windows=((13.0, 15.0, 1.0), (19.5, 22.5, 4.0)),
+        phases=(
+            ((1800.0, 2200.0), (15, 25)),
+            ((100.0, 200.0), (30, 45)),
+            ((1800.0, 2200.0), (8, 15)),
+        ),
+    ),
+    _Appliance(  # tumble dryer
+        per_day=(0.3, 0.6),
+        windows=((9.0, 13.0, 1.0), (14.0, 20.0, 1.0)),
+        phases=(((2000.0, 2600.0), (40, 70)),),
+    ),
+    _Appliance(  # hair dryer
+        per_day=(0.7, 0.7),
+        windows=((6.5, 8.5, 2.0), (19.0, 22.0, 1.0)),
+        phases=(((1500.0, 2000.0), (3, 8)),),
+    ),
+)
+
+
+def _activity_w(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
+    level = np.zeros_like(local.hour)
+    for from_h, to_h, weekday_w, weekend_w in _ACTIVITY_W:
+        inside = (local.hour >= from_h) & (local.hour < to_h)
+        level[inside] = np.where(local.weekend[inside], weekend_w, weekday_w)
+    season = 1 + _ACTIVITY_WINTER_EXTRA * np.cos(2 * np.pi * (local.day_of_year - 15) / 365)
+    sd = _ACTIVITY_NOISE_SD
+    scatter = rng.lognormal(-sd * sd / 2, sd, local.hour.size)  # mean 1
+    return level * season * scatter
+
+
+def _appliances_w(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
+    """Runs are placed per minute and then averaged per step, so short runs give partial peaks."""
+    n_steps = local.hour.size
+    n_minutes = n_steps * _MINUTES_PER_STEP
+    power_change_w = np.zeros(n_minutes + 1)
+    for appliance in _APPLIANCES:
+        counts = event_counts(rng, local, appliance.per_day, appliance.windows)
+        steps = np.repeat(np.arange(n_steps), counts)
+        begin = steps * _MINUTES_PER_STEP + rng.integers(0, _MINUTES_PER_STEP, steps.size)
+        for (p_lo, p_hi), (d_lo, d_hi) in appliance.phases:
+            power = rng.uniform(p_lo, p_hi, steps.size)
+            end = begin + rng.integers(d_lo, d_hi + 1, steps.size)
+            np.add.at(power_change_w, np.minimum(begin, n_minutes), power)
+            np.add.at(power_change_w, np.minimum(end, n_minutes), -power)
+            begin = end
+    per_minute_w = np.cumsum(power_change_w[:-1])
+    # Cumulative sums leave round-off of ~1e-12 W where runs end; it must not read as negative.
+    return np.maximum(per_minute_w.reshape(n_steps, _MINUTES_PER_STEP).mean(axis=1), 0.0)
+
+
+def load_w(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
+    """Inflexible load (W) per step: base + activity + appliances, deterministic per generator."""
+    return _STANDBY_W + _activity_w(rng, local) + _appliances_w(rng, local)
+
