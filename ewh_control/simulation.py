@@ -13,7 +13,8 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
-from ewh_sim.household import HouseholdData, builtin_house
+from ewh_sim.household import HouseholdData
+from ewh_sim.importer import load_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffMeter, TariffParams
@@ -38,8 +39,8 @@ class Scenario:
 
 def make_scenario(house: str = "default", days: float = 365, first_day: float = 0,
                   seed: int = 0, **kwargs) -> Scenario:
-    """A scenario on `days` days of a built-in house, starting `first_day` days into its data."""
-    data = builtin_house(house, days=int(np.ceil(first_day + days)), seed=seed)
+    """A scenario on `days` days of a house (built-in name or data file), from `first_day` on."""
+    data = load_house(house, days=int(np.ceil(first_day + days)), seed=seed)
     steps_per_day = round(86400 / data.step_s)
     n = int(round(days * steps_per_day))
     if n < 1:
