@@ -7,6 +7,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=["ewh_control", "ewh_sim", "tariff_monitor", "msg_schemas"],
+    package_data={"ewh_sim": ["data/*.npz", "data/*.csv"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -24,6 +25,9 @@ setup(
             "playback = ewh_sim.playback_node:main",
             "tariff_monitor = tariff_monitor.monitor_node:main",
             "simulate = ewh_control.launch:main",
+            "recorder = ewh_control.recorder_node:main",
+            "replay = ewh_control.replay:main",
+            "analyze = ewh_control.analyze:main",
         ],
     },
 )

@@ -1,5 +1,7 @@
 """Closed-loop control steps/s: separate processes, one process, and the pure in-process loop.
 
+The ROS runs are not recorded (--no-record): this measures the control loop itself.
+
 Usage: make bench ARGS="--days 30"   (prints figures; asserts nothing)
 """
 
@@ -20,7 +22,8 @@ from ewh_control.simulation import make_scenario, run_in_process  # noqa: E402
 def ros_steps_per_s(days: float, one_process: bool) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "summary.json"
-        cmd = [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--json", str(out)]
+        cmd = [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--json", str(out),
+               "--no-record"]
         subprocess.run(cmd + (["--one-process"] if one_process else []), cwd=ROOT, check=True,
                        stdout=subprocess.DEVNULL)
         return json.loads(out.read_text())["steps_per_s"]

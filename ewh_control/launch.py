@@ -4,6 +4,11 @@ By default the plant, household playback, agent and tariff monitor run as separa
 (as `ros2 run` would start them); `--one-process` runs them in this process on one executor.
 A collector node here records every step's records, so the summary is computed from what went
 over the wire, and the tariff monitor's own final figures are checked against it.
+
+Every run is recorded (unless `--no-record`) by the recorder node, as its own process or in this
+one, into `runs/<UTC time>_<house>_<controller>_<days>d/`: the MCAP, rosbag2's metadata.yaml and
+summary.json. The plant starts only once the recorder is subscribed, and the launcher compares
+what was recorded per topic with the steps that ran.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 from ewh_control.simulation import Scenario, Trace, format_summary, make_scenario, meter_trace, summarize
@@ -27,21 +33,41 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
     "agent": ("ewh_control.agent_node", "AgentNode"),
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
 }
+RECORDER = ("ewh_control.recorder_node", "RecorderNode")  # started when params has "recorder"
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
+RECORDER_GRACE_S = 10.0  # wall seconds the recorder may take to catch up once the run is done
 
 
-def node_parameters(scenario: Scenario, args) -> dict[str, dict]:
-    """ROS parameters of each node for this scenario (all on simulated time)."""
+def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> dict[str, dict]:
+    """ROS parameters of each node for this scenario (all on simulated time but the recorder's).
+
+    With `recording` (the .mcap path) a recorder node is added, and the plant also waits for it.
+    """
     house = scenario.house
     common = {"use_sim_time": True}
-    return {
+    params = {
         "plant": {**common, "start_s": house.start_s, "n_steps": len(house),
-                  "t_init_c": scenario.t_init_c, "min_power_subscribers": 2,
+                  "t_init_c": scenario.t_init_c, "min_power_subscribers": 3 if recording else 2,
                   "timeout_s": args.step_timeout},
         "playback": {**common, "house": args.house, "days": math.ceil(args.first_day + args.days), "seed": args.seed},
         "agent": {**common, "controller": scenario.controller},
         "tariff_monitor": {**common},
     }
+    if recording:
+        params["recorder"] = {"output": str(recording), "stop_after_steps": len(house)}
+    return params
+
+
+def run_folder(runs_dir: Path, house: str, controller: str, days: float) -> Path:
+    """A new run folder `<UTC time>_<house>_<controller>_<days>d` under `runs_dir`."""
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    base = runs_dir / f"{stamp}_{house}_{controller}_{days:g}d"
+    folder, n = base, 1
+    while folder.exists():
+        n += 1
+        folder = base.with_name(f"{base.name}-{n}")
+    folder.mkdir(parents=True)
+    return folder
 
 
 def ros_args(params: dict, log_level: str) -> list[str]:
@@ -77,19 +103,42 @@ def parse_args(argv=None):
     p.add_argument("--timeout", type=float, help="wall seconds before the run is abandoned")
     p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
     p.add_argument("--log-level", default="warn", help="ROS log level of the nodes")
+    p.add_argument("--no-record", dest="record", action="store_false",
+                   help="do not record the run (default: record it to MCAP under --runs-dir)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="folder of the run folders (default ./runs)")
     return p.parse_args(argv)
+
+
+def setup_environment(args) -> None:
+    """DDS stays on this machine unless the user says otherwise; --domain-id wins."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.domain_id is not None:
+        os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    if args.domain_id is not None:
-        os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
+    setup_environment(args)
     scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
                              controller=args.controller)
+    return simulate(scenario, args, args.house)
+
+
+def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
+             playback_params: dict | None = None) -> int:
+    """Run, record (unless args.record is false) and summarize one scenario; exit status.
+
+    `nodes` and `playback_params` let a caller swap the household playback for another node.
+    """
     timeout = args.timeout or 60.0 + 0.1 * scenario.n_steps
-    params = node_parameters(scenario, args)
-    result = run_ros(scenario, params, args.one_process, timeout, args.log_level)
+    folder = (run_folder(args.runs_dir, house_label, scenario.controller, args.days)
+              if args.record else None)
+    mcap = folder / f"{folder.name}_0.mcap" if folder else None
+    params = node_parameters(scenario, args, mcap)
+    if playback_params is not None:
+        params["playback"] = playback_params
+    result = run_ros(scenario, params, args.one_process, timeout, args.log_level, nodes)
     if result is None:
         return 1
     trace, tariff_last, wall_s = result
@@ -103,13 +152,52 @@ def main(argv=None) -> int:
               and tariff_last["mmp_kw"] == summary["mmp_kw"])
     print("tariff monitor agrees with the recorded trace" if agrees else
           f"WARNING: tariff monitor says bill {tariff_last['bill_eur']}, MMP {tariff_last['mmp_kw']}")
+    complete = True
+    if folder:
+        complete = check_recording(folder, scenario.n_steps)
+        summary["recording"] = str(mcap)
+        write_json_atomically(folder / "summary.json", summary)
+        print(f"recorded to {folder}/")
     if args.json:
         write_json_atomically(args.json, summary)
-    return 0 if agrees else 1
+    return 0 if agrees and complete else 1
 
 
-def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str):
-    """Run the nodes until the collector has every step; (trace, last tariff record, wall s)."""
+def check_recording(folder: Path, n_steps: int) -> bool:
+    """Compare the recorded messages per topic with the steps that ran; print any difference.
+
+    Every record topic carries one message per step (more when the plant asked again), /clock at
+    least one per step; fewer means the recording lost messages.
+    """
+    from ewh_control.recording import RecordingError, read_metadata
+
+    try:
+        info = read_metadata(folder)
+    except RecordingError as err:
+        print(f"WARNING: {err}")
+        return False
+    ok = True
+    for entry in info["topics_with_message_count"]:
+        topic, count = entry["topic_metadata"]["name"], entry["message_count"]
+        if count < n_steps:
+            print(f"WARNING: recording has {count} messages on {topic}, the run had {n_steps} steps")
+            ok = False
+        elif count > n_steps:
+            print(f"recording: {topic} has {count - n_steps} message(s) more than the {n_steps} "
+                  "steps (steps asked again)")
+    if ok:
+        print(f"recording complete: {info['message_count']} messages, every topic has all "
+              f"{n_steps} steps")
+    return ok
+
+
+def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str,
+            nodes: dict = NODES):
+    """Run the nodes until the collector has every step; (trace, last tariff record, wall s).
+
+    `nodes` maps node names to (module, class); a recorder runs too when `params` has one, and
+    the run ends only once it has recorded every step (or RECORDER_GRACE_S passed).
+    """
     import rclpy
     from rclpy.experimental import EventsExecutor
 
@@ -119,18 +207,21 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
     executor = EventsExecutor()
     collector = Collector(scenario.house.start_s, scenario.house.step_s, scenario.n_steps)
     executor.add_node(collector)
-    nodes, children = [], {}
+    if "recorder" in params:
+        nodes = {"recorder": RECORDER, **nodes}
+    started, children = {}, {}
     try:
         if one_process:
-            nodes = start_in_process(params, log_level)
-            for node in nodes:
+            started = start_in_process(params, log_level, nodes)
+            for node in started.values():
                 executor.add_node(node)
         else:
-            children = start_processes(params, log_level)
+            children = start_processes(params, log_level, nodes)
         deadline = time.monotonic() + timeout
         while not collector.done:
             executor.spin_once(timeout_sec=0.1)
-            failed = {n: c.returncode for n, c in children.items() if c.poll() is not None}
+            failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
+                      and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
             if failed:
                 print(f"error: node(s) exited early: {failed}", file=sys.stderr)
                 return None
@@ -141,38 +232,56 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                 return None
         # the monitor's last publish() may still be returning when its record has arrived here
         time.sleep(SETTLE_S)
+        wait_for_recorder(executor, started.get("recorder"), children.get("recorder"))
         return collector.trace, collector.tariff_last, collector.wall_s
     finally:
+        recorder = children.pop("recorder", None)
         stop_processes(children)
-        for node in nodes + [collector]:
+        if recorder:  # last, so it sees everything the others published
+            stop_processes({"recorder": recorder})
+        for node in [*started.values(), collector]:
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
 
 
-def start_in_process(params: dict, log_level: str) -> list:
+def wait_for_recorder(executor, node, child: subprocess.Popen | None) -> None:
+    """Let the recorder (in-process `node` or process `child`) finish recording every step."""
+    deadline = time.monotonic() + RECORDER_GRACE_S
+    if node is not None:
+        while not node.complete and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    elif child is not None:
+        try:
+            child.wait(timeout=RECORDER_GRACE_S)
+        except subprocess.TimeoutExpired:
+            print(f"warning: the recorder did not record every step within {RECORDER_GRACE_S:.0f} s "
+                  "after the run; stopping it", file=sys.stderr)
+
+
+def start_in_process(params: dict, log_level: str, nodes: dict = NODES) -> dict:
     from importlib import import_module
 
     from rclpy.logging import LoggingSeverity
     from rclpy.parameter import Parameter
 
-    nodes = [getattr(import_module(module), cls)(
-                 parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()])
-             for name, (module, cls) in NODES.items()]
-    for node in nodes:
+    started = {name: getattr(import_module(module), cls)(
+                   parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()])
+               for name, (module, cls) in nodes.items()}
+    for node in started.values():
         node.get_logger().set_level(LoggingSeverity[log_level.upper()])
-    return nodes
+    return started
 
 
-def start_processes(params: dict, log_level: str) -> dict[str, subprocess.Popen]:
+def start_processes(params: dict, log_level: str, nodes: dict = NODES) -> dict[str, subprocess.Popen]:
     """Start each node with this interpreter and environment (the ROS wheels need both)."""
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     return {name: subprocess.Popen([sys.executable, "-m", module, *ros_args(params[name], log_level)],
                                    env=env, stdin=subprocess.DEVNULL)
-            for name, (module, _) in NODES.items()}
+            for name, (module, _) in nodes.items()}
 
 
 def stop_processes(children: dict[str, subprocess.Popen], grace_s: float = 10.0) -> None:

@@ -25,8 +25,11 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
         assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "ewh_control").is_file()
     assert (install / "share" / "ewh_control" / "package.xml").is_file()
-    # the installed agent runs from the install space (here: refusing a bad parameter)
     site = next(install.glob("lib/python3*/site-packages"))
+    assert (site / "ewh_sim" / "data" / "house1.npz").is_file()        # shipped datasets
+    for exe in ("recorder", "replay", "analyze"):
+        assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
+    # the installed agent runs from the install space (here: refusing a bad parameter)
     env = dict(os.environ, PYTHONPATH=str(site))
     out = subprocess.run([str(install / "lib" / "ewh_control" / "agent"), "--ros-args", "-p",
                           "controller:=nope"], capture_output=True, text=True, env=env, timeout=60,

@@ -1,0 +1,213 @@
+"""Offline analysis of a recorded run, from its MCAP alone: the run summary and a plot of a window.
+
+    python -m ewh_control.analyze RUN.mcap [--json FILE] [--plot START END --out FILE.png]
+
+The tariff is recomputed with tariff_monitor.tariff.TariffMeter, metering the steps in stamp
+order with /household/inputs and /ewh/power paired by stamp_s, exactly as the tariff monitor
+node does, so the bill equals the live one to the last bit. Missing or unreadable messages and
+gaps in the steps are reported by name; they never stop the analysis of what is there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ewh_control.controllers import ComfortBand
+from ewh_control.launch import write_json_atomically
+from ewh_control.recording import RecordingError, describe_gaps, read_log, step_gaps
+from ewh_control.simulation import Trace, format_summary, summarize
+from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
+from tariff_monitor.tariff import TariffMeter, TariffParams
+
+STEP_RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER)
+DEFAULT_STEP_S = 900.0
+
+
+@dataclass
+class RunLog:
+    """The records of a recording by topic and stamp (the first message of each stamp counts)."""
+
+    steps: dict[str, dict[float, dict]] = field(default_factory=dict)
+    skipped: Counter = field(default_factory=Counter)
+    warnings: list[str] = field(default_factory=list)
+
+    @classmethod
+    def read(cls, path: Path) -> "RunLog":
+        log = cls(steps={r.topic: {} for r in (*STEP_RECORDS, TARIFF)})
+        first_problem: dict[str, str] = {}
+        for m in read_log(path, topics=log.steps):
+            if m.problem:
+                log.skipped[m.topic] += 1
+                first_problem.setdefault(m.topic, f"{m.where()}: {m.problem}")
+                continue
+            log.steps[m.topic].setdefault(m.value["stamp_s"], m.value)
+        for topic, n in log.skipped.items():
+            log.warnings.append(f"{topic}: {n} message(s) skipped, first {first_problem[topic]}")
+        for record in STEP_RECORDS:
+            if not log.steps[record.topic]:
+                log.warnings.append(f"{record.topic}: no messages in the recording")
+        return log
+
+    def step_s(self) -> float:
+        """The step of the recorded run: the most common stamp difference of the inputs."""
+        stamps = np.array(sorted(self.steps[HOUSEHOLD.topic] or self.steps[EWH_POWER.topic]))
+        if stamps.size < 2:
+            return DEFAULT_STEP_S
+        diffs, counts = np.unique(np.diff(stamps), return_counts=True)
+        return float(diffs[np.argmax(counts)])
+
+
+def metered_stamps(log: RunLog, step_s: float) -> tuple[list[float], list[str]]:
+    """Stamps with both household inputs and EWH power, and warnings naming what is missing."""
+    inputs, power = log.steps[HOUSEHOLD.topic], log.steps[EWH_POWER.topic]
+    paired = sorted(inputs.keys() & power.keys())
+    warnings = []
+    for topic, have, other in ((EWH_POWER.topic, power, inputs), (HOUSEHOLD.topic, inputs, power)):
+        lacking = sorted(other.keys() - have.keys())
+        if lacking:
+            warnings.append(f"{topic}: missing for {len(lacking)} step(s) that have the other "
+                            f"record (first stamp {lacking[0]:.0f}); those steps are not metered")
+    gaps = step_gaps(paired, step_s)
+    if gaps:
+        warnings.append("metered steps: " + describe_gaps("gap", gaps, step_s))
+    return paired, warnings
+
+
+def analyze(path: Path, tariff: TariffParams = TariffParams(), band: ComfortBand = ComfortBand()):
+    """(summary dict, warnings, RunLog) of a recording; the summary as the launcher prints it."""
+    log = RunLog.read(path)
+    step_s = log.step_s()
+    stamps, warnings = metered_stamps(log, step_s)
+    if not stamps:
+        raise RecordingError(f"{path}: no step has both {HOUSEHOLD.topic} and {EWH_POWER.topic}; "
+                             "nothing to meter")
+    meter = TariffMeter(tariff, step_s=step_s)
+    for stamp in stamps:  # the tariff monitor's own call sequence
+        inputs, power = log.steps[HOUSEHOLD.topic][stamp], log.steps[EWH_POWER.topic][stamp]
+        meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])
+    n = round((stamps[-1] - stamps[0]) / step_s) + 1
+    trace = Trace.empty(n)
+    for record in STEP_RECORDS:
+        for stamp, values in log.steps[record.topic].items():
+            k = round((stamp - stamps[0]) / step_s)
+            if 0 <= k < n:
+                trace.set_step(k, values)
+    summary = summarize(trace, meter, band, step_s)
+    summary["metered_steps"] = len(stamps)
+    tariff_steps = log.steps[TARIFF.topic]
+    if tariff_steps:
+        last = tariff_steps[max(tariff_steps)]
+        summary["tariff_monitor"] = {"bill_eur": last["bill_eur"], "mmp_kw": last["mmp_kw"]}
+    return summary, log.warnings + warnings, log
+
+
+def parse_time(text: str) -> float:
+    """ISO 8601 date or time as UTC epoch seconds (a time without zone is UTC)."""
+    try:
+        t = datetime.fromisoformat(text)
+    except ValueError:
+        raise ValueError(f"not an ISO 8601 date/time: {text!r} (e.g. 2021-06-01 or "
+                         "2021-06-01T12:00)") from None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=timezone.utc)
+    return t.timestamp()
+
+
+def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
+                band: ComfortBand = ComfortBand()) -> int:
+    """PV, load and EWH power, and the tank temperatures (comfort band dashed) over [start, end)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def series(record, name):
+        rows = sorted((s, v[name]) for s, v in log.steps[record.topic].items() if start_s <= s < end_s)
+        return ([datetime.fromtimestamp(s, timezone.utc) for s, _ in rows], [v for _, v in rows])
+
+    t_in, _ = series(HOUSEHOLD, "pv_w")
+    if not t_in:
+        known = sorted(log.steps[HOUSEHOLD.topic])
+        span = (f"{datetime.fromtimestamp(known[0], timezone.utc):%Y-%m-%d %H:%M} to "
+                f"{datetime.fromtimestamp(known[-1], timezone.utc):%Y-%m-%d %H:%M} UTC"
+                if known else "no household inputs at all")
+        raise RecordingError(f"no recorded step in the chosen window; the recording covers {span}")
+    fig, (ax_p, ax_t) = plt.subplots(2, 1, sharex=True, figsize=(11, 6))
+    for record, name, label in ((HOUSEHOLD, "pv_w", "PV"), (HOUSEHOLD, "load_w", "load"),
+                                (EWH_POWER, "p_ewh_w", "EWH")):
+        t, v = series(record, name)
+        ax_p.step(t, np.asarray(v) / 1000.0, where="post", label=label)
+    ax_p.set_ylabel("mean power per step [kW]")
+    ax_p.legend(loc="upper right")
+    for name, label in (("t_top_c", "top layer"), ("t_bottom_c", "bottom layer (backup sensor)"),
+                        ("t_mean_c", "mean")):
+        ax_t.plot(*series(EWH_STATE, name), label=label)
+    for limit in (band.t_min_c, band.t_max_c):
+        ax_t.axhline(limit, color="grey", linestyle="--", linewidth=0.8)
+    ax_t.set_ylabel("temperature [C]")
+    ax_t.set_xlabel("UTC")
+    ax_t.legend(loc="upper right")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp.png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+        plt.close(fig)
+    return len(t_in)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="analyze", description=__doc__.splitlines()[0])
+    p.add_argument("mcap", type=Path, help="a recording (.mcap) of a run")
+    p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
+    p.add_argument("--plot", nargs=2, metavar=("START", "END"),
+                   help="plot this window (ISO 8601, UTC unless a zone is given)")
+    p.add_argument("--out", type=Path, help="PNG file of the plot (required with --plot)")
+    args = p.parse_args(argv)
+    if args.plot and not args.out:
+        p.error("--plot needs --out FILE.png")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        window = [parse_time(t) for t in args.plot] if args.plot else None
+        summary, warnings, log = analyze(args.mcap)
+    except (RecordingError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    for w in warnings:
+        print(f"WARNING: {w}", file=sys.stderr)
+    print(format_summary(summary))
+    if "tariff_monitor" in summary:
+        recorded = summary["tariff_monitor"]["bill_eur"]
+        same = recorded == summary["bill_eur"]["total_eur"]
+        print("the recorded tariff monitor agrees" if same else
+              f"WARNING: the recorded tariff monitor said bill {recorded} EUR")
+    if args.json:
+        write_json_atomically(args.json, summary)
+    if window:
+        try:
+            n = plot_window(log, window[0], window[1], args.out)
+        except RecordingError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        print(f"plotted {n} steps to {args.out}")
+    return 0 if not warnings else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

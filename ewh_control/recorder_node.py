@@ -1,0 +1,116 @@
+"""Recorder node: writes every contract topic (or the `topics` subset) to a rosbag2-style MCAP.
+
+Raw subscriptions hand over the CDR bytes as they came off the wire, so recording costs no
+decoding. Records are subscribed reliable and transient-local as deep as their publishers (a late
+recorder still gets the first steps; a simulated year at full speed overflows nothing); /clock
+reliable and as deep, since its depth-1 publisher gives no history to catch up on.
+
+With `stop_after_steps` > 0 the node ends by itself once it holds that many distinct steps of
+every record topic it records (the launcher's runs); otherwise on SIGINT/SIGTERM. Either way the
+file is finished (summary, footer), metadata.yaml is written, and the counts are printed.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+
+from ewh_control.recording import (CHUNK_SIZE, RECORD_BY_TOPIC, McapRecorder, RecordingError,
+                                   contract_qos_dict, contract_topics, qos_dict)
+from msg_schemas.contract import CLOCK, EWH_POWER, LOCKSTEP_QOS, QosSpec
+from msg_schemas.convert import qos_profile
+from msg_schemas.rosnode import declare
+
+MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
+# /clock's publisher keeps one sample: subscribe volatile (compatible) but deep, like the records.
+CLOCK_RECORD_QOS = QosSpec(reliable=True, transient_local=False, depth=LOCKSTEP_QOS.depth)
+
+
+def offered_qos(node: Node, topic: str) -> list[dict]:
+    """The QoS every current publisher of `topic` offers, as rosbag2 writes it."""
+    out = []
+    for info in node.get_publishers_info_by_topic(topic):
+        q = info.qos_profile
+        out.append(qos_dict(q.history.name.lower(), q.depth, q.reliability.name.lower(),
+                            q.durability.name.lower(), q.deadline.nanoseconds, q.lifespan.nanoseconds,
+                            q.liveliness.name.lower(), q.liveliness_lease_duration.nanoseconds))
+    return out
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        output = declare(self, "output", "recording_0.mcap")
+        names = [t.strip() for t in declare(self, "topics", "").split(",") if t.strip()]
+        self.stop_after_steps = declare(self, "stop_after_steps", 0)
+        chunk_size = declare(self, "chunk_size", CHUNK_SIZE)
+        if chunk_size < 1024:
+            raise ValueError(f"parameter chunk_size must be >= 1024 bytes, got {chunk_size}")
+        try:
+            topics = contract_topics(names or None)
+        except RecordingError as err:
+            raise ValueError(f"parameter topics: {err}") from None
+        self.recording = McapRecorder(Path(output), chunk_size=chunk_size)
+        self.steps = {t: set() for t in topics if t in RECORD_BY_TOPIC}
+        self.complete = False
+        self.subs = []
+        # power last: the plant starts once it counts enough power subscribers, by then the rest is up
+        for topic in sorted(topics, key=lambda t: t == EWH_POWER.topic):
+            spec = topics[topic]
+            self.recording.declare(topic, spec.msg_type, [contract_qos_dict(spec.qos)])
+            self.subs.append(self.create_subscription(
+                MSG_CLASSES[spec.msg_type], topic, lambda data, t=topic: self.on_message(t, data),
+                qos_profile(CLOCK_RECORD_QOS if topic == CLOCK.topic else spec.qos), raw=True))
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        log = self.recording.topics[topic]
+        stamp = self.recording.add(topic, data, time.time_ns(),
+                                   offered_qos(self, topic) if log.count == 0 else None)
+        if topic in self.steps and stamp is not None:
+            self.steps[topic].add(stamp)
+            if (self.stop_after_steps > 0 and not self.complete
+                    and all(len(s) >= self.stop_after_steps for s in self.steps.values())):
+                self.complete = True
+
+    def destroy_node(self) -> None:
+        """Finish the recording before the node goes, and say what it holds (once)."""
+        if not self.recording.closed:
+            self.recording.close()
+            counts = self.recording.counts()
+            print(f"recorder: {sum(counts.values())} messages received into {self.recording.path}: "
+                  + ", ".join(f"{t} {n}" for t, n in counts.items()), flush=True)
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    """Spin until SIGINT/SIGTERM or, with stop_after_steps, until the run is all recorded."""
+    rclpy.init(args=args)
+    try:
+        node = RecorderNode()
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not node.complete:
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

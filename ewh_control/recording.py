@@ -1,0 +1,465 @@
+"""Runs as MCAP files, rosbag2-compatible: writing, reading, bag metadata and crash recovery.
+
+Pure Python (mcap, mcap_ros2, yaml; no rclpy), so analysis and recovery work without ROS. A
+recording is a rosbag2 folder: `<name>_0.mcap` (ros2msg schemas with full definitions, cdr
+channels, small zstd chunks so a crash loses little) and `metadata.yaml` (rosbag2 bag info,
+written atomically when the recording ends). Message log_time is the wall time the recorder
+received it; publish_time is the simulated time it is about (a record's `stamp_s`, /clock's time).
+
+    python -m ewh_control.recording recover BROKEN.mcap OUT.mcap
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import struct
+import sys
+import tempfile
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
+
+from msg_schemas.contract import CLOCK, RECORDS, QosSpec
+from msg_schemas.definitions import SCHEMA_ENCODING, definition
+
+CHUNK_SIZE = 32 * 1024  # a SIGKILL loses at most the open chunk: ~200 records
+METADATA_FILE = "metadata.yaml"
+BAG_VERSION = 9  # rosbag2 Jazzy
+PROFILE = "ros2"
+LIBRARY = "ewh_control recorder"
+MESSAGE_ENCODING = "cdr"
+
+RECORD_BY_TOPIC = {r.topic: r for r in RECORDS}
+CONTRACT_TOPICS = {CLOCK.topic: CLOCK, **RECORD_BY_TOPIC}
+"""Every topic of the contract -> its Record or Topic (msg_type, qos)."""
+
+
+class RecordingError(Exception):
+    """A recording that cannot be read or written as asked; the message names file and cause."""
+
+
+def contract_topics(names: Iterable[str] | None = None) -> dict:
+    """The contract entries to record: all of them, or the named subset (unknown names refused)."""
+    if names is None:
+        return dict(CONTRACT_TOPICS)
+    names = list(names)
+    unknown = [n for n in names if n not in CONTRACT_TOPICS]
+    if unknown or not names:
+        raise RecordingError(f"cannot record topic(s) {unknown or '(none given)'}; the contract has "
+                             f"{sorted(CONTRACT_TOPICS)}")
+    return {n: CONTRACT_TOPICS[n] for n in names}
+
+
+# --- CDR: the stamp a message is about, read without decoding the whole message ---------------
+
+def stamp_ns(msg_type: str, cdr: bytes) -> int | None:
+    """Simulated time in ns of a raw contract message (record: stamp_s; Clock: its time).
+
+    None when the bytes do not hold one (empty record, short or foreign data).
+    """
+    try:
+        endian = "<" if cdr[1] == 1 else ">"
+        if msg_type == CLOCK.msg_type:
+            sec, nanosec = struct.unpack_from(endian + "iI", cdr, 4)
+            ns = sec * 1_000_000_000 + nanosec
+            return ns if ns >= 0 else None
+        seconds = _first_float64(cdr, endian)
+    except (IndexError, struct.error):
+        return None
+    if seconds is None or not math.isfinite(seconds) or seconds < 0:
+        return None
+    return int(round(seconds * 1e9))
+
+
+def _first_float64(cdr: bytes, endian: str) -> float | None:
+    """data[0] of a CDR Float64MultiArray (alignment is relative to the 4-byte header)."""
+    off = 4
+
+    def u32() -> int:
+        nonlocal off
+        off = 4 + ((off - 4 + 3) & ~3)
+        (value,) = struct.unpack_from(endian + "I", cdr, off)
+        off += 4
+        return value
+
+    for _ in range(u32()):          # layout.dim[]
+        label_len = u32()           # includes the NUL
+        off += label_len
+        u32(), u32()                # size, stride
+    u32()                           # layout.data_offset
+    if u32() == 0:                  # len(data)
+        return None
+    off = 4 + ((off - 4 + 7) & ~7)
+    return struct.unpack_from(endian + "d", cdr, off)[0]
+
+
+# --- QoS as rosbag2 writes it ---------------------------------------------------------------
+
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+
+
+def qos_dict(history: str, depth: int, reliability: str, durability: str,
+             deadline_ns: int | None = None, lifespan_ns: int | None = None,
+             liveliness: str = "automatic", lease_ns: int | None = None) -> dict:
+    """One offered_qos_profiles entry in rosbag2's (Jazzy) YAML form; None durations are infinite."""
+
+    def duration(ns):
+        return dict(INFINITE) if ns is None else {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+    return {"history": history, "depth": depth, "reliability": reliability,
+            "durability": durability, "deadline": duration(deadline_ns),
+            "lifespan": duration(lifespan_ns), "liveliness": liveliness,
+            "liveliness_lease_duration": duration(lease_ns),
+            "avoid_ros_namespace_conventions": False}
+
+
+def contract_qos_dict(spec: QosSpec) -> dict:
+    """The QoS the contract's publishers offer, for when the publishers cannot be asked."""
+    return qos_dict("keep_last", spec.depth, "reliable" if spec.reliable else "best_effort",
+                    "transient_local" if spec.transient_local else "volatile")
+
+
+# --- writing --------------------------------------------------------------------------------
+
+def write_text_atomically(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o644)  # mkstemp makes it 0600; bag metadata is as readable as the bag
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@dataclass
+class TopicLog:
+    """What the recording knows of one topic: type, offered QoS, schema text, channel and count."""
+
+    name: str
+    msg_type: str
+    offered_qos: list[dict]
+    definition: str
+    channel_id: int | None = None
+    count: int = 0
+
+
+class McapRecorder:
+    """Write raw CDR messages of contract topics into an MCAP file; `close` writes metadata.yaml.
+
+    The stream is flushed after every message, so each finished chunk is on disk at once and a
+    killed recorder loses only the chunk it was filling.
+    """
+
+    def __init__(self, path: Path, chunk_size: int = CHUNK_SIZE):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: dict[tuple[str, str], int] = {}
+        self.topics: dict[str, TopicLog] = {}
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+        self.closed = False
+
+    def declare(self, topic: str, msg_type: str, offered_qos: list[dict],
+                schema_text: str | None = None) -> None:
+        """Announce a subscribed topic (listed in metadata.yaml even if no message comes).
+
+        The schema is the full definition of `msg_type` unless `schema_text` (a copied file's) is given.
+        """
+        self.topics[topic] = TopicLog(topic, msg_type, offered_qos, schema_text or definition(msg_type))
+
+    def add(self, topic: str, data: bytes, log_time_ns: int,
+            offered_qos: list[dict] | None = None) -> int | None:
+        """Append one message, return its stamp [ns]; its channel is created at the topic's first."""
+        log = self.topics[topic]
+        if log.channel_id is None:
+            if offered_qos:
+                log.offered_qos = offered_qos
+            log.channel_id = self._writer.register_channel(
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schema_id(log),
+                metadata={"offered_qos_profiles": yaml.safe_dump(log.offered_qos, sort_keys=False)})
+        stamp = stamp_ns(log.msg_type, data)
+        self._writer.add_message(channel_id=log.channel_id, log_time=log_time_ns, data=data,
+                                 publish_time=log_time_ns if stamp is None else stamp,
+                                 sequence=log.count)
+        self._file.flush()
+        log.count += 1
+        self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
+        self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+        return stamp
+
+    def _schema_id(self, log: TopicLog) -> int:
+        key = (log.msg_type, log.definition)
+        if key not in self._schemas:
+            self._schemas[key] = self._writer.register_schema(
+                name=log.msg_type, encoding=SCHEMA_ENCODING, data=log.definition.encode())
+        return self._schemas[key]
+
+    def counts(self) -> dict[str, int]:
+        return {t.name: t.count for t in self.topics.values()}
+
+    def close(self, metadata: bool = True) -> None:
+        """Finish the file (summary, footer), then write metadata.yaml beside it. Idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        if metadata:
+            write_metadata(self.path, list(self.topics.values()), self.start_ns, self.end_ns)
+
+
+def bag_metadata(mcap_name: str, topics: list[TopicLog], start_ns: int | None,
+                 end_ns: int | None) -> dict:
+    """rosbag2's metadata.yaml content for a one-file MCAP bag."""
+    start = start_ns or 0
+    duration = (end_ns - start_ns) if start_ns is not None else 0
+    total = sum(t.count for t in topics)
+    return {"rosbag2_bagfile_information": {
+        "version": BAG_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": total,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": t.name, "type": t.msg_type,
+                                "serialization_format": MESSAGE_ENCODING,
+                                "offered_qos_profiles": t.offered_qos},
+             "message_count": t.count} for t in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [mcap_name],
+        "files": [{"path": mcap_name, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": duration}, "message_count": total}],
+        "custom_data": {},
+        "ros_distro": "jazzy",
+    }}
+
+
+def write_metadata(mcap_path: Path, topics: list[TopicLog], start_ns, end_ns) -> Path:
+    path = mcap_path.parent / METADATA_FILE
+    write_text_atomically(path, yaml.safe_dump(
+        bag_metadata(mcap_path.name, topics, start_ns, end_ns), sort_keys=False))
+    return path
+
+
+def read_metadata(folder: Path) -> dict:
+    """The bag info of a recording folder, or a RecordingError saying what is wrong."""
+    path = Path(folder) / METADATA_FILE
+    try:
+        info = yaml.safe_load(path.read_text())["rosbag2_bagfile_information"]
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: missing (was the recorder killed? recover the .mcap)") from None
+    except (yaml.YAMLError, TypeError, KeyError) as err:
+        raise RecordingError(f"{path}: not a rosbag2 metadata file ({err})") from None
+    return info
+
+
+# --- reading --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Logged:
+    """One message of a recording as contract values, or the reason it cannot be used.
+
+    `value` is a record's field dict, or /clock's time in seconds; None when `problem` is set.
+    """
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    value: dict | float | None
+    problem: str | None = None
+
+    def where(self) -> str:
+        return f"{self.topic} at log time {self.log_time_ns} ns"
+
+
+def _check_mcap(path: Path) -> None:
+    """Refuse a file that is not MCAP, or not complete, with what to do about it."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, size - 8))
+            tail = f.read(8)
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot read ({err.strerror})") from None
+    magic = b"\x89MCAP0\r\n"
+    if head != magic:
+        raise RecordingError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+    if tail != magic or size < 2 * len(magic):
+        raise RecordingError(
+            f"{path}: truncated MCAP file (no footer: the recorder was killed or the copy is "
+            f"incomplete); rebuild it with: python -m ewh_control.recording recover {path} OUT.mcap")
+
+
+def record_values(topic: str, decoded) -> dict | float:
+    """Contract values of a decoded (mcap_ros2) message; RecordingError if it is another schema."""
+    if topic == CLOCK.topic:
+        return decoded.clock.sec + decoded.clock.nanosec * 1e-9
+    record = RECORD_BY_TOPIC[topic]
+    dims = decoded.layout.dim
+    label = dims[0].label if len(dims) == 1 else f"<{len(dims)} layout dimensions>"
+    if label != record.label:
+        raise RecordingError(f"fields '{label}', expected '{record.label}'")
+    if len(decoded.data) != len(record.fields):
+        raise RecordingError(f"{len(decoded.data)} values, expected {len(record.fields)}")
+    values = dict(zip(record.fields, (float(v) for v in decoded.data)))
+    if not math.isfinite(values["stamp_s"]):
+        raise RecordingError(f"stamp_s is not finite ({values['stamp_s']})")
+    return values
+
+
+def read_log(path: Path, topics: Iterable[str] | None = None) -> Iterator[Logged]:
+    """Messages of a finished recording in log-time order, each checked against the contract.
+
+    A message on a topic outside the contract, of the wrong schema, or that fails to decode is
+    yielded with `problem` set (the caller warns and skips it); an unreadable file raises.
+    """
+    path = Path(path)
+    _check_mcap(path)  # now, not at the first next(): a bad file is refused before any work
+    return _iter_log(path, None if topics is None else set(topics))
+
+
+def _iter_log(path: Path, wanted: set[str] | None) -> Iterator[Logged]:
+    factory = DecoderFactory()
+    decoders: dict[int, object] = {}
+    with open(path, "rb") as f:
+        messages = make_reader(f, validate_crcs=True).iter_messages(topics=wanted, log_time_order=True)
+        for schema, channel, message in _library_errors_named(path, messages):
+            yield _logged(schema, channel, message, factory, decoders)
+
+
+def _library_errors_named(path: Path, messages: Iterator) -> Iterator:
+    """Re-raise whatever the mcap reader (or its decompressor) fails with as a RecordingError."""
+    while True:
+        try:
+            item = next(messages)
+        except StopIteration:
+            return
+        except Exception as err:  # McapError, struct.error, zstd/lz4 errors, EOFError ...
+            raise RecordingError(f"{path}: corrupted MCAP file ({type(err).__name__}: {err})") from None
+        yield item
+
+
+def _logged(schema, channel, message, factory, decoders) -> Logged:
+    def bad(problem: str) -> Logged:
+        return Logged(channel.topic, message.log_time, message.publish_time, None, problem)
+
+    spec = CONTRACT_TOPICS.get(channel.topic)
+    if spec is None:
+        return bad("topic is not in the contract")
+    got = schema.name if schema is not None else "<no schema>"
+    if got != spec.msg_type or channel.message_encoding != MESSAGE_ENCODING:
+        return bad(f"schema {got} ({channel.message_encoding}), expected {spec.msg_type} "
+                   f"({MESSAGE_ENCODING})")
+    try:
+        if channel.schema_id not in decoders:
+            decoders[channel.schema_id] = factory.decoder_for(channel.message_encoding, schema)
+        value = record_values(channel.topic, decoders[channel.schema_id](message.data))
+    except RecordingError as err:
+        return bad(str(err))
+    except Exception as err:  # mcap_ros2 raises assorted errors on malformed CDR or schemas
+        return bad(f"cannot decode ({type(err).__name__}: {err})")
+    return Logged(channel.topic, message.log_time, message.publish_time, value)
+
+
+def step_gaps(stamps: Iterable[float], step_s: float) -> list[tuple[float, int]]:
+    """(stamp after which steps are missing, how many) for a sorted stamp sequence."""
+    gaps, previous = [], None
+    for stamp in stamps:
+        if previous is not None and stamp - previous > step_s:
+            gaps.append((previous, round((stamp - previous) / step_s) - 1))
+        previous = stamp
+    return gaps
+
+
+def describe_gaps(topic: str, gaps: list[tuple[float, int]], step_s: float) -> str:
+    missing = sum(n for _, n in gaps)
+    first = ", ".join(f"{n} after stamp {s:.0f}" for s, n in gaps[:3])
+    more = f" and {len(gaps) - 3} more gap(s)" if len(gaps) > 3 else ""
+    return f"{topic}: {missing} step(s) of {step_s:.0f} s missing ({first}{more})"
+
+
+# --- recovery -------------------------------------------------------------------------------
+
+def recover(broken: Path, out: Path) -> tuple[Counter, str | None]:
+    """Copy every message of every complete chunk of `broken` into a valid MCAP `out`.
+
+    Returns the messages saved per topic and why reading stopped (None if the file was whole).
+    metadata.yaml is written beside `out` unless one is already there.
+    """
+    broken, out = Path(broken), Path(out)
+    if broken.resolve() == out.resolve():
+        raise RecordingError(f"{out}: recover into another file, not over the broken one")
+    try:
+        with open(broken, "rb") as f:
+            if f.read(8) != b"\x89MCAP0\r\n":
+                raise RecordingError(f"{broken}: not an MCAP file (no MCAP magic at the start)")
+    except OSError as err:
+        raise RecordingError(f"{broken}: cannot read ({err.strerror})") from None
+    counts: Counter = Counter()
+    stopped = None
+    recorder = McapRecorder(out)
+    channels: dict[int, str] = {}
+    try:
+        with open(broken, "rb") as f:
+            messages = NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
+            try:
+                for schema, channel, message in _library_errors_named(broken, messages):
+                    if channel.id not in channels:
+                        channels[channel.id] = channel.topic
+                        qos = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "[]")) or []
+                        if schema is None or schema.encoding != SCHEMA_ENCODING:
+                            raise RecordingError(f"{broken}: channel {channel.topic} has no ros2msg schema")
+                        recorder.declare(channel.topic, schema.name, qos, schema.data.decode())
+                    recorder.add(channel.topic, message.data, message.log_time)
+                    counts[channel.topic] += 1
+            except RecordingError as err:
+                stopped = str(err)
+    finally:
+        recorder.close(metadata=not (out.parent / METADATA_FILE).exists())
+    return counts, stopped
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m ewh_control.recording",
+                                description="Recording tools (rosbag2-compatible MCAP).")
+    sub = p.add_subparsers(dest="command", required=True)
+    rec = sub.add_parser("recover", help="rebuild a valid MCAP from a killed recorder's file")
+    rec.add_argument("broken", type=Path)
+    rec.add_argument("out", type=Path)
+    args = p.parse_args(argv)
+    try:
+        counts, stopped = recover(args.broken, args.out)
+    except RecordingError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    total = sum(counts.values())
+    print(f"recovered {total} messages into {args.out}: "
+          + (", ".join(f"{t} {n}" for t, n in sorted(counts.items())) or "none"))
+    if stopped:
+        print(f"the last, incomplete part was dropped ({stopped})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

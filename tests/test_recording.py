@@ -1,0 +1,314 @@
+"""Recording runs to MCAP: rosbag2 metadata, offline analysis, replay, crash recovery, bad files.
+
+One simulated week is recorded by the launcher (separate processes) and shared by the tests that
+only read it. CDR is compared decoded, never byte for byte (rclpy leaves junk in padding).
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from ewh_control import analyze as analyze_cli
+from ewh_control.analyze import analyze
+from ewh_control.recording import (CHUNK_SIZE, McapRecorder, RecordingError, contract_qos_dict,
+                                   read_log, stamp_ns)
+from msg_schemas.contract import CLOCK, EWH_POWER, HOUSEHOLD, RECORDS, TARIFF
+from msg_schemas.definitions import DEFINITIONS, SEPARATOR
+
+ROOT = Path(__file__).resolve().parents[1]
+WEEK_STEPS = 7 * 96
+MAGIC = b"\x89MCAP0\r\n"
+_week = {}
+
+
+@pytest.fixture
+def recorded_week(ros_domain, tmp_path_factory):
+    """(run folder, summary) of a recorded week; recorded once, on the first test's domain."""
+    if not _week:
+        runs = tmp_path_factory.mktemp("runs")
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7",
+                              "--runs-dir", str(runs), "--domain-id", str(ros_domain)],
+                             capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "recording complete" in out.stdout and "recorder: " in out.stdout
+        (folder,) = runs.iterdir()
+        _week.update(folder=folder, summary=json.loads((folder / "summary.json").read_text()))
+    return _week["folder"], _week["summary"]
+
+
+def mcap_of(folder: Path) -> Path:
+    (path,) = folder.glob("*.mcap")
+    return path
+
+
+def test_definitions_are_the_installed_msg_files_concatenated():
+    share = Path(sys.prefix) / "share"
+    files = {"std_msgs/msg/Float64MultiArray": ["std_msgs/msg/Float64MultiArray",
+                                                "std_msgs/msg/MultiArrayLayout",
+                                                "std_msgs/msg/MultiArrayDimension"],
+             "rosgraph_msgs/msg/Clock": ["rosgraph_msgs/msg/Clock", "builtin_interfaces/msg/Time"]}
+    assert set(DEFINITIONS) == {r.msg_type for r in RECORDS} | {CLOCK.msg_type}
+    for msg_type, parts in files.items():
+        texts = [(share / f"{p}.msg").read_text() for p in parts]
+        deps = [f"{SEPARATOR}MSG: {p.replace('/msg/', '/')}\n{t}" for p, t in zip(parts[1:], texts[1:])]
+        assert DEFINITIONS[msg_type] == texts[0] + "".join(deps)
+
+
+def test_stamp_is_read_from_raw_cdr():
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import clock_msg, to_msg
+
+    values = {"stamp_s": 1633039200.0, "pv_w": 1.0, "load_w": 2.0, "draw_l": 3.0}
+    assert stamp_ns(HOUSEHOLD.msg_type, serialize_message(to_msg(HOUSEHOLD, values))) == 1633039200 * 10**9
+    assert stamp_ns(CLOCK.msg_type, serialize_message(clock_msg(1633039200.25))) == 1633039200_250_000_000
+    assert stamp_ns(HOUSEHOLD.msg_type, b"\x00\x01") is None
+
+
+def test_recorded_week_has_rosbag2_metadata_and_a_whole_mcap(recorded_week):
+    folder, summary = recorded_week
+    info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["storage_identifier"] == "mcap" and info["version"] == 9
+    assert info["relative_file_paths"] == [mcap_of(folder).name]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    assert set(counts) == {r.topic for r in RECORDS} | {CLOCK.topic}
+    assert counts[EWH_POWER.topic] == counts[TARIFF.topic] == WEEK_STEPS  # one per step, no resends
+    assert all(n >= WEEK_STEPS for n in counts.values())  # more when the plant asked again
+    assert info["message_count"] == sum(counts.values())
+    for t in info["topics_with_message_count"]:
+        meta = t["topic_metadata"]
+        assert meta["serialization_format"] == "cdr" and meta["offered_qos_profiles"][0]["reliability"] == "reliable"
+    data = mcap_of(folder).read_bytes()
+    assert data[:8] == MAGIC and data[-8:] == MAGIC
+    with open(mcap_of(folder), "rb") as f:
+        reader = make_reader(f)
+        s = reader.get_summary()
+        assert {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()} == counts
+        assert {(x.name, x.encoding) for x in s.schemas.values()} == {
+            (name, "ros2msg") for name in DEFINITIONS}
+        assert all(x.data.decode() == DEFINITIONS[x.name] for x in s.schemas.values())
+        assert all(c.message_encoding == "cdr" for c in s.channels.values())
+    # publish_time is the simulated time the message is about
+    for m in read_log(mcap_of(folder)):
+        stamp = m.value if m.topic == CLOCK.topic else m.value["stamp_s"]
+        assert m.problem is None and m.publish_time_ns == round(stamp * 1e9)
+
+
+def test_analysis_of_the_mcap_reproduces_the_live_bill_exactly(recorded_week, tmp_path, capsys):
+    folder, live = recorded_week
+    summary, warnings, _ = analyze(mcap_of(folder))
+    assert warnings == []
+    assert summary["bill_eur"]["total_eur"] == live["tariff_monitor"]["bill_eur"]
+    assert summary["mmp_kw"] == live["tariff_monitor"]["mmp_kw"]
+    assert json.loads(json.dumps(summary["monthly_peaks_kw"])) == live["monthly_peaks_kw"]
+    assert summary["self_consumption_ratio"] == live["self_consumption_ratio"]
+    png = tmp_path / "week.png"
+    assert analyze_cli.main([str(mcap_of(folder)), "--plot", "2021-10-02", "2021-10-04",
+                             "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "plotted 192 steps" in capsys.readouterr().out
+
+
+def test_replaying_the_log_into_a_tariff_monitor_reproduces_the_bill(recorded_week):
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+
+    from ewh_control.replay import ReplayNode
+    from msg_schemas.rosnode import record_subscription
+    from tariff_monitor.monitor_node import TariffMonitorNode
+
+    folder, live = recorded_week
+    rclpy.init()
+    try:
+        monitor, probe = TariffMonitorNode(), Node("probe")
+        bills = []
+        probe.sub = record_subscription(probe, TARIFF, bills.append)
+        replay = ReplayNode(mcap_of(folder), fast=True, topics=[HOUSEHOLD.topic, EWH_POWER.topic])
+        executor = EventsExecutor()
+        for node in (monitor, probe, replay):
+            executor.add_node(node)
+        deadline = time.monotonic() + 60
+        while (not replay.done or len(bills) < WEEK_STEPS) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert replay.skipped == {} and len(bills) == WEEK_STEPS
+        assert bills[-1]["bill_eur"] == live["tariff_monitor"]["bill_eur"]
+    finally:
+        for node in (monitor, probe, replay):
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_inputs_only_replay_drives_the_loop_to_the_same_run(recorded_week, tmp_path):
+    folder, live = recorded_week
+    out = subprocess.run([sys.executable, "-m", "ewh_control.replay", str(mcap_of(folder)),
+                          "--inputs-only", "--one-process", "--runs-dir", str(tmp_path),
+                          "--domain-id", os.environ["ROS_DOMAIN_ID"]],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    (run,) = tmp_path.iterdir()
+    again = json.loads((run / "summary.json").read_text())
+    assert again["tariff_monitor"] == live["tariff_monitor"] and again["ewh_kwh"] == live["ewh_kwh"]
+
+
+def shm_files() -> set[str]:
+    return {p.name for p in Path("/dev/shm").glob("*fastrtps*")}
+
+
+def remove_orphaned_shm(created: set[str]) -> None:
+    """Delete the SHM files this test's killed process left: new ones no other live process maps.
+
+    This process (its ROS already shut down) still maps segments it shared with the killed
+    recorder, whose use counts the kill left behind, so it does not count.
+    """
+    mapped = set()
+    for maps in Path("/proc").glob("[0-9]*/maps"):
+        if maps.parent.name == str(os.getpid()):
+            continue
+        try:
+            mapped |= {line.rsplit("/", 1)[-1].strip() for line in maps.read_text().splitlines()
+                       if "/dev/shm/" in line}
+        except OSError:
+            continue
+    for name in created - mapped:
+        Path("/dev/shm", name).unlink(missing_ok=True)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain, tmp_path, sig):
+    """SIGINT/SIGTERM: a whole file with every message; SIGKILL: recovered, at most a chunk lost."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+    from msg_schemas.rosnode import record_publisher
+
+    n, path = 3000, tmp_path / "bag" / "bag_0.mcap"
+    before = shm_files()
+    rclpy.init()
+    node = Node("flood")
+    pub = record_publisher(node, HOUSEHOLD)
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.recorder_node", "--ros-args",
+                             "-p", f"output:={path}", "-p", f"topics:={HOUSEHOLD.topic}"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sent = [{"stamp_s": 1.6e9 + 900.0 * k, "pv_w": k * 0.5, "load_w": 300.0 + k, "draw_l": k % 7}
+                for k in range(n)]
+        for values in sent:
+            pub.publish(to_msg(HOUSEHOLD, values))
+        assert pub.wait_for_all_acked(Duration(seconds=20))
+        size, stable_since = -1, time.monotonic()
+        while time.monotonic() - stable_since < 0.5:  # the recorder has written what it will
+            time.sleep(0.05)
+            if path.stat().st_size != size:
+                size, stable_since = path.stat().st_size, time.monotonic()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if sig != signal.SIGKILL:
+        assert proc.returncode == 0 and "Traceback" not in err, err
+        assert f"{HOUSEHOLD.topic} {n}" in out
+        info = yaml.safe_load((path.parent / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == n
+        got = [m.value for m in read_log(path)]
+        assert got == sent
+        return
+    remove_orphaned_shm(shm_files() - before)
+    with pytest.raises(RecordingError, match="truncated.*recover"):
+        read_log(path)
+    saved = tmp_path / "saved" / "saved_0.mcap"
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording", "recover", str(path), str(saved)],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    got = [m.value for m in read_log(saved)]
+    assert f"recovered {len(got)} messages" in out.stdout
+    record = 31 + len(serialize_message(to_msg(HOUSEHOLD, sent[0])))  # bytes of a Message record
+    per_chunk = CHUNK_SIZE // record + 1
+    assert n - per_chunk <= len(got) <= n, (len(got), per_chunk)
+    assert got == sent[:len(got)]
+    assert yaml.safe_load((saved.parent / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"]["message_count"] == len(got)
+
+
+def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recorder_node", "--ros-args",
+                          "-p", "topics:=/ewh/nope", "-p", "output:=/nonexistent/never.mcap"],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 2 and "parameter topics" in out.stderr and "/ewh/nope" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_truncated_foreign_and_missing_files_give_clear_errors(recorded_week, tmp_path, capsys):
+    folder, _ = recorded_week
+    data = mcap_of(folder).read_bytes()
+    cases = {"truncated.mcap": (data[: len(data) // 2], "truncated MCAP file.*recover"),
+             "foreign.mcap": (b"PK\x03\x04 not a recording" * 10, "not an MCAP file"),
+             "empty.mcap": (b"", "not an MCAP file")}
+    for name, (content, pattern) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(RecordingError, match=pattern):
+            read_log(tmp_path / name)
+        assert analyze_cli.main([str(tmp_path / name)]) == 1
+        assert "error: " in capsys.readouterr().err
+    with pytest.raises(RecordingError, match="cannot read"):
+        read_log(tmp_path / "absent.mcap")
+    corrupt = bytearray(data)
+    corrupt[len(data) // 3: len(data) // 3 + 64] = bytes(64)
+    (tmp_path / "corrupt.mcap").write_bytes(bytes(corrupt))
+    with pytest.raises(RecordingError, match="corrupted MCAP file"):
+        list(read_log(tmp_path / "corrupt.mcap"))
+
+
+def test_gaps_wrong_schemas_and_foreign_topics_are_named(tmp_path):
+    """A log with missing steps, a record of another schema and a stranger topic: named, skipped."""
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+    from ewh_control.replay import inputs_only
+
+    path = tmp_path / "gappy_0.mcap"
+    rec = McapRecorder(path)
+    for record in (HOUSEHOLD, EWH_POWER):
+        rec.declare(record.topic, record.msg_type, [contract_qos_dict(record.qos)])
+    rec.declare("/stranger", HOUSEHOLD.msg_type, [])
+    t0 = 1633039200.0
+    for k in [0, 1, 2, 5, 6, 7]:  # steps 3 and 4 missing
+        stamp = t0 + 900.0 * k
+        rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
+            "stamp_s": stamp, "pv_w": 0.0, "load_w": 500.0, "draw_l": 0.0})), k * 10)
+        rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
+            "stamp_s": stamp, "p_ewh_w": 2400.0, "t_outlet_c": 50.0, "cutout": 0.0})), k * 10 + 1)
+    rec.add(EWH_POWER.topic, serialize_message(to_msg(HOUSEHOLD, {   # wrong schema
+        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0})), 100)
+    rec.add("/stranger", serialize_message(to_msg(HOUSEHOLD, {
+        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0})), 101)
+    rec.close()
+    problems = [(m.topic, m.log_time_ns, m.problem) for m in read_log(path) if m.problem]
+    assert problems == [(EWH_POWER.topic, 100, f"fields '{HOUSEHOLD.label}', expected '{EWH_POWER.label}'"),
+                        ("/stranger", 101, "topic is not in the contract")]
+    summary, warnings, _ = analyze(path)
+    assert summary["metered_steps"] == 6
+    assert any("2 step(s) of 900 s missing (2 after stamp 1633041000)" in w for w in warnings), warnings
+    assert any(w.startswith(f"{EWH_POWER.topic}: 1 message(s) skipped") and "log time 100 ns" in w
+               for w in warnings), warnings
+    with pytest.raises(RecordingError, match="cannot drive the loop.*2 step"):
+        inputs_only(path, ["--no-record"])
