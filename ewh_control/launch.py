@@ -50,7 +50,7 @@ def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> 
                   "t_init_c": scenario.t_init_c, "min_power_subscribers": 3 if recording else 2,
                   "timeout_s": args.step_timeout},
         "playback": {**common, "house": args.house, "days": math.ceil(args.first_day + args.days), "seed": args.seed},
-        "agent": {**common, "controller": scenario.controller},
+        "agent": {**common, "controller": scenario.controller, **scenario.controller_params},
         "tariff_monitor": {**common},
     }
     if recording:
@@ -89,13 +89,26 @@ def write_json_atomically(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def controller_param(text: str) -> tuple[str, float | str]:
+    """NAME=VALUE from the command line; numbers become floats."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        return name, value
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0])
     p.add_argument("--days", type=float, default=365, help="simulated period (default 365 days)")
     p.add_argument("--first-day", type=float, default=0, help="days into the house data to start")
     p.add_argument("--house", default="default", help="built-in house name")
     p.add_argument("--seed", type=int, default=0, help="seed of the built-in house data")
-    p.add_argument("--controller", default="hc", help="agent controller (default hc)")
+    p.add_argument("--controller", default="hc", help="agent controller: hc or rbc (default hc)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=controller_param,
+                   help="a controller parameter, e.g. --param t_rbc_h=10 (repeatable)")
     p.add_argument("--one-process", action="store_true", help="all nodes in this process")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this run (default: environment)")
     p.add_argument("--step-timeout", type=float, default=1.0,
@@ -120,8 +133,12 @@ def setup_environment(args) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_environment(args)
-    scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
-                             controller=args.controller)
+    try:
+        scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
+                                 controller=args.controller, controller_params=dict(args.param))
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return simulate(scenario, args, args.house)
 
 

@@ -203,7 +203,7 @@ def inputs_only(path: Path, simulate_argv: list[str]) -> int:
         raise RecordingError(f"{path}: cannot drive the loop: " + describe_gaps(HOUSEHOLD.topic, gaps, step_s))
     house = HouseholdData(name=f"log {path.name}", start_s=stamps[0], step_s=step_s,
                           **{f: [inputs[s][f] for s in stamps] for f in ("pv_w", "load_w", "draw_l")})
-    scenario = Scenario(house=house, controller=args.controller)
+    scenario = Scenario(house=house, controller=args.controller, controller_params=dict(args.param))
     args.days = len(house) * step_s / 86400.0
     launch.setup_environment(args)
     nodes = {**launch.NODES, "playback": ("ewh_control.replay", "LogPlaybackNode")}

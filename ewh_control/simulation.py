@@ -32,6 +32,9 @@ class Scenario:
     tariff: TariffParams = TariffParams()
     t_init_c: float = 50.0
 
+    def __post_init__(self) -> None:
+        make_controller(self.controller, **self.controller_params)  # fail now, not in a node
+
     @property
     def n_steps(self) -> int:
         return len(self.house)

@@ -42,3 +42,17 @@ def test_runs_are_deterministic():
     a = run_in_process(make_scenario(days=1, first_day=100)).trace
     b = run_in_process(make_scenario(days=1, first_day=100)).trace
     np.testing.assert_array_equal(a.t_top_c, b.t_top_c)
+
+
+def test_launcher_refuses_bad_scenarios_before_starting_nodes(capsys):
+    from ewh_control.launch import main
+    assert main(["--days", "1", "--controller", "rbc", "--param", "t_rbc_h=30", "--no-record"]) == 2
+    assert "t_rbc_h" in capsys.readouterr().err
+    assert main(["--days", "1", "--house", "nowhere.csv", "--no-record"]) == 2
+    assert "nowhere.csv" in capsys.readouterr().err
+
+
+def test_rbc_scenario_runs_with_its_parameter():
+    trace = run_in_process(make_scenario(days=1, controller="rbc",
+                                         controller_params={"t_rbc_h": 11.0})).trace
+    assert trace.u_policy.sum() >= 16          # asks for heat during its 4-h window
