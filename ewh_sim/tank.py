@@ -9,7 +9,8 @@ C_i = rho * c_p * V_i [J/K]:
     C_top dT_top/dt = m_dot c_p (T_bot - T_top)                     - UA_top (T_top - T_amb)
     C_bot dT_bot/dt = m_dot c_p (T_in  - T_bot) + P_el               - UA_bot (T_bot - T_amb)
 
-Hot water leaves at the top and is replaced by inlet water at the bottom (plug flow), the element
+Hot water leaves at the top (only as much as the tap's mixing valve needs to reach `tap_c`) and
+is replaced by inlet water at the bottom (plug flow), the element
 heats the bottom layer, and when the bottom layer becomes warmer than the top (heating, or a cold
 top after a draw) buoyancy mixes the two. Each 15-min control step is integrated in substeps:
 the draw is moved as an exact volume exchange, heating and standby loss are integrated exactly
@@ -40,7 +41,9 @@ class TankParams:
     Defaults describe a common Belgian 200 L wall heater: 2.4 kW element, 1.2 m high; U chosen so
     the standby loss at 55 C in an 18 C room is about 1.7 kWh/day, in line with EU energy label
     class C (EU 812/2013 standing loss limit S <= 16.66 + 8.33 V^0.4 W, about 86 W at 45 K).
-    Inlet 10 C is the Flemish mains-water annual mean.
+    Inlet 10 C is the Flemish mains-water annual mean. Draws are litres at the tap, mixed by a
+    thermostatic valve to tap_c = 40 C (shower temperature) from tank and inlet water; set tap_c
+    to 100 to take every drawn litre from the tank.
     """
 
     volume_l: float = 200.0
@@ -49,6 +52,7 @@ class TankParams:
     u_w_per_m2k: float = 0.9
     top_volume_fraction: float = 1.0 / 3.0
     inlet_c: float = 10.0
+    tap_c: float = 40.0
     ambient_c: float = 18.0
     cutout_c: float = 65.0
     step_s: float = 900.0
@@ -60,10 +64,12 @@ class TankParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"tank parameter {name} must be a finite number > 0, got {value!r}")
-        for name in ("inlet_c", "ambient_c", "cutout_c"):
+        for name in ("inlet_c", "ambient_c", "cutout_c", "tap_c"):
             value = getattr(self, name)
             if not (math.isfinite(value) and -20.0 <= value <= 100.0):
                 raise ValueError(f"tank parameter {name} must be within [-20, 100] C, got {value!r}")
+        if self.tap_c <= self.inlet_c:
+            raise ValueError(f"tank parameter tap_c ({self.tap_c}) must be above inlet_c ({self.inlet_c})")
         if not 0.0 < self.top_volume_fraction < 1.0:
             raise ValueError(
                 f"tank parameter top_volume_fraction must be in (0, 1), got {self.top_volume_fraction!r}")
@@ -121,7 +127,7 @@ class StepResult:
     e_el_j: np.ndarray        # electric energy into the element
     e_loss_j: np.ndarray      # standby heat loss to ambient
     e_draw_j: np.ndarray      # heat carried away by the drawn water, relative to inlet water
-    t_outlet_c: np.ndarray    # volume-weighted temperature of the drawn water (NaN without draw)
+    t_outlet_c: np.ndarray    # water leaving the tank, before the tap's mixing (NaN without draw)
     cutout: np.ndarray        # True where the safety cut-out held the element off in some substep
 
 
@@ -182,22 +188,26 @@ class TwoLayerTank:
             raise ValueError(f"element command must be 0 or 1, got {on}")
 
         dt = p.substep_s
-        dv_l = draw / p.n_substeps
-        mix_top = dv_l / p.top_volume_l
-        mix_bot = dv_l / p.bottom_volume_l
-        c_draw = heat_capacity_j_per_k(1.0) * dv_l  # J/K of water moved per substep
+        dv_tap_l = draw / p.n_substeps
+        c_water = heat_capacity_j_per_k(1.0)  # J/K per litre
         t_top, t_bot = self.t_top_c.copy(), self.t_bottom_c.copy()
         e_el = np.zeros(self.n)
         e_loss = np.zeros(self.n)
         e_draw = np.zeros(self.n)
         outlet_heat = np.zeros(self.n)
+        hot_l = np.zeros(self.n)
         cutout = np.zeros(self.n, dtype=bool)
         for _ in range(p.n_substeps):
-            # 1. Plug flow: dv leaves the top, the bottom's dv rises, inlet water enters the bottom.
-            e_draw += c_draw * (t_top - p.inlet_c)
+            # 1. The tap's mixing valve takes just enough top water to reach tap_c (all of it when
+            # the top is colder); plug flow: dv leaves the top, the bottom's dv rises, inlet enters.
+            excess = t_top - p.inlet_c
+            share = np.minimum(1.0, (p.tap_c - p.inlet_c) / np.where(excess > 0, excess, np.inf))
+            dv_l = dv_tap_l * np.where(excess > 0, share, 1.0)
+            e_draw += c_water * dv_l * excess
             outlet_heat += dv_l * t_top
-            t_top = t_top + mix_top * (t_bot - t_top)
-            t_bot = t_bot + mix_bot * (p.inlet_c - t_bot)
+            hot_l += dv_l
+            t_top = t_top + dv_l / p.top_volume_l * (t_bot - t_top)
+            t_bot = t_bot + dv_l / p.bottom_volume_l * (p.inlet_c - t_bot)
             # 2. Element (bottom layer, unless the safety cut-out holds it off) and standby loss.
             blocked = t_bot >= p.cutout_c
             cutout |= blocked & (on > 0)
@@ -216,6 +226,6 @@ class TwoLayerTank:
             t_bot = np.where(inverted, t_mix, t_bot)
         self.t_top_c, self.t_bottom_c = t_top, t_bot
         t_outlet = np.full(self.n, np.nan)
-        np.divide(outlet_heat, draw, out=t_outlet, where=draw > 0)
+        np.divide(outlet_heat, hot_l, out=t_outlet, where=hot_l > 0)
         return StepResult(p_el_w=e_el / p.step_s, e_el_j=e_el, e_loss_j=e_loss, e_draw_j=e_draw,
                           t_outlet_c=t_outlet, cutout=cutout)

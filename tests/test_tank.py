@@ -49,13 +49,25 @@ def test_standby_decay_of_a_stratified_tank_is_exponential_per_layer():
 
 
 def test_small_draw_removes_its_volume_at_tank_temperature():
-    tank = TwoLayerTank(TankParams(u_w_per_m2k=1e-12), t_init_c=50.0)
+    tank = TwoLayerTank(TankParams(u_w_per_m2k=1e-12, tap_c=100.0), t_init_c=50.0)
     u0 = tank.heat_content_j[0]
     r = tank.step(0, 1.5)
     # 1.5 L spread over 15 substeps: the top hardly cools, so ~ rho c V (50 - 10)
     assert r.e_draw_j[0] == pytest.approx(1.5 * 0.988 * 4181 * 40.0, rel=1e-3)
     assert u0 - tank.heat_content_j[0] == pytest.approx(r.e_draw_j[0], rel=1e-9)
     assert r.t_outlet_c[0] == pytest.approx(50.0, abs=0.01)
+
+
+def test_mixing_valve_takes_only_the_hot_water_the_tap_needs():
+    tank = TwoLayerTank(TankParams(u_w_per_m2k=1e-12), t_init_c=50.0)
+    r = tank.step(0, 1.5)
+    # 1.5 L at the 40 C tap from 50 C tank water and 10 C inlet: 1.5 * 30/40 = 1.125 L hot,
+    # the tap's heat relative to inlet: rho c * 1.5 L * (40 - 10)
+    assert r.e_draw_j[0] == pytest.approx(1.5 * 0.988 * 4181 * 30.0, rel=1e-3)
+    cold = TwoLayerTank(TankParams(u_w_per_m2k=1e-12), t_init_c=30.0)
+    r = cold.step(0, 1.5)
+    # a tank colder than the tap gives its water unmixed: rho c * 1.5 L * (30 - 10)
+    assert r.e_draw_j[0] == pytest.approx(1.5 * 0.988 * 4181 * 20.0, rel=1e-3)
 
 
 def test_safety_cutout_acts_within_the_step():
@@ -107,7 +119,8 @@ def test_energy_is_conserved_to_round_off_over_a_year():
 
 @pytest.mark.parametrize("field, value", [("volume_l", 0.0), ("rated_power_w", -1.0),
                                           ("u_w_per_m2k", float("nan")), ("substep_s", 7.0),
-                                          ("top_volume_fraction", 1.0), ("cutout_c", 150.0)])
+                                          ("top_volume_fraction", 1.0), ("cutout_c", 150.0),
+                                          ("tap_c", 5.0)])
 def test_impossible_parameters_name_themselves(field, value):
     with pytest.raises(ValueError, match=field):
         TankParams(**{field: value})
