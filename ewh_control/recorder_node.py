@@ -12,13 +12,9 @@ file is finished (summary, footer), metadata.yaml is written, and the counts are
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
@@ -27,7 +23,7 @@ from ewh_control.recording import (CHUNK_SIZE, RECORD_BY_TOPIC, McapRecorder, Re
                                    contract_qos_dict, contract_topics, qos_dict)
 from msg_schemas.contract import CLOCK, EWH_POWER, LOCKSTEP_QOS, QosSpec
 from msg_schemas.convert import qos_profile
-from msg_schemas.rosnode import declare
+from msg_schemas.rosnode import declare, run
 
 MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
 # /clock's publisher keeps one sample: subscribe volatile (compatible) but deep, like the records.
@@ -92,24 +88,7 @@ class RecorderNode(Node):
 
 def main(args=None) -> None:
     """Spin until SIGINT/SIGTERM or, with stop_after_steps, until the run is all recorded."""
-    rclpy.init(args=args)
-    try:
-        node = RecorderNode()
-    except (ValueError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not node.complete:
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run(RecorderNode, args, done=lambda node: node.complete)
 
 
 if __name__ == "__main__":

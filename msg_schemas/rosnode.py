@@ -76,13 +76,14 @@ def dataclass_from_params(node: Node, cls, prefix: str = "", **fixed):
     return cls(**values)
 
 
-def run(node_factory: Callable[[], Node], args=None) -> None:
-    """Spin one node until SIGINT/SIGTERM; a bad parameter exits with status 2 and its message."""
+def run(node_factory: Callable[[], Node], args=None,
+        done: Callable[[Node], bool] = lambda node: False) -> None:
+    """Spin one node until SIGINT/SIGTERM (or until `done(node)`); a bad parameter or an
+    unusable file exits with status 2 and its message."""
     rclpy.init(args=args)
-    node = None
     try:
         node = node_factory()
-    except ValueError as err:
+    except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
@@ -90,7 +91,7 @@ def run(node_factory: Callable[[], Node], args=None) -> None:
     executor.add_node(node)
     try:
         # EventsExecutor.spin() neither yields to SIGINT nor sleeps; spin_once does both.
-        while rclpy.ok():
+        while rclpy.ok() and not done(node):
             executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
