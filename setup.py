@@ -7,7 +7,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=["ewh_control", "ewh_sim", "tariff_monitor", "msg_schemas"],
-    package_data={"ewh_sim": ["data/*.npz", "data/*.csv"]},
+    package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control": ["config/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -28,6 +28,8 @@ setup(
             "recorder = ewh_control.recorder_node:main",
             "replay = ewh_control.replay:main",
             "analyze = ewh_control.analyze:main",
+            "mqtt_bridge = ewh_control.mqtt_bridge:main",
+            "p1_reader = ewh_control.p1_reader:main",
         ],
     },
 )

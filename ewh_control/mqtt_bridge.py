@@ -1,0 +1,209 @@
+"""MQTT bridge node: the real heater's relay and sensors on one side, the ROS topics on the other.
+
+In: the device's temperature(s), relay state and element power over MQTT (topics, payloads and
+units from the YAML file of the `config` parameter, see ewh_control.bridge_config). Out on ROS:
+/ewh/state (each temperature as it arrives, stamped with the wall time), the heater record, and a
+fallback event at each fail-safe mode change. In from ROS: the agent's /ewh/command. Out on MQTT:
+the relay command that ewh_control.failsafe decides every `tick_s`, re-sent every `republish_s`
+and after every reconnect. paho's network thread reconnects with exponential back-off
+(`reconnect_min_s` doubling up to `reconnect_max_s`); its callbacks only queue what arrived, and
+the ROS timer does all the work, so there is a single thread of control.
+
+While the broker is unreachable no command can reach the relay: the device keeps its last state
+(see docs/connect-your-heater.md for the device-side guard); the bridge logs the loss, and on
+reconnect re-sends the command and asks the device for fresh readings at once.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import ssl
+import time
+
+import paho.mqtt.client as mqtt
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from ewh_control.bridge_config import BridgeConfig, BridgeConfigError, load_config
+from ewh_control.controllers import ComfortBand
+from ewh_control.failsafe import Failsafe, FailsafeParams, Mode
+from msg_schemas.contract import EWH_COMMAND, EWH_STATE
+from msg_schemas.convert import to_msg
+from msg_schemas.hardware import FALLBACK, HEATER, live
+from msg_schemas.rosnode import dataclass_from_params, declare, record_publisher, record_subscription, run
+
+
+def mqtt_client(config: BridgeConfig, on_event) -> mqtt.Client:
+    """A paho client set up from the config; `on_event(kind, *args)` gets connects, losses, messages."""
+    b = config.broker
+    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=b.client_id)
+    if b.username is not None:
+        client.username_pw_set(b.username, b.password)
+    if b.tls is not None:
+        client.tls_set(ca_certs=b.tls.ca_certs, certfile=b.tls.certfile, keyfile=b.tls.keyfile,
+                       cert_reqs=ssl.CERT_REQUIRED)
+        client.tls_insecure_set(b.tls.insecure)
+    client.reconnect_delay_set(b.reconnect_min_s, b.reconnect_max_s)
+    client.on_connect = lambda c, userdata, flags, reason, props: on_event("connect", reason)
+    client.on_disconnect = lambda c, userdata, flags, reason, props: on_event("disconnect", reason)
+    client.on_message = lambda c, userdata, msg: on_event("message", msg.topic, msg.payload)
+    return client
+
+
+MISMATCH_RESEND_S = 1.0
+
+
+class MqttBridgeNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("ewh_mqtt_bridge", **kwargs)
+        path = declare(self, "config", "")
+        if not path:
+            raise ValueError("parameter config: name the bridge YAML file "
+                             "(e.g. ewh_control/config/shelly_plus_1pm.yaml)")
+        try:
+            self.config = load_config(path)
+        except BridgeConfigError as err:
+            raise ValueError(f"parameter config: {err}") from None
+        self.band = dataclass_from_params(self, ComfortBand)
+        self.failsafe = Failsafe(self.band, dataclass_from_params(self, FailsafeParams))
+        tick_s = declare(self, "tick_s", 0.5)
+        if not tick_s > 0:
+            raise ValueError(f"parameter tick_s must be > 0, got {tick_s}")
+
+        self.state_pub = record_publisher(self, live(EWH_STATE))
+        self.heater_pub = record_publisher(self, HEATER)
+        self.fallback_pub = record_publisher(self, FALLBACK)
+        self.command_sub = record_subscription(self, live(EWH_COMMAND), self.on_command)
+        self.routes: dict[str, list[str]] = {}
+        for name, source in self.config.sources().items():
+            self.routes.setdefault(source.topic, []).append(name)
+        self.latest: dict[str, tuple[float, float]] = {}   # name -> (wall stamp_s, value)
+        self.command: tuple[float, int, bool] | None = None   # (stamp_s, u, agent fell back)
+        self.mode: Mode | None = None
+        self.sent: tuple[int, float] | None = None         # (u, monotonic time sent)
+        self.polled_at = -math.inf
+        self.connected, self.connected_at = False, -math.inf
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+
+        self.client = mqtt_client(self.config, lambda *event: self.events.put(event))
+        b = self.config.broker
+        self.client.connect_async(b.host, b.port, b.keepalive_s)
+        self.client.loop_start()
+        self.timer = self.create_timer(tick_s, self.on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def on_command(self, values: dict) -> None:
+        if math.isfinite(values["u"]):
+            self.command = (values["stamp_s"], int(values["u"]), values["fallback"] != 0.0)
+
+    def on_tick(self) -> None:
+        while True:
+            try:
+                kind, *args = self.events.get_nowait()
+            except queue.Empty:
+                break
+            getattr(self, f"on_mqtt_{kind}")(*args)
+        now = time.time()
+        reading = self.latest.get("t_backup")
+        out = self.failsafe.step(now, reading, self.command)
+        if out.mode != self.mode:
+            self.publish_fallback(now, out, reading)
+        resend = self.sent is None or self.sent[0] != out.u or self.relay_disagrees(out.u) or \
+            time.monotonic() - self.sent[1] >= self.config.relay.republish_s
+        if self.connected and resend and not self.awaiting_readings(out):
+            relay = self.config.relay
+            self.client.publish(relay.command_topic, relay.payload_on if out.u else relay.payload_off,
+                                qos=relay.qos, retain=relay.retain)
+            changed = self.sent is None or self.sent[0] != out.u
+            self.sent = (out.u, time.monotonic())
+            if changed:
+                self.publish_heater(now)
+        poll = self.config.poll
+        if self.connected and poll is not None and time.monotonic() - self.polled_at >= poll.interval_s:
+            self.client.publish(poll.topic, poll.payload, qos=1)
+            self.polled_at = time.monotonic()
+
+    def relay_disagrees(self, u: int) -> bool:
+        """The device reported another state than sent, MISMATCH_RESEND_S after sending: a lost
+        command (e.g. the device reconnected to the broker after the bridge) is sent again."""
+        state = self.latest.get("relay_state")
+        if state is None or not math.isfinite(state[1]) or state[1] == u:
+            return False
+        return time.monotonic() - self.sent[1] >= MISMATCH_RESEND_S and time.time() - state[0] < MISMATCH_RESEND_S
+
+    def awaiting_readings(self, out) -> bool:
+        """Just (re)connected and no fresh reading yet: hold a stale-reading fallback back for up
+        to reading_timeout_s, so an outage does not end with a needless switch."""
+        waiting = time.monotonic() - self.connected_at < self.failsafe.params.reading_timeout_s
+        return waiting and out.mode in (Mode.APPLIANCE_THERMOSTAT, Mode.HOT_HOLD)
+
+    def on_mqtt_connect(self, reason) -> None:
+        if reason.is_failure:
+            self.get_logger().error(f"MQTT broker refused the connection: {reason}")
+            return
+        self.connected, self.connected_at = True, time.monotonic()
+        self.sent, self.polled_at = None, -math.inf   # re-send the command, ask for readings now
+        b = self.config.broker
+        self.get_logger().info(f"connected to MQTT broker {b.host}:{b.port}")
+        for topic in self.routes:
+            self.client.subscribe(topic, qos=1)
+
+    def on_mqtt_disconnect(self, reason) -> None:
+        self.connected = False
+        b = self.config.broker
+        self.get_logger().warning(
+            f"lost MQTT broker {b.host}:{b.port} ({reason}); the relay keeps its last state until "
+            f"reconnected (retrying every {b.reconnect_min_s:g} s doubling to {b.reconnect_max_s:g} s)")
+
+    def on_mqtt_message(self, topic: str, payload: bytes) -> None:
+        now = time.time()
+        sources = self.config.sources()
+        names = self.routes.get(topic, ())
+        for name in names:
+            source = sources[name]
+            value = source.switch_state(payload) if name == "relay_state" else source.value(payload)
+            self.latest[name] = (now, value)
+        if {"t_backup", "t_top"} & set(names):
+            self.publish_state(now)
+        if {"relay_state", "power"} & set(names):
+            self.publish_heater(now)
+
+    def publish_state(self, now: float) -> None:
+        t_b = self.latest.get("t_backup", (now, math.nan))[1]
+        t_top = self.latest["t_top"][1] if "t_top" in self.latest else t_b
+        self.state_pub.publish(to_msg(live(EWH_STATE), {
+            "stamp_s": now, "t_top_c": t_top, "t_bottom_c": t_b, "t_backup_c": t_b,
+            "t_mean_c": (t_top + t_b) / 2.0}))
+
+    def publish_heater(self, now: float) -> None:
+        self.heater_pub.publish(to_msg(HEATER, {
+            "stamp_s": now, "relay_on": self.latest.get("relay_state", (now, math.nan))[1],
+            "p_ewh_w": self.latest.get("power", (now, math.nan))[1],
+            "u": self.failsafe.u, "mode": float(self.mode if self.mode is not None else math.nan)}))
+
+    def publish_fallback(self, now: float, out, reading) -> None:
+        previous, self.mode = self.mode, out.mode
+        if out.mode == Mode.AGENT:   # rclpy wants one severity per call site
+            self.get_logger().info("fail-safe mode AGENT: the agent's commands rule")
+        else:
+            self.get_logger().warning(f"fail-safe mode {out.mode.name}: {out.reason}")
+        nan = math.nan
+        self.fallback_pub.publish(to_msg(FALLBACK, {
+            "stamp_s": now, "mode": float(out.mode),
+            "previous_mode": float(previous) if previous is not None else nan,
+            "t_backup_c": reading[1] if reading else nan,
+            "reading_age_s": now - reading[0] if reading else nan,
+            "command_age_s": now - self.command[0] if self.command else nan}))
+
+    def destroy_node(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    run(MqttBridgeNode, args)
+
+
+if __name__ == "__main__":
+    main()

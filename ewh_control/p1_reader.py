@@ -1,0 +1,91 @@
+"""P1 reader node: the digital meter's telegrams -> /grid/p1 for the tariff monitor (wall clock).
+
+A reader thread owns the blocking serial device or TCP socket (`source`: /dev/ttyUSB0 or
+tcp://host:port), reconnects with exponential back-off and queues the parsed values; a ROS timer
+publishes them, stamped with the wall time of arrival, so ROS calls stay on one thread.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from ewh_control.p1 import Backoff, Source, TelegramStream
+from msg_schemas.convert import to_msg
+from msg_schemas.hardware import GRID
+from msg_schemas.rosnode import declare, record_publisher, run
+
+READ_TIMEOUT_S = 1.0
+
+
+class P1ReaderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("p1_reader", **kwargs)
+        self.source = Source(declare(self, "source", "/dev/ttyUSB0"))
+        self.backoff = Backoff(declare(self, "reconnect_min_s", 1.0), declare(self, "reconnect_max_s", 60.0))
+        self.grid_pub = record_publisher(self, GRID)
+        self.items: queue.SimpleQueue = queue.SimpleQueue()
+        self.stopping = threading.Event()
+        self.thread = threading.Thread(target=self.read_forever, name="p1-reader", daemon=True)
+        self.thread.start()
+        self.timer = self.create_timer(0.1, self.on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def read_forever(self) -> None:
+        """Reader thread: connect, read, queue; on any I/O error wait the back-off and retry."""
+        while not self.stopping.is_set():
+            try:
+                stream = self.source.open(READ_TIMEOUT_S)
+            except OSError as err:
+                delay = self.backoff.next()
+                self.items.put(("warning", f"cannot open P1 source {self.source.spec}: {err}; "
+                                           f"retrying in {delay:g} s"))
+                self.stopping.wait(delay)
+                continue
+            self.items.put(("info", f"reading P1 telegrams from {self.source.spec}"))
+            telegrams = TelegramStream()
+            try:
+                while not self.stopping.is_set():
+                    values, errors = telegrams.feed(stream.read(2048))
+                    now = time.time()
+                    for v in values:
+                        self.backoff.reset()
+                        self.items.put(("grid", {"stamp_s": now, **v}))
+                    for e in errors:
+                        self.items.put(("warning", e))
+            except OSError as err:
+                delay = self.backoff.next()
+                self.items.put(("warning", f"P1 source {self.source.spec} lost: {err}; "
+                                           f"reconnecting in {delay:g} s"))
+                self.stopping.wait(delay)
+            finally:
+                stream.close()
+
+    def on_tick(self) -> None:
+        while True:
+            try:
+                kind, item = self.items.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "grid":
+                self.grid_pub.publish(to_msg(GRID, item))
+            elif kind == "info":   # rclpy wants one severity per call site
+                self.get_logger().info(item)
+            else:
+                self.get_logger().warning(item)
+
+    def destroy_node(self) -> None:
+        self.stopping.set()
+        self.thread.join(timeout=2 * READ_TIMEOUT_S)
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    run(P1ReaderNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""Controller state that survives restarts: named numpy arrays + JSON metadata in one file.
+
+Layout: a magic line, the SHA-256 of the payload in hex, a newline, then the payload (an
+uncompressed np.savez archive; the metadata travels as the JSON bytes of array `__meta__`).
+`save` writes a temporary file in the same directory, fsyncs it and os.replace()s it over the old
+one, so a crash (or SIGKILL) at any moment leaves either the old or the new state, never a mix;
+`load` checks the magic and checksum and raises StateFileError naming the file on any damage.
+Arrays load with allow_pickle=False: a state file cannot run code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = b"EWHSTATE1\n"
+_META = "__meta__"
+
+
+class StateFileError(ValueError):
+    """A state file that is missing a part, damaged or of another format."""
+
+
+def save(path, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:
+    """Atomically replace `path` with `arrays` (name -> array) and JSON-serialisable `meta`."""
+    path = Path(path)
+    if _META in arrays:
+        raise ValueError(f"array name {_META!r} is reserved for the metadata")
+    buffer = io.BytesIO()
+    meta_bytes = np.frombuffer(json.dumps(meta or {}, sort_keys=True).encode(), dtype=np.uint8)
+    np.savez(buffer, **{name: np.asarray(a) for name, a in arrays.items()}, **{_META: meta_bytes})
+    payload = buffer.getvalue()
+    digest = hashlib.sha256(payload).hexdigest().encode()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(MAGIC + digest + b"\n" + payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)   # make the rename itself durable
+    finally:
+        os.close(dir_fd)
+
+
+def load(path) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, meta) from a file written by `save`; StateFileError if it is damaged."""
+    path = Path(path)
+    data = path.read_bytes()
+    if not data.startswith(MAGIC):
+        raise StateFileError(f"{path}: not an ewh_control state file (bad magic)")
+    header_end = len(MAGIC) + 64
+    digest, payload = data[len(MAGIC):header_end], data[header_end + 1:]
+    if data[header_end:header_end + 1] != b"\n" or hashlib.sha256(payload).hexdigest().encode() != digest:
+        raise StateFileError(f"{path}: checksum mismatch, the file is truncated or corrupted")
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as archive:
+            arrays = {name: archive[name] for name in archive.files}
+        meta = json.loads(arrays.pop(_META).tobytes().decode())
+    except (ValueError, KeyError, OSError) as err:
+        raise StateFileError(f"{path}: unreadable payload ({err})") from None
+    return arrays, meta
