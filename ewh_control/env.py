@@ -1,0 +1,128 @@
+"""Vectorised training environment: N houses stepped at once with the ROS nodes' own core calls.
+
+Per step k (semantics of msg_schemas.contract), for every house at once:
+  1. observe the state at t_k: tank temperatures at t_k, the step's PV power, the day's forecast
+     features F_E (Eq. 8) and F_P (Eq. 9), the local quarter t -> x_t of Eq. 7 (mdp.state);
+  2. the policy proposes u; the backup controller H (Eq. 10, controllers.backup_action) decides
+     the applied u_phys, exactly as the agent node does;
+  3. one fleet of N two-layer tanks (ewh_sim.tank.TwoLayerTank) runs the step with u_phys and the
+     step's draw, as the plant node does;
+  4. the reward of step k is Eq. 4 (mdp.reward_kw) on the step's mean powers (Eq. 5, 6).
+An episode is one data year; when the data end, the series starts again from its first step while
+the tank keeps its temperatures (pre-training loops the training year, the paper's 15 years).
+The loop is a continuing task: the wrap is a truncation, not a terminal state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ewh_control.controllers import ComfortBand, backup_action
+from ewh_control.mdp import P_C_KW, quarter_of_day, reward_kw, state
+from ewh_sim.forecast import house_forecast_features
+from ewh_sim.household import HouseholdData
+from ewh_sim.tank import TankParams, TwoLayerTank
+
+# Columns of mdp.STATE_FIELDS (Eq. 7) that form the actor and critic inputs.
+_MU_T, _DTB, _F_E, _P_S, _T = 0, 4, 5, 6, 9
+ACTOR_FIELDS = ("t_backup_c", "mu_t", "f_e", "pv_over_f_p", "t")  # Eq. 16
+CRITIC_COLUMNS = slice(0, 9)  # Eq. 17: Eq. 7 without t (mu_t..mu_t3, dT_b, F_E, P_s, t_cos, t_sin)
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one step did, per house (arrays of shape (N,))."""
+
+    reward_kw: np.ndarray     # Eq. 4
+    u: np.ndarray             # applied command u_phys after the backup (Eq. 10)
+    p_ewh_w: np.ndarray       # mean element power of the step
+    episode_end: np.ndarray   # True where this step was the last of the data year
+
+
+class EWHVecEnv:
+    """N independent houses (any mix of household series of equal length) and one tank fleet."""
+
+    def __init__(self, houses: list[HouseholdData], tank: TankParams = TankParams(),
+                 band: ComfortBand = ComfortBand(), forecast: str = "perfect",
+                 t_init_c: float = 50.0, p_c_kw: float = P_C_KW):
+        if not houses:
+            raise ValueError("EWHVecEnv needs at least one house")
+        lengths = {len(h) for h in houses}
+        if len(lengths) != 1:
+            raise ValueError(f"all houses must have the same number of steps, got {sorted(lengths)}")
+        if any(h.step_s != tank.step_s for h in houses):
+            raise ValueError(f"house step_s must equal the tank's step_s ({tank.step_s} s)")
+        self.n = len(houses)
+        self.n_steps = lengths.pop()
+        self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
+        self.house_names = [h.name for h in houses]
+        stamps = [h.start_s + h.step_s * np.arange(self.n_steps) for h in houses]
+        self.stamp_s = np.stack(stamps)
+        self.pv_w = np.stack([h.pv_w for h in houses])
+        self.load_w = np.stack([h.load_w for h in houses])
+        # The plant node clips draws the physics cannot take (Plant.admissible_draw_l).
+        self.draw_l = np.minimum(np.stack([h.draw_l for h in houses]), tank.max_draw_l_per_step)
+        features = [house_forecast_features(h, forecast) for h in houses]
+        self.f_e = np.stack([f[0] for f in features])
+        self.f_p_w = np.stack([f[1] for f in features])
+        self.quarter = np.stack([quarter_of_day(s) for s in stamps])
+        self._rows = np.arange(self.n)
+        self.reset()
+
+    def reset(self) -> np.ndarray:
+        """Every tank at t_init_c, every house at the first step of its data; the state Eq. 7."""
+        self.tank = TwoLayerTank(self.tank_params, n=self.n, t_init_c=self.t_init_c)
+        self.k = 0  # steps run since reset; the data index is k mod n_steps
+        self.mu_history_c = np.repeat(self.tank.t_mean_c[:, None], 4, axis=1)
+        return self.state()
+
+    @property
+    def data_index(self) -> int:
+        return self.k % self.n_steps
+
+    def state(self) -> np.ndarray:
+        """x_t of Eq. 7, shape (N, 10), observed at the current step's start."""
+        i = self.data_index
+        return state(self.mu_history_c, self.tank.t_backup_c, self.band.t_min_c, self.f_e[:, i],
+                     self.pv_w[:, i], self.f_p_w[:, i], self.quarter[:, i])
+
+    def step(self, u_policy) -> StepOutput:
+        """Run the current step with the policy's proposals; the backup H has the last word."""
+        i = self.data_index
+        u = backup_action(self.tank.t_backup_c, u_policy, self.band)
+        result = self.tank.step(u, self.draw_l[:, i])
+        r = reward_kw(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], self.p_c_kw)
+        self.k += 1
+        self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
+                                           axis=1)
+        end = np.full(self.n, i == self.n_steps - 1)
+        return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, episode_end=end)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Everything that evolves, for a checkpoint (the data and parameters are rebuilt)."""
+        return {"t_top_c": self.tank.t_top_c.copy(), "t_bottom_c": self.tank.t_bottom_c.copy(),
+                "mu_history_c": self.mu_history_c.copy(), "k": np.array([self.k], dtype=np.int64)}
+
+    def set_state(self, saved: dict[str, np.ndarray]) -> None:
+        for name, shape in (("t_top_c", (self.n,)), ("t_bottom_c", (self.n,)),
+                            ("mu_history_c", (self.n, 4))):
+            if tuple(saved[name].shape) != shape:
+                raise ValueError(f"env state {name} has shape {tuple(saved[name].shape)}, "
+                                 f"this env needs {shape}")
+        self.tank.t_top_c = np.array(saved["t_top_c"], dtype=float)
+        self.tank.t_bottom_c = np.array(saved["t_bottom_c"], dtype=float)
+        self.mu_history_c = np.array(saved["mu_history_c"], dtype=float)
+        self.k = int(saved["k"][0])
+
+
+def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:
+    """Eq. 16 from Eq. 7 rows: (T_b [C], mu_t [C], F_E, P_PV/F_P, t), shape (N, 5)."""
+    return np.stack([x[:, _DTB] + band.t_min_c, x[:, _MU_T], x[:, _F_E], x[:, _P_S], x[:, _T]],
+                    axis=1)
+
+
+def critic_input(x: np.ndarray) -> np.ndarray:
+    """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9)."""
+    return x[:, CRITIC_COLUMNS]

@@ -1,0 +1,382 @@
+"""PPO for the EWH (paper Sec. 2.3), for A independent agents trained side by side in one batch.
+
+Reads top to bottom in the paper's order: the hyper-parameters (one dataclass), the networks
+(critic on Eq. 17; the non-expert fully connected actor and the expert actor on Eq. 16, whose final
+neuron is the backup controller Eq. 10), the rollout, GAE (Eq. 14-15) and the clipped actor
+objective (Eq. 11, ratio Eq. 13) with the critic objective (Eq. 12).
+
+Every agent has its own weights, Adam moments and random generator: parameters are stacked with a
+leading agent dimension and every layer is a batched matmul, so A agents cost about one agent's
+Python overhead. Adam is element-wise and gradient clipping is done per agent, so an agent learns
+exactly as it would alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ewh_control.controllers import ComfortBand
+
+N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
+QUARTERS_PER_HOUR = 4
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Every hyper-parameter of training; the paper fixes clip, gamma, lambda and the layer sizes."""
+
+    # Experiment (Sec. 3.1): pre-training on the training year, then one year online per test house.
+    pretrain_years: float = 15.0
+    test_years: float = 1.0
+    # Rollout: steps per environment between updates (5 days; divides a 365-day year, 73 updates).
+    rollout_steps: int = 480
+    envs_per_agent: int = 1           # the paper trains each agent on one house
+    # PPO, Eq. 11-15.
+    clip_eps: float = 0.2             # epsilon of Eq. 11 (paper)
+    gamma: float = 0.99               # Eq. 14-15 (paper)
+    gae_lambda: float = 0.99          # Eq. 14 (paper)
+    update_epochs: int = 8            # passes over each rollout
+    minibatches: int = 4              # per epoch: 120 samples each at the defaults
+    learning_rate: float = 3e-4       # Adam, constant: the test phase keeps learning online
+    adam_eps: float = 1e-5            # CleanRL's value
+    max_grad_norm: float = 0.5        # per agent, over actor and critic together
+    value_coef: float = 0.5           # weight of the critic objective Eq. 12
+    entropy_coef: float = 0.01        # small bonus that keeps the Bernoulli policy exploring
+    normalize_advantages: bool = True  # per agent and minibatch, as CleanRL
+    # Networks (Sec. 2.3, 3.1).
+    actor: str = "expert"             # "expert" (24 hourly sub-networks) or "fc" (non-expert)
+    critic_hidden: int = 28           # critic: 2 x 28 ReLU on Eq. 17 (paper)
+    fc_actor_hidden: int = 10         # non-expert actor: 2 x 10 ReLU on Eq. 16 (paper)
+    expert_feature_width: int = 8     # expert sub-network layer 1: feature extraction (ours)
+    expert_hidden_width: int = 8      # expert sub-network layer 2 (ours); layer 3 is the logit
+    expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
+
+    def __post_init__(self) -> None:
+        if self.actor not in ACTORS:
+            raise ValueError(f"actor must be one of {sorted(ACTORS)}, got {self.actor!r}")
+        for name in ("rollout_steps", "envs_per_agent", "update_epochs", "minibatches",
+                     "critic_hidden", "fc_actor_hidden", "expert_feature_width",
+                     "expert_hidden_width"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollout_steps * self.envs_per_agent < self.minibatches:
+            raise ValueError("rollout_steps * envs_per_agent must be >= minibatches")
+
+    def architecture(self) -> dict:
+        """The fields that shape the weights: a checkpoint only loads into the same."""
+        keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
+                                             ["expert_feature_width", "expert_hidden_width",
+                                              "expert_blend_hours"])
+        return {k: getattr(self, k) for k in keys}
+
+
+# --- Networks ----------------------------------------------------------------------------------
+
+class StackedLinear(nn.Module):
+    """`shape[0]` agents' (and optionally hours') independent Linear layers: weight (*shape, in, out)."""
+
+    def __init__(self, shape: tuple[int, ...], n_in: int, n_out: int, gain: float):
+        super().__init__()
+        self.gain = gain
+        self.weight = nn.Parameter(torch.zeros(*shape, n_in, n_out))
+        self.bias = nn.Parameter(torch.zeros(*shape, n_out))
+
+    def init_agent(self, a: int, generator: torch.Generator) -> None:
+        """CleanRL's init (orthogonal weights, zero bias) for agent a, from that agent's generator."""
+        w = self.weight.data[a].reshape(-1, *self.weight.shape[-2:])
+        for block in w:  # one (in, out) matrix per hour, or just one
+            nn.init.orthogonal_(block.T, gain=self.gain, generator=generator)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # Agent layer: x (A, B, in) -> (A, B, out). Hourly layer: x (A, B, H, in) -> (A, B, H, out).
+        if self.weight.dim() == 3:
+            return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
+        return torch.einsum("abhi,ahio->abho", x, self.weight) + self.bias.unsqueeze(1)
+
+
+def _scaled_temperature(t_c: torch.Tensor, band: ComfortBand) -> torch.Tensor:
+    """0 at T_min, 1 at T_max: a unit-free temperature, so weights transfer between bands."""
+    return (t_c - band.t_min_c) / (band.t_max_c - band.t_min_c)
+
+
+class Critic(nn.Module):
+    """V(x) on the critic state Eq. 17: fully connected 2 x 28 ReLU (paper)."""
+
+    def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
+        super().__init__()
+        self.band = band
+        h = cfg.critic_hidden
+        self.layers = nn.ModuleList([StackedLinear((n_agents,), 9, h, math.sqrt(2)),
+                                     StackedLinear((n_agents,), h, h, math.sqrt(2)),
+                                     StackedLinear((n_agents,), h, 1, 1.0)])
+
+    def forward(self, x_critic: torch.Tensor) -> torch.Tensor:
+        """x_critic (A, B, 9): mu_t..mu_t3 [C], T_b - T_min [K], F_E, P_s, t_cos, t_sin -> (A, B)."""
+        span = self.band.t_max_c - self.band.t_min_c
+        x = torch.cat([_scaled_temperature(x_critic[..., :4], self.band),
+                       x_critic[..., 4:5] / span, x_critic[..., 5:]], dim=-1)
+        x = F.relu(self.layers[0](x))
+        x = F.relu(self.layers[1](x))
+        return self.layers[2](x).squeeze(-1)
+
+
+def _actor_features(x_actor: torch.Tensor, band: ComfortBand) -> torch.Tensor:
+    """Eq. 16 minus t, unit-free: (T_b, mu) scaled to the band, F_E, P_PV / F_P."""
+    return torch.cat([_scaled_temperature(x_actor[..., :2], band), x_actor[..., 2:4]], dim=-1)
+
+
+class FCActor(nn.Module):
+    """Non-expert actor (Sec. 3.1): 2 x 10 ReLU on Eq. 16 (t scaled to [0, 1)), Bernoulli logit.
+
+    It knows nothing of the backup: the environment's H (Eq. 10) overrides it, as in the paper.
+    """
+
+    def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
+        super().__init__()
+        self.band = band
+        h = cfg.fc_actor_hidden
+        self.layers = nn.ModuleList([StackedLinear((n_agents,), 5, h, math.sqrt(2)),
+                                     StackedLinear((n_agents,), h, h, math.sqrt(2)),
+                                     StackedLinear((n_agents,), h, 1, 0.01)])
+
+    def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(logit, forced) with forced = -1 everywhere: the policy itself forces nothing."""
+        x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0], dim=-1)
+        x = F.relu(self.layers[0](x))
+        x = F.relu(self.layers[1](x))
+        logit = self.layers[2](x).squeeze(-1)
+        return logit, torch.full_like(logit, -1.0)
+
+
+class ExpertActor(nn.Module):
+    """Expert actor (Sec. 2.3): 24 hourly sub-networks of 3 layers, then the backup neuron.
+
+    Sub-network h (hour of the local quarter t) maps (T_b, mu, F_E, P_PV/F_P), unit-free, through
+    a feature-extraction layer (4 -> expert_feature_width, ReLU), a hidden layer
+    (-> expert_hidden_width, ReLU) and an output layer (-> 1 logit z_h). "Time-steps close to each
+    other have a similar policy": with expert_blend_hours the logit is interpolated linearly between
+    the sub-networks of the two nearest hour centres (wrapping at midnight), so hour h dominates its
+    own quarters and hands over smoothly to h +- 1; without it, hour h alone decides. All 24
+    sub-networks run as one batched matmul (stacked weights), the hour index gathers the result.
+    The final neuron is Eq. 10 applied to the probability: P(u=1) = H(T_b, sigmoid(z)), so
+    P(u=1) = 1 at T_b <= T_min and 0 at T_b >= T_max; `forced` carries that decision.
+    """
+
+    def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
+        super().__init__()
+        self.band, self.blend = band, cfg.expert_blend_hours
+        shape = (n_agents, N_HOURS)
+        f, h = cfg.expert_feature_width, cfg.expert_hidden_width
+        self.layers = nn.ModuleList([StackedLinear(shape, 4, f, math.sqrt(2)),
+                                     StackedLinear(shape, f, h, math.sqrt(2)),
+                                     StackedLinear(shape, h, 1, 0.01)])
+
+    def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
+        features = _actor_features(x_actor, self.band)
+        x = features.unsqueeze(2).expand(-1, -1, N_HOURS, -1)
+        x = F.relu(self.layers[0](x))
+        x = F.relu(self.layers[1](x))
+        z = self.layers[2](x).squeeze(-1)  # (A, B, 24): every hour's logit
+        quarter = x_actor[..., 4]
+        if self.blend:
+            # Hour centres sit at quarter 4h + 1.5; s is the position between two centres.
+            s = (quarter - 1.5) / QUARTERS_PER_HOUR
+            h0 = torch.floor(s)
+            w = s - h0
+            h0 = h0.long() % N_HOURS
+            h1 = (h0 + 1) % N_HOURS
+            logit = ((1 - w) * z.gather(-1, h0.unsqueeze(-1)).squeeze(-1)
+                     + w * z.gather(-1, h1.unsqueeze(-1)).squeeze(-1))
+        else:
+            hour = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long()
+            logit = z.gather(-1, hour.unsqueeze(-1)).squeeze(-1)
+        t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
+        forced = torch.where(t_b <= self.band.t_min_c, 1.0,
+                             torch.where(t_b >= self.band.t_max_c, 0.0, -1.0))
+        return logit, forced
+
+
+ACTORS = {"expert": ExpertActor, "fc": FCActor}
+
+
+def p_on(logit: torch.Tensor, forced: torch.Tensor) -> torch.Tensor:
+    """P(u=1): sigmoid(z) where the policy is free, the backup's 1 or 0 where it is forced."""
+    return torch.where(forced >= 0, forced, torch.sigmoid(logit))
+
+
+def log_prob_entropy(logit, forced, u) -> tuple[torch.Tensor, torch.Tensor]:
+    """log pi(u|x) and the entropy of the Bernoulli policy, finite wherever pi(u|x) > 0.
+
+    At a forced state log pi = 0 for the forced action (pi = 1) and the entropy is 0, computed
+    without ever evaluating log(0); the free branch uses log-sigmoid of the logit.
+    """
+    free_lp = u * F.logsigmoid(logit) + (1 - u) * F.logsigmoid(-logit)
+    is_forced = forced >= 0
+    forced_lp = torch.where(u == forced, 0.0, -math.inf)
+    p = torch.sigmoid(logit)
+    free_entropy = -(p * F.logsigmoid(logit) + (1 - p) * F.logsigmoid(-logit))
+    return (torch.where(is_forced, forced_lp, free_lp),
+            torch.where(is_forced, torch.zeros_like(p), free_entropy))
+
+
+class ActorCritic(nn.Module):
+    """A agents' actors and critics; agent a is initialised from its own seed."""
+
+    def __init__(self, cfg: PPOConfig, band: ComfortBand, seeds: list[int]):
+        super().__init__()
+        self.actor = ACTORS[cfg.actor](len(seeds), cfg, band)
+        self.critic = Critic(len(seeds), cfg, band)
+        for a, seed in enumerate(seeds):
+            g = torch.Generator().manual_seed(int(seed))
+            for layer in [*self.actor.layers, *self.critic.layers]:
+                layer.init_agent(a, g)
+
+
+# --- Rollout, GAE (Eq. 14-15) and the PPO update (Eq. 11-13) --------------------------------
+
+@dataclass
+class Rollout:
+    """One rollout per agent, tensors of shape (T, A, E, ...): what the agents saw, did and got."""
+
+    x_actor: torch.Tensor
+    x_critic: torch.Tensor
+    u: torch.Tensor
+    reward_kw: torch.Tensor
+
+
+def gae(reward, value, next_value, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages by Eq. 14 with TD errors Eq. 15 (delta_t = r_t + gamma V(x_t+1) - V(x_t)).
+
+    reward, value: (T, A, E); next_value: (A, E), V of the state after the rollout.
+    A continuing task (the data year loops with the tank state kept), so nothing terminates and
+    the last step bootstraps from V of the state after the rollout. Returns (advantages, V_targ).
+    """
+    advantages = torch.zeros_like(reward)
+    running = torch.zeros_like(next_value)
+    for t in reversed(range(reward.shape[0])):
+        v_next = next_value if t == reward.shape[0] - 1 else value[t + 1]
+        delta = reward[t] + gamma * v_next - value[t]
+        running = delta + gamma * lam * running
+        advantages[t] = running
+    return advantages, advantages + value
+
+
+class PPO:
+    """A agents: their networks, one Adam over the stacked weights, one generator per agent."""
+
+    def __init__(self, cfg: PPOConfig, band: ComfortBand, seeds: list[int]):
+        self.cfg, self.band, self.seeds = cfg, band, list(seeds)
+        self.n_agents = len(self.seeds)
+        self.model = ActorCritic(cfg, band, self.seeds)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate,
+                                          eps=cfg.adam_eps)
+        # Seeded apart from the weight init stream, so sampling is independent of initial weights.
+        self.generators = [torch.Generator().manual_seed(int(s) + 1_000_003) for s in self.seeds]
+
+    def _per_agent_uniform(self, shape: tuple[int, ...]) -> torch.Tensor:
+        return torch.stack([torch.rand(shape, generator=g) for g in self.generators])
+
+    @torch.no_grad()
+    def act(self, x_actor: torch.Tensor, greedy: bool = False) -> torch.Tensor:
+        """u ~ pi(.|x) per agent and env (or the likelier action if greedy), x_actor (A, E, 5)."""
+        logit, forced = self.model.actor(x_actor)
+        p = p_on(logit, forced)
+        if greedy:
+            return torch.where(forced >= 0, forced, (p >= 0.5).float())
+        return (self._per_agent_uniform(tuple(p.shape[1:])) < p).float()
+
+    @torch.no_grad()
+    def evaluate(self, x_actor, x_critic, u) -> tuple[torch.Tensor, torch.Tensor]:
+        """log pi_old(u|x) and V(x) of a whole rollout in one pass (the policy is fixed during it)."""
+        logit, forced = self.model.actor(x_actor)
+        return log_prob_entropy(logit, forced, u)[0], self.model.critic(x_critic)
+
+    def update(self, rollout: Rollout, next_value: torch.Tensor) -> dict[str, np.ndarray]:
+        """Eq. 11-15 on one rollout; per-agent statistics of the last epoch."""
+        cfg = self.cfg
+        a_n = self.n_agents
+
+        def flat(t: torch.Tensor) -> torch.Tensor:  # (T, A, E, ...) -> (A, T * E, ...)
+            t = t.transpose(0, 1)
+            return t.reshape(a_n, -1, *t.shape[3:])
+
+        data = {"x_actor": flat(rollout.x_actor), "x_critic": flat(rollout.x_critic),
+                "u": flat(rollout.u)}
+        data["log_prob"], value = self.evaluate(data["x_actor"], data["x_critic"], data["u"])
+        value = value.view(a_n, rollout.u.shape[0], -1).transpose(0, 1)  # back to (T, A, E)
+        adv, v_targ = gae(rollout.reward_kw, value, next_value, cfg.gamma, cfg.gae_lambda)
+        data["adv"], data["v_targ"] = flat(adv), flat(v_targ)
+        n = data["u"].shape[1]
+        size = n // cfg.minibatches
+        rows = torch.arange(a_n).unsqueeze(1)
+        stats: dict[str, list] = {"approx_kl": [], "clip_frac": [], "value_loss": [], "entropy": []}
+        for _ in range(cfg.update_epochs):
+            order = torch.stack([torch.randperm(n, generator=g) for g in self.generators])
+            for m in range(cfg.minibatches):
+                idx = order[:, m * size:(m + 1) * size]
+                mb = {k: v[rows, idx] for k, v in data.items()}
+                logit, forced = self.model.actor(mb["x_actor"])
+                new_lp, entropy = log_prob_entropy(logit, forced, mb["u"])
+                log_ratio = new_lp - mb["log_prob"]
+                ratio = log_ratio.exp()  # g_k of Eq. 13; exactly 1 where the backup forces u
+                a_hat = mb["adv"]
+                if cfg.normalize_advantages:
+                    a_hat = (a_hat - a_hat.mean(1, keepdim=True)) / (a_hat.std(1, keepdim=True) + 1e-8)
+                # Eq. 11 is maximised: minimise its negative, per agent, summed over agents.
+                surrogate = torch.min(ratio * a_hat,
+                                      ratio.clamp(1 - cfg.clip_eps, 1 + cfg.clip_eps) * a_hat)
+                actor_loss = -surrogate.mean(1)
+                critic_loss = ((self.model.critic(mb["x_critic"]) - mb["v_targ"]) ** 2).mean(1)  # Eq. 12
+                loss = (actor_loss + cfg.value_coef * critic_loss
+                        - cfg.entropy_coef * entropy.mean(1)).sum()
+                self.optimizer.zero_grad(set_to_none=False)
+                loss.backward()
+                self._clip_grad_per_agent()
+                self.optimizer.step()
+            with torch.no_grad():
+                stats["approx_kl"].append(((ratio - 1) - log_ratio).mean(1))
+                stats["clip_frac"].append(((ratio - 1).abs() > cfg.clip_eps).float().mean(1))
+                stats["value_loss"].append(critic_loss.detach())
+                stats["entropy"].append(entropy.mean(1).detach())
+        return {k: v[-1].numpy() for k, v in stats.items()}
+
+    def _clip_grad_per_agent(self) -> None:
+        """clip_grad_norm_ for each agent separately (params all lead with the agent dimension)."""
+        params = list(self.model.parameters())
+        sq = sum(p.grad.pow(2).reshape(self.n_agents, -1).sum(1) for p in params)
+        scale = (self.cfg.max_grad_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+        for p in params:
+            p.grad.mul_(scale.view(-1, *([1] * (p.dim() - 1))))
+
+    # --- state for checkpoints ---------------------------------------------------------------
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """Weights, Adam state and generator states as named tensors (safetensors-ready)."""
+        out = {f"model.{k}": v.detach().clone() for k, v in self.model.state_dict().items()}
+        for name, p in self.model.named_parameters():
+            for key, value in self.optimizer.state.get(p, {}).items():
+                out[f"adam.{name}.{key}"] = value.detach().clone()
+        for a, g in enumerate(self.generators):
+            out[f"rng.agent{a}"] = g.get_state()
+        return out
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor], weights_only: bool = False) -> None:
+        """Inverse of state_tensors; weights_only keeps this PPO's fresh Adam state and generators."""
+        model = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+        self.model.load_state_dict(model, strict=True)
+        if weights_only:
+            return
+        for name, p in self.model.named_parameters():
+            state = {key: tensors[f"adam.{name}.{key}"] for key in ("step", "exp_avg", "exp_avg_sq")
+                     if f"adam.{name}.{key}" in tensors}
+            if state:
+                self.optimizer.state[p] = {k: v.clone() for k, v in state.items()}
+        for a, g in enumerate(self.generators):
+            g.set_state(tensors[f"rng.agent{a}"])

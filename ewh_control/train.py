@@ -1,0 +1,441 @@
+"""Pre-training and online test phase of the PPO agents (paper Sec. 3.1), resumable.
+
+    python -m ewh_control.train --run-dir runs/expert --seeds 0 1 2 --test-houses house1 house2
+
+Phase 1 (pre-training): one agent per seed learns on the `training` year, looped
+`pretrain_years` times (15 in the paper). Phase 2 (test): every (seed, test house) pair starts from
+that seed's pre-trained weights (fresh Adam) and keeps learning online for `test_years` on the
+test house; its year is metered with the tariff monitor's own TariffMeter (Eq. 1-3) next to the
+hysteresis baseline HC on the same house. All agents of a phase run in one batch (ewh_control.ppo).
+
+Checkpoints (safetensors only: weights, Adam state, generator states, environment state, step
+counter, test-phase element powers; a JSON header with the configuration and architecture; a SHA-256 over
+all tensors) are written atomically every K updates to RUN_DIR/checkpoint.safetensors. Re-running
+the same command resumes from it and gives bit-identical results to an uninterrupted run.
+Outputs: RUN_DIR/pretrained.safetensors, RUN_DIR/final.safetensors, RUN_DIR/results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from tqdm import tqdm
+
+from ewh_control.controllers import ComfortBand
+from ewh_control.env import EWHVecEnv, actor_input, critic_input
+from ewh_control.mdp import reward_kw
+from ewh_control.ppo import PPO, ActorCritic, PPOConfig, Rollout, p_on
+from ewh_sim.household import builtin_house
+from tariff_monitor.tariff import TariffMeter
+
+FORMAT = "ewh_control.train/1"
+CHECKPOINT = "checkpoint.safetensors"
+PRETRAINED = "pretrained.safetensors"
+FINAL = "final.safetensors"
+RESULTS = "results.json"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to run (not how to learn: that is PPOConfig)."""
+
+    run_dir: str
+    seeds: tuple[int, ...] = (0,)
+    train_house: str = "training"
+    test_houses: tuple[str, ...] = ("house1",)
+    days: int | None = None           # cut every house to its first `days` days (quick runs)
+    checkpoint_every_updates: int = 50
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file."""
+
+
+# --- Checkpoint files -------------------------------------------------------------------------
+
+def _digest(tensors: dict[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Write atomically: a temporary file in the same directory, fsync, then os.replace."""
+    tensors = {k: v.detach().contiguous().clone() for k, v in tensors.items()}
+    header = {"ewh_control": json.dumps({**meta, "sha256": _digest(tensors)}, sort_keys=True)}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    save_file(tensors, str(tmp), metadata=header)
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """Tensors and metadata of a checkpoint; CheckpointError naming `path` if it is unusable."""
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({e})") from None
+    try:
+        meta = json.loads(header["ewh_control"])
+    except (KeyError, json.JSONDecodeError):
+        raise CheckpointError(f"{path}: no ewh_control metadata; not a checkpoint of this trainer") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("sha256") != _digest(tensors):
+        raise CheckpointError(f"{path}: corrupted (SHA-256 of the tensors does not match its header)")
+    return tensors, meta
+
+
+def _check_compatible(path: Path, meta: dict, cfg: PPOConfig, run: RunSpec | None) -> None:
+    """Same architecture (else the weights cannot load) and, to resume, the same run and config."""
+    if meta["architecture"] != cfg.architecture():
+        raise CheckpointError(f"{path}: wrong architecture {meta['architecture']}, this run needs "
+                              f"{cfg.architecture()}")
+    expected = {"config": asdict(cfg)}
+    if run is not None:
+        expected["run"] = _run_key(run)
+    for key, value in expected.items():
+        stored = meta[key]
+        diff = sorted(k for k in set(value) | set(stored) if value.get(k) != stored.get(k))
+        if diff:
+            raise CheckpointError(f"{path}: written by a run with other {key} values for {diff}; "
+                                  f"use another --run-dir or the same options")
+
+
+def _run_key(run: RunSpec) -> dict:
+    key = asdict(run)
+    key.pop("run_dir")
+    key.pop("checkpoint_every_updates")  # how often to save does not change the results
+    key["seeds"], key["test_houses"] = list(run.seeds), list(run.test_houses)
+    return key
+
+
+# --- Rollout ----------------------------------------------------------------------------------
+
+def _agent_view(x: np.ndarray, n_agents: int) -> torch.Tensor:
+    """(N, f) env rows, agent-major, -> (A, E, f) float32."""
+    return torch.from_numpy(x.astype(np.float32)).view(n_agents, -1, x.shape[1])
+
+
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, dict]:
+    """n_steps of every env under each agent's stochastic policy; also the element powers.
+
+    The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u.
+    Returns the rollout, V of the state after it (for GAE), and P_EWH per env and step.
+    """
+    a_n, band = ppo.n_agents, ppo.band
+    xs_actor, xs_critic, us, rewards, p_ewh = [], [], [], [], []
+    x = env.state()
+    for _ in range(n_steps):
+        xa = _agent_view(actor_input(x, band), a_n)
+        u = ppo.act(xa)
+        out = env.step(u.reshape(-1).numpy().astype(np.int8))
+        xs_actor.append(xa)
+        xs_critic.append(_agent_view(critic_input(x), a_n))
+        us.append(u)
+        rewards.append(torch.from_numpy(out.reward_kw).float().view(a_n, -1))
+        p_ewh.append(out.p_ewh_w)
+        x = env.state()
+    with torch.no_grad():
+        next_value = ppo.model.critic(_agent_view(critic_input(x), a_n))
+    rollout = Rollout(torch.stack(xs_actor), torch.stack(xs_critic), torch.stack(us),
+                      torch.stack(rewards))
+    return rollout, next_value, np.stack(p_ewh, 1)
+
+
+# --- Phases -----------------------------------------------------------------------------------
+
+@dataclass
+class Phase:
+    """One phase's agents, data and progress; everything a checkpoint must restore."""
+
+    name: str
+    ppo: PPO
+    env: EWHVecEnv
+    total_steps: int
+    update: int = 0
+    reward_history: list = field(default_factory=list)  # mean reward per update, per agent
+    p_ewh_w: np.ndarray | None = None  # test phase: element power per env and step, for metering
+
+    @property
+    def n_updates(self) -> int:
+        return -(-self.total_steps // self.ppo.cfg.rollout_steps)
+
+    @property
+    def steps_done(self) -> int:
+        return min(self.update * self.ppo.cfg.rollout_steps, self.total_steps)
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        out = {f"ppo.{k}": v for k, v in self.ppo.state_tensors().items()}
+        out.update({f"env.{k}": torch.from_numpy(v) for k, v in self.env.get_state().items()})
+        out["reward_history"] = torch.tensor(np.array(self.reward_history, dtype=np.float64)
+                                             .reshape(-1, self.ppo.n_agents))
+        if self.p_ewh_w is not None:
+            out["p_ewh_w"] = torch.from_numpy(self.p_ewh_w)
+        return out
+
+    def restore(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        self.ppo.load_state_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("ppo.")})
+        self.env.set_state({k[4:]: v.numpy() for k, v in tensors.items() if k.startswith("env.")})
+        self.reward_history = [row for row in tensors["reward_history"].numpy()]
+        if self.p_ewh_w is not None:
+            self.p_ewh_w = tensors["p_ewh_w"].numpy().copy()
+        self.update = int(meta["update"])
+
+
+def _houses(names: list[str], days: int | None, envs_per_agent: int):
+    cache = {n: builtin_house(n, days=days) for n in set(names)}
+    return [cache[n] for n in names for _ in range(envs_per_agent)]
+
+
+def _meta(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[dict]) -> dict:
+    return {"format": FORMAT, "phase": phase.name, "update": phase.update,
+            "steps_done": phase.steps_done, "config": asdict(cfg), "architecture": cfg.architecture(),
+            "band": asdict(band), "run": _run_key(run), "agents": agents}
+
+
+def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[dict],
+               progress: bool, budget: list[int | None]) -> bool:
+    """Update until the phase is done (True) or the update budget of this invocation is spent."""
+    path = Path(run.run_dir) / CHECKPOINT
+    a_n = phase.ppo.n_agents
+    bar = tqdm(total=phase.total_steps * phase.env.n, initial=phase.steps_done * phase.env.n,
+               desc=phase.name, unit="step", unit_scale=True, disable=not progress,
+               dynamic_ncols=True)
+    with bar:
+        while phase.update < phase.n_updates:
+            if budget[0] is not None and budget[0] <= 0:
+                return False
+            start = phase.steps_done
+            n = min(cfg.rollout_steps, phase.total_steps - start)
+            rollout, next_value, p_ewh_w = collect(phase.ppo, phase.env, n)
+            stats = phase.ppo.update(rollout, next_value)
+            phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
+            if phase.p_ewh_w is not None:
+                phase.p_ewh_w[:, start:start + n] = p_ewh_w
+            phase.update += 1
+            if budget[0] is not None:
+                budget[0] -= 1
+            if (phase.update % run.checkpoint_every_updates == 0 or phase.update == phase.n_updates
+                    or budget[0] == 0):
+                save_checkpoint(path, phase.tensors(), _meta(phase, cfg, run, band, agents))
+            bar.update(n * phase.env.n)
+            bar.set_postfix(agents=a_n, reward_kw=f"{float(phase.reward_history[-1].mean()):+.3f}",
+                            kl=f"{float(stats['approx_kl'].mean()):.4f}",
+                            entropy=f"{float(stats['entropy'].mean()):.3f}")
+    return True
+
+
+def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Phase, list[dict]]:
+    houses = _houses([run.train_house] * len(run.seeds), run.days, cfg.envs_per_agent)
+    env = EWHVecEnv(houses, band=band)
+    agents = [{"seed": s, "house": run.train_house} for s in run.seeds]
+    phase = Phase("pretrain", PPO(cfg, band, list(run.seeds)), env,
+                  int(round(cfg.pretrain_years * env.n_steps)))
+    return phase, agents
+
+
+def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
+                pretrained: dict[str, torch.Tensor]) -> tuple[Phase, list[dict]]:
+    """One agent per (seed, house), seed-major, from that seed's pre-trained weights."""
+    agents = [{"seed": s, "house": h, "pretrained_agent": i, "sampling_seed": s * 1009 + 1 + j}
+              for i, s in enumerate(run.seeds) for j, h in enumerate(run.test_houses)]
+    env = EWHVecEnv(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), band=band)
+    # Test-phase generators are seeded apart from pre-training's (same seed, other stream).
+    ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
+    rows = torch.tensor([a["pretrained_agent"] for a in agents])
+    ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
+                            if k.startswith("model.")}, weights_only=True)
+    total = int(round(cfg.test_years * env.n_steps))
+    return Phase("test", ppo, env, total, p_ewh_w=np.zeros((env.n, total))), agents
+
+
+def _hysteresis_trace(env: EWHVecEnv, n_steps: int) -> np.ndarray:
+    """P_EWH of the baseline HC (keep the last command, Eq. 10 switches) on the env's houses."""
+    env.reset()
+    u = np.zeros(env.n, dtype=np.int8)
+    p = np.zeros((env.n, n_steps))
+    for k in range(n_steps):
+        out = env.step(u)
+        u, p[:, k] = out.u, out.p_ewh_w
+    return p
+
+
+def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
+    """Tariff monitor figures (Eq. 1-3, 6) and mean reward (Eq. 4) of one env's run."""
+    n = p_ewh_w.size
+    idx = np.arange(n) % env.n_steps
+    load, pv = env.load_w[row, idx], env.pv_w[row, idx]
+    meter = TariffMeter(step_s=env.tank_params.step_s)
+    # A run longer than the data continues the clock: loop j is shifted by j data lengths.
+    loops = np.arange(n) // env.n_steps
+    meter.add_many(env.stamp_s[row, idx] + loops * env.n_steps * env.tank_params.step_s,
+                   p_ewh_w, load, pv)
+    return {"mean_reward_kw": float(reward_kw(p_ewh_w, load, pv, env.p_c_kw).mean()),
+            "bill_eur": meter.bill().total_eur, "mmp_kw": meter.mmp_kw,
+            "ewh_kwh": meter.ewh_kwh, "self_consumption_ratio": meter.self_consumption_ratio}
+
+
+def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: PPOConfig) -> dict:
+    """Per agent: its test year and HC's on the same house; pre-training's first and last year."""
+    env = test.env
+    e = cfg.envs_per_agent
+    hc = _hysteresis_trace(env, test.total_steps)
+    out = []
+    for j, agent in enumerate(agents):
+        row = j * e  # the agent's first env
+        out.append({**agent, "ppo": _metrics(env, row, test.p_ewh_w[row]),
+                    "hc": _metrics(env, row, hc[row])})
+    history = np.array(pretrain)
+    per_year = max(1, -(-test.env.n_steps // cfg.rollout_steps))
+    return {"actor": cfg.actor, "agents": out,
+            "pretrain_mean_reward_kw_first_year": history[:per_year].mean(0).tolist(),
+            "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist()}
+
+
+def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(), progress: bool = True,
+          stop_after_updates: int | None = None) -> dict | None:
+    """Run or resume both phases; the results dict, or None when stopped by the update budget."""
+    torch.set_num_threads(1)
+    run_dir = Path(run.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / CHECKPOINT
+    budget = [stop_after_updates]
+    stored = None
+    if ckpt.exists():
+        stored = load_checkpoint(ckpt)
+        _check_compatible(ckpt, stored[1], cfg, run)
+
+    pretrain, agents = _pretrain_phase(cfg, run, band)
+    if (run_dir / PRETRAINED).exists():
+        pre_tensors, pre_meta = load_checkpoint(run_dir / PRETRAINED)
+        _check_compatible(run_dir / PRETRAINED, pre_meta, cfg, run)
+        pretrain.restore(pre_tensors, pre_meta)
+    else:
+        if stored is not None and stored[1]["phase"] == "pretrain":
+            pretrain.restore(*stored)
+        if not _run_phase(pretrain, cfg, run, band, agents, progress, budget):
+            return None
+        save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
+                        _meta(pretrain, cfg, run, band, agents))
+    pre_weights = {k[4:]: v for k, v in pretrain.tensors().items() if k.startswith("ppo.model.")}
+
+    test, test_agents = _test_phase(cfg, run, band, pre_weights)
+    if stored is not None and stored[1]["phase"] == "test":
+        test.restore(*stored)
+    if not _run_phase(test, cfg, run, band, test_agents, progress, budget):
+        return None
+    save_checkpoint(run_dir / FINAL, test.tensors(), _meta(test, cfg, run, band, test_agents))
+    results = _results(test, test_agents, pretrain.reward_history, cfg)
+    tmp = run_dir / f".{RESULTS}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(results, indent=1))
+    os.replace(tmp, run_dir / RESULTS)
+    return results
+
+
+# --- Using a trained policy -------------------------------------------------------------------
+
+class PolicyController:
+    """One trained actor for deployment: act(x_actor) -> u for a single house."""
+
+    def __init__(self, model: ActorCritic, n_agents: int, agent: int, greedy: bool = True):
+        self.model, self.n_agents, self.agent, self.greedy = model, n_agents, agent, greedy
+
+    @torch.no_grad()
+    def p_on(self, x_actor: np.ndarray) -> float:
+        """P(u=1) for Eq. 16 = (T_b [C], mu [C], F_E, P_PV/F_P, t); the backup neuron included."""
+        x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, 5)
+        x = x.expand(self.n_agents, 1, 5)  # the stacked layers run every agent of the file
+        logit, forced = self.model.actor(x)
+        return float(p_on(logit, forced)[self.agent, 0])
+
+    def act(self, x_actor: np.ndarray) -> int:
+        p = self.p_on(x_actor)
+        return int(p >= 0.5) if self.greedy else int(np.random.random() < p)
+
+
+def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:
+    """The actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
+    path = Path(path)
+    tensors, meta = load_checkpoint(path)
+    fields = {f.name for f in dataclasses.fields(PPOConfig)}
+    cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
+    n_agents = len(meta["agents"])
+    if not 0 <= agent < n_agents:
+        raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
+    model = ActorCritic(cfg, ComfortBand(**meta["band"]), list(range(n_agents)))
+    try:
+        model.load_state_dict({k[len("ppo.model."):]: v for k, v in tensors.items()
+                               if k.startswith("ppo.model.")})
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({e})") from None
+    return PolicyController(model, n_agents, agent, greedy)
+
+
+# --- Command line -----------------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m ewh_control.train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--run-dir", required=True, help="checkpoints and results go here; resumes from it")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="one pre-trained agent per seed")
+    p.add_argument("--train-house", default="training")
+    p.add_argument("--test-houses", nargs="+", default=["house1"])
+    p.add_argument("--days", type=int, default=None, help="use only the first DAYS days of each house")
+    p.add_argument("--checkpoint-every", type=int, default=50, help="updates between checkpoints")
+    p.add_argument("--stop-after-updates", type=int, default=None,
+                   help="checkpoint and stop after this many updates in this invocation "
+                        "(time-sliced runs); re-run to continue")
+    p.add_argument("--no-progress", action="store_true")
+    for f in dataclasses.fields(PPOConfig):
+        kind = {bool: lambda s: s.lower() in ("1", "true", "yes")}.get(type(f.default), type(f.default))
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default,
+                       help="PPOConfig." + f.name)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    cfg = PPOConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(PPOConfig)})
+    run = RunSpec(run_dir=args.run_dir, seeds=tuple(args.seeds), train_house=args.train_house,
+                  test_houses=tuple(args.test_houses), days=args.days,
+                  checkpoint_every_updates=args.checkpoint_every)
+    t0 = time.perf_counter()
+    try:
+        results = train(cfg, run, progress=not args.no_progress,
+                        stop_after_updates=args.stop_after_updates)
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if results is None:
+        print(f"stopped after {args.stop_after_updates} updates; re-run to resume from "
+              f"{Path(args.run_dir) / CHECKPOINT}")
+        return 0
+    print(f"done in {time.perf_counter() - t0:.0f} s; results in {Path(args.run_dir) / RESULTS}")
+    for a in results["agents"]:
+        print(f"seed {a['seed']} {a['house']}: bill PPO {a['ppo']['bill_eur']:.2f} EUR vs HC "
+              f"{a['hc']['bill_eur']:.2f}, MMP {a['ppo']['mmp_kw']:.2f} vs {a['hc']['mmp_kw']:.2f} kW, "
+              f"mean reward {a['ppo']['mean_reward_kw']:+.3f} vs {a['hc']['mean_reward_kw']:+.3f} kW")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,99 @@
+"""PPO pieces (Eq. 11-15), the expert actor's structure, batched agents, and that it learns."""
+
+import numpy as np
+import pytest
+import torch
+
+from ewh_control.controllers import ComfortBand
+from ewh_control.env import EWHVecEnv
+from ewh_control.ppo import PPO, PPOConfig, gae, log_prob_entropy
+from ewh_control.train import collect
+from ewh_sim.household import builtin_house
+
+BAND = ComfortBand()
+
+
+def test_gae_is_the_discounted_sum_of_td_errors():
+    """Eq. 14: A_t = sum_l (gamma lambda)^l delta_{t+l}, delta by Eq. 15, bootstrapped at the end."""
+    g = torch.Generator().manual_seed(0)
+    reward, value = torch.randn(7, 2, 3, generator=g), torch.randn(7, 2, 3, generator=g)
+    next_value = torch.randn(2, 3, generator=g)
+    gamma, lam = 0.9, 0.8
+    adv, target = gae(reward, value, next_value, gamma, lam)
+    values = torch.cat([value, next_value.unsqueeze(0)])
+    delta = reward + gamma * values[1:] - values[:-1]
+    for t in range(7):
+        expected = sum((gamma * lam) ** l * delta[t + l] for l in range(7 - t))
+        torch.testing.assert_close(adv[t], expected)
+    torch.testing.assert_close(target, adv + value)
+
+
+def test_log_probabilities_and_gradients_are_finite_where_the_backup_forces():
+    logit = torch.tensor([50.0, -50.0, 0.3, 0.0], requires_grad=True)
+    forced = torch.tensor([0.0, 1.0, -1.0, 1.0])  # off at T_max, on at T_min, free, on
+    u = torch.tensor([0.0, 1.0, 1.0, 1.0])
+    lp, entropy = log_prob_entropy(logit, forced, u)
+    assert lp[[0, 1, 3]].eq(0).all() and entropy[[0, 1, 3]].eq(0).all()
+    torch.testing.assert_close(lp[2], torch.nn.functional.logsigmoid(torch.tensor(0.3)))
+    (lp.sum() + entropy.sum()).backward()
+    assert torch.isfinite(logit.grad).all() and logit.grad[[0, 1, 3]].eq(0).all()
+
+
+@pytest.mark.parametrize("blend, touched", [(False, range(20, 24)), (True, range(18, 26))])
+def test_the_hour_selects_the_sub_network(blend, touched):
+    """Changing sub-network 5 changes the policy at hour 5 only (and, blended, its neighbours' halves)."""
+    ppo = PPO(PPOConfig(expert_blend_hours=blend), BAND, seeds=[3])
+    x = torch.stack([torch.full((96,), 50.0), torch.full((96,), 50.0), torch.full((96,), 0.6),
+                     torch.full((96,), 0.4), torch.arange(96.0)], dim=1).view(1, 96, 5)
+    before = ppo.model.actor(x)[0]
+    with torch.no_grad():
+        ppo.model.actor.layers[2].bias[0, 5] += 1.0
+    changed = (ppo.model.actor(x)[0] != before).view(-1).nonzero().view(-1).tolist()
+    assert changed == list(touched)
+
+
+def _summer_env(n: int, days: int = 10) -> EWHVecEnv:
+    return EWHVecEnv([builtin_house("training").window(96 * 160, 96 * days)] * n)
+
+
+def test_batched_agents_learn_as_they_would_alone():
+    cfg = PPOConfig(rollout_steps=96, update_epochs=2, minibatches=2)
+    alone, batch = PPO(cfg, BAND, seeds=[5]), PPO(cfg, BAND, seeds=[5, 6, 7])
+    for ppo, env in ((alone, _summer_env(1, 2)), (batch, _summer_env(3, 2))):
+        for _ in range(2):
+            ppo.update(*collect(ppo, env, 96)[:2])
+    for (name, p1), p3 in zip(alone.model.named_parameters(), batch.model.parameters()):
+        torch.testing.assert_close(p1[0], p3[0], rtol=1e-6, atol=1e-7, msg=name)
+        assert not torch.equal(p3[0], p3[1])
+
+
+def test_ppo_improves_the_mean_reward():
+    """Two seeded agents on ten June days, looped: the last loops earn clearly more than the first.
+
+    A larger learning rate than the default makes the short run informative; with the advantage
+    sign flipped (learning the wrong way) this fails.
+    """
+    torch.set_num_threads(1)
+    cfg = PPOConfig(rollout_steps=240, learning_rate=3e-3)
+    ppo, env = PPO(cfg, BAND, seeds=[11, 12]), _summer_env(2)
+    per_loop = []
+    for _ in range(6):
+        rewards = []
+        for _ in range(env.n_steps // cfg.rollout_steps):
+            rollout, next_value, _ = collect(ppo, env, cfg.rollout_steps)
+            ppo.update(rollout, next_value)
+            rewards.append(rollout.reward_kw.mean((0, 2)))
+        per_loop.append(torch.stack(rewards).mean(0).numpy())
+    first, last = per_loop[0], np.mean(per_loop[-2:], axis=0)
+    assert np.all(last > first + 0.008), (first, last)
+
+
+def test_several_envs_per_agent_share_one_agent():
+    cfg = PPOConfig(rollout_steps=48, envs_per_agent=2, update_epochs=1)
+    ppo, env = PPO(cfg, BAND, seeds=[1, 2]), _summer_env(4, 1)
+    before = [p.detach().clone() for p in ppo.model.parameters()]
+    rollout, next_value, p_ewh_w = collect(ppo, env, 48)
+    assert rollout.x_actor.shape == (48, 2, 2, 5) and next_value.shape == (2, 2)
+    assert p_ewh_w.shape == (4, 48)
+    ppo.update(rollout, next_value)
+    assert all(not torch.equal(b, p) for b, p in zip(before, ppo.model.parameters()))

@@ -1,0 +1,136 @@
+"""Trainer: both phases, checkpoints, resume bit-identical after a stop or a kill, clear errors."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from ewh_control.ppo import PPOConfig
+from ewh_control.train import (CHECKPOINT, FINAL, PRETRAINED, RESULTS, CheckpointError, RunSpec,
+                               load_checkpoint, load_policy, train)
+
+REPO = Path(__file__).resolve().parents[1]
+# Two days of data, 8 pre-training and 4 test updates of 48 steps: a whole run in about a second.
+CFG = PPOConfig(pretrain_years=2, rollout_steps=48)
+CLI = ["--days", "2", "--seeds", "0", "1", "--test-houses", "house1", "house4",
+       "--pretrain-years", "2", "--rollout-steps", "48", "--checkpoint-every", "2", "--no-progress"]
+
+
+def _run(run_dir, **kwargs) -> RunSpec:
+    return RunSpec(run_dir=str(run_dir), seeds=(0, 1), test_houses=("house1", "house4"), days=2,
+                   checkpoint_every_updates=2, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run."""
+    run_dir = tmp_path_factory.mktemp("uninterrupted")
+    results = train(CFG, _run(run_dir), progress=False)
+    return run_dir, results
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    for name in (PRETRAINED, FINAL):
+        ta, tb = load_file(a / name), load_file(b / name)
+        assert ta.keys() == tb.keys()
+        for key in ta:
+            assert torch.equal(ta[key], tb[key]), f"{name}: {key} differs"
+    assert json.loads((a / RESULTS).read_text()) == json.loads((b / RESULTS).read_text())
+
+
+def test_a_run_gives_results_for_every_seed_and_house(reference):
+    run_dir, results = reference
+    assert [(a["seed"], a["house"]) for a in results["agents"]] == [
+        (0, "house1"), (0, "house4"), (1, "house1"), (1, "house4")]
+    for a in results["agents"]:
+        assert a["ppo"]["bill_eur"] > 0 and a["hc"]["bill_eur"] > 0
+    assert results["agents"][0]["hc"] == results["agents"][2]["hc"]  # same house, same baseline
+    assert results["agents"][0]["ppo"] != results["agents"][2]["ppo"]  # other seed, other agent
+    assert sorted(p.name for p in run_dir.iterdir()) == sorted([CHECKPOINT, PRETRAINED, FINAL, RESULTS])
+
+
+def test_resume_after_stops_is_bit_identical(reference, tmp_path):
+    """Stopped after update 3 (between regular checkpoints) and at the phase switch."""
+    assert train(CFG, _run(tmp_path), progress=False, stop_after_updates=3) is None
+    assert load_checkpoint(tmp_path / CHECKPOINT)[1]["update"] == 3
+    assert train(CFG, _run(tmp_path), progress=False, stop_after_updates=6) is None
+    assert (tmp_path / PRETRAINED).exists() and not (tmp_path / FINAL).exists()
+    train(CFG, _run(tmp_path), progress=False)
+    _assert_same_run(reference[0], tmp_path)
+
+
+def test_resume_after_kill_is_bit_identical(reference, tmp_path):
+    """SIGKILL the command line mid-run, as soon as a checkpoint exists, then resume.
+
+    Whatever the kill interrupts (an update after the checkpoint, or the checkpoint write itself)
+    is redone from the last complete checkpoint."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cmd = [sys.executable, "-m", "ewh_control.train", "--run-dir", str(tmp_path), *CLI]
+    proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / CHECKPOINT).exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / FINAL).exists(), "the run ended before it could be killed"
+    subprocess.run(cmd, env=env, cwd=REPO, check=True, stdout=subprocess.DEVNULL)
+    _assert_same_run(reference[0], tmp_path)
+
+
+def _corrupt(path: Path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "flipped":
+        data[-3] ^= 0xFF
+        path.write_bytes(bytes(data))
+    else:
+        path.write_bytes(b"not a checkpoint at all")
+
+
+@pytest.mark.parametrize("how, message", [("truncated", "not a readable safetensors"),
+                                          ("flipped", "corrupted"), ("garbage", "not a readable")])
+def test_a_damaged_checkpoint_is_refused_naming_the_file(tmp_path, how, message):
+    train(CFG, _run(tmp_path), progress=False, stop_after_updates=2)
+    _corrupt(tmp_path / CHECKPOINT, how)
+    with pytest.raises(CheckpointError, match=message) as err:
+        train(CFG, _run(tmp_path), progress=False)
+    assert str(tmp_path / CHECKPOINT) in str(err.value)
+
+
+def test_another_architecture_or_config_is_refused(reference, tmp_path):
+    run_dir = reference[0]
+    with pytest.raises(CheckpointError, match="wrong architecture") as err:
+        train(dataclasses.replace(CFG, actor="fc"), _run(run_dir), progress=False)
+    assert str(run_dir / CHECKPOINT) in str(err.value)
+    with pytest.raises(CheckpointError, match=r"config values for \['learning_rate'\]"):
+        train(dataclasses.replace(CFG, learning_rate=1e-3), _run(run_dir), progress=False)
+    (tmp_path / "x.safetensors").write_bytes(b"\x00" * 16)
+    with pytest.raises(CheckpointError, match="x.safetensors"):
+        load_policy(tmp_path / "x.safetensors")
+
+
+def test_the_cli_reports_a_bad_checkpoint(tmp_path):
+    (tmp_path / CHECKPOINT).write_bytes(b"junk")
+    from ewh_control.train import main
+    assert main(["--run-dir", str(tmp_path), *CLI]) == 2
+
+
+def test_a_loaded_policy_obeys_the_backup_and_matches_the_trained_actor(reference):
+    run_dir = reference[0]
+    policy = load_policy(run_dir / FINAL, agent=3)
+    tensors, _ = load_checkpoint(run_dir / FINAL)
+    assert torch.equal(policy.model.actor.layers[0].weight,
+                       tensors["ppo.model.actor.layers.0.weight"])
+    assert policy.act(np.array([44.0, 50.0, 0.5, 0.5, 40])) == 1
+    assert policy.act(np.array([55.0, 50.0, 0.5, 0.5, 48])) == 0
+    assert 0.0 < policy.p_on(np.array([50.0, 50.0, 0.5, 0.5, 48])) < 1.0
