@@ -7,7 +7,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=["ewh_control", "ewh_sim", "tariff_monitor", "msg_schemas"],
-    package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control": ["config/*.yaml"]},
+    package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control": ["config/*.yaml", "policies/*.safetensors"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from datetime import datetime
+from pathlib import Path
 from typing import ClassVar
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
@@ -58,13 +59,16 @@ class Observation:
     pv_w: float
     load_w: float
     u_prev: int  # command applied in the previous step
+    f_e: float = math.nan    # the day's PV energy forecast feature, Eq. 8
+    f_p_w: float = math.nan  # the day's PV peak forecast, Eq. 9
 
     @classmethod
     def from_records(cls, state: dict, inputs: dict, u_prev: int) -> "Observation":
         """The view of one step from its /ewh/state and /household/inputs records."""
         return cls(stamp_s=state["stamp_s"], t_backup_c=state["t_backup_c"],
                    t_mean_c=state["t_mean_c"], pv_w=inputs["pv_w"], load_w=inputs["load_w"],
-                   u_prev=u_prev)
+                   u_prev=u_prev, f_e=inputs.get("f_e", math.nan),
+                   f_p_w=inputs.get("f_p_w", math.nan))
 
 
 @dataclass(frozen=True)
@@ -109,7 +113,43 @@ class RuleBasedController:
         return 1 if hours_in < self.duration_h else int(obs.u_prev)
 
 
-CONTROLLERS = {c.name: c for c in (HysteresisController, RuleBasedController)}
+SHIPPED_POLICY = str(Path(__file__).resolve().parent / "policies" / "expert_ppo.safetensors")
+
+
+@dataclass(frozen=True)
+class PPOController:
+    """A PPO actor from a checkpoint of `python -m ewh_control.train` (expert or fully connected).
+
+    Greedy on the actor input of Eq. 16: (T_b, mu, F_E, P_PV / F_P, t), t the local quarter of the
+    day. The default is the shipped expert actor, pre-trained 15 years on the training set.
+    """
+
+    name: ClassVar[str] = "ppo"
+    checkpoint: str = SHIPPED_POLICY
+    agent: int = 0
+    timezone: str = "Europe/Brussels"
+
+    def __post_init__(self) -> None:
+        from ewh_control.train import CheckpointError, load_policy  # torch only when asked for
+
+        try:
+            object.__setattr__(self, "_policy", load_policy(self.checkpoint, agent=self.agent))
+        except (CheckpointError, OSError) as err:
+            raise ValueError(f"parameter checkpoint: {err}") from None
+
+    def act(self, obs: Observation) -> int:
+        from ewh_control.mdp import quarter_of_day
+
+        pv_share = obs.pv_w / obs.f_p_w if obs.f_p_w > 0 else 0.0
+        x = np.array([obs.t_backup_c, obs.t_mean_c, obs.f_e, pv_share,
+                      quarter_of_day(obs.stamp_s, self.timezone)[0]])
+        p_on = self._policy.p_on(x)
+        if not math.isfinite(p_on):
+            raise ValueError(f"the policy gave P(u=1) = {p_on} for input {x.tolist()}")
+        return int(p_on >= 0.5)
+
+
+CONTROLLERS = {c.name: c for c in (HysteresisController, RuleBasedController, PPOController)}
 
 
 def controller_class(name: str):
@@ -144,10 +184,14 @@ def decide(controller, obs: Observation, band: ComfortBand) -> Decision:
 
     Safe action: the backup H on the best valid temperature with the element asked off, so it heats
     only below T_min and never above T_max; off when no temperature can be trusted (the heater's
-    own cut-out thermostat still protects the tank).
+    own cut-out thermostat still protects the tank). A policy that fails (a NaN from a network)
+    gets the same: the backup H with the element asked off.
     """
     if _plausible(obs.t_backup_c, band) and _plausible(obs.t_mean_c, band):
-        u_policy = int(controller.act(obs))
+        try:
+            u_policy = int(controller.act(obs))
+        except ValueError as err:
+            return Decision(int(backup_action(obs.t_backup_c, 0, band)), 0, True, f"policy failed: {err}")
         return Decision(int(backup_action(obs.t_backup_c, u_policy, band)), u_policy, False)
     for name in ("t_backup_c", "t_mean_c"):
         t = getattr(obs, name)

@@ -106,7 +106,8 @@ def parse_args(argv=None):
     p.add_argument("--first-day", type=float, default=0, help="days into the house data to start")
     p.add_argument("--house", default="default", help="built-in house name")
     p.add_argument("--seed", type=int, default=0, help="seed of the built-in house data")
-    p.add_argument("--controller", default="hc", help="agent controller: hc or rbc (default hc)")
+    p.add_argument("--controller", default="ppo",
+                   help="agent controller: hc, rbc or ppo (default ppo: the shipped expert actor)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=controller_param,
                    help="a controller parameter, e.g. --param t_rbc_h=10 (repeatable)")
     p.add_argument("--one-process", action="store_true", help="all nodes in this process")

@@ -14,6 +14,7 @@ import numpy as np
 
 from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
 from ewh_sim.household import HouseholdData
+from ewh_sim.forecast import house_forecast_features
 from ewh_sim.importer import load_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
@@ -31,9 +32,13 @@ class Scenario:
     band: ComfortBand = ComfortBand()
     tariff: TariffParams = TariffParams()
     t_init_c: float = 50.0
+    # PV forecast features per step (Eq. 8-9); by default the perfect forecast of `house` itself
+    forecast: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         make_controller(self.controller, **self.controller_params)  # fail now, not in a node
+        if self.forecast is None:
+            object.__setattr__(self, "forecast", house_forecast_features(self.house))
 
     @property
     def n_steps(self) -> int:
@@ -48,7 +53,11 @@ def make_scenario(house: str = "default", days: float = 365, first_day: float = 
     n = int(round(days * steps_per_day))
     if n < 1:
         raise ValueError(f"days must cover at least one step, got {days}")
-    return Scenario(house=data.window(int(round(first_day * steps_per_day)), n), **kwargs)
+    first = int(round(first_day * steps_per_day))
+    # forecast on whole days of the loaded data, as the playback node computes it
+    f_e, f_p_w = house_forecast_features(data)
+    return Scenario(house=data.window(first, n), forecast=(f_e[first:first + n], f_p_w[first:first + n]),
+                    **kwargs)
 
 
 @dataclass
@@ -59,6 +68,8 @@ class Trace:
     pv_w: np.ndarray
     load_w: np.ndarray
     draw_l: np.ndarray
+    f_e: np.ndarray
+    f_p_w: np.ndarray
     t_top_c: np.ndarray
     t_bottom_c: np.ndarray
     t_backup_c: np.ndarray
@@ -110,7 +121,8 @@ def run_in_process(scenario: Scenario) -> RunResult:
         stamp = house.stamp_s(k)
         state = plant.readings(stamp)
         inputs = {"stamp_s": stamp, "pv_w": float(house.pv_w[k]), "load_w": float(house.load_w[k]),
-                  "draw_l": float(house.draw_l[k])}
+                  "draw_l": float(house.draw_l[k]), "f_e": float(scenario.forecast[0][k]),
+                  "f_p_w": float(scenario.forecast[1][k])}
         decision = decide(controller, Observation.from_records(state, inputs, u_prev), scenario.band)
         power = plant.step(stamp, decision.u, inputs["draw_l"])
         meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])

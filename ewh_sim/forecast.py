@@ -64,8 +64,10 @@ def pv_forecast_features(pv_w: np.ndarray, local_day: np.ndarray, inverter_w: fl
 
 def house_forecast_features(house, method: str = "perfect",
                             clear_sky_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Forecast features of a HouseholdData, on its local days and its inverter limit P_inv."""
-    if house.inverter_w is None:
-        raise ValueError(f"household {house.name!r} has no inverter_w (P_inv) for Eq. 8")
+    """Forecast features of a HouseholdData, on its local days and its inverter limit P_inv.
+
+    Measured data rarely state P_inv: without it the series' peak PV power stands in.
+    """
+    inverter_w = house.inverter_w or max(float(np.max(house.pv_w, initial=0.0)), 1.0)
     day = local_day_index(house.start_s, len(house), house.step_s)
-    return pv_forecast_features(house.pv_w, day, house.inverter_w, house.step_s, method, clear_sky_w)
+    return pv_forecast_features(house.pv_w, day, inverter_w, house.step_s, method, clear_sky_w)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
+from ewh_sim.forecast import house_forecast_features
 from ewh_sim.importer import load_house
 from msg_schemas.contract import HOUSEHOLD
 from msg_schemas.convert import clock_seconds, to_msg
@@ -26,6 +27,7 @@ class PlaybackNode(Node):
             timezone=declare(self, "timezone", "Europe/Brussels"))
         self.get_logger().info(f"household {self.data.name}: {len(self.data)} steps of "
                                f"{self.data.step_s:g} s from {self.data.start_s:.0f} s")
+        self.f_e, self.f_p_w = house_forecast_features(self.data)  # perfect day-ahead (paper)
         self.household_pub = record_publisher(self, HOUSEHOLD)
         self.clock_sub = clock_subscription(self, self.on_clock)
 
@@ -40,7 +42,7 @@ class PlaybackNode(Node):
         k = int(k)
         self.household_pub.publish(to_msg(HOUSEHOLD, {
             "stamp_s": stamp, "pv_w": self.data.pv_w[k], "load_w": self.data.load_w[k],
-            "draw_l": self.data.draw_l[k]}))
+            "draw_l": self.data.draw_l[k], "f_e": self.f_e[k], "f_p_w": self.f_p_w[k]}))
 
 
 def main(args=None) -> None:

@@ -68,8 +68,9 @@ CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock",
 
 HOUSEHOLD = Record(
     "/household/inputs",
-    ("stamp_s", "pv_w", "load_w", "draw_l"),
-    "Household inputs of one step: mean PV power [W], mean inflexible load [W], hot water drawn [L].",
+    ("stamp_s", "pv_w", "load_w", "draw_l", "f_e", "f_p_w"),
+    "Household inputs of one step: mean PV power [W], mean inflexible load [W], hot water drawn at "
+    "the tap [L], and the day's PV forecast features F_E [-] (Eq. 8) and F_P [W] (Eq. 9).",
 )
 EWH_STATE = Record(
     "/ewh/state",

@@ -93,3 +93,33 @@ def test_rule_based_controller_stays_behind_the_backup():
 def test_rule_based_controller_refuses_bad_parameters(params, named):
     with pytest.raises(ValueError, match=named):
         make_controller("rbc", **params)
+
+
+def test_ppo_controller_runs_the_shipped_expert_actor_behind_the_backup():
+    ppo = make_controller("ppo")
+    sunny = Observation(stamp_s=1656676800.0, t_backup_c=50.0, t_mean_c=50.0, pv_w=3000.0,
+                        load_w=300.0, u_prev=0, f_e=1.2, f_p_w=4000.0)
+    assert ppo.act(sunny) in (0, 1)
+    assert decide(ppo, Observation(**{**sunny.__dict__, "t_backup_c": 44.0}), BAND).u == 1
+    assert decide(ppo, Observation(**{**sunny.__dict__, "t_backup_c": 56.0}), BAND).u == 0
+
+
+def test_a_nan_from_the_network_gives_the_safe_action():
+    import torch
+    ppo = make_controller("ppo")
+    with torch.no_grad():
+        for p in ppo._policy.model.parameters():
+            p.fill_(float("nan"))
+    obs = Observation(stamp_s=1656676800.0, t_backup_c=50.0, t_mean_c=50.0, pv_w=0.0, load_w=0.0,
+                      u_prev=1, f_e=0.5, f_p_w=1000.0)
+    d = decide(ppo, obs, BAND)
+    assert d.fallback and d.u == 0 and "policy failed" in d.reason
+
+
+def test_ppo_controller_names_a_bad_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="parameter checkpoint"):
+        make_controller("ppo", checkpoint=str(tmp_path / "absent.safetensors"))
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="broken.safetensors"):
+        make_controller("ppo", checkpoint=str(broken))

@@ -67,7 +67,7 @@ def test_stamp_is_read_from_raw_cdr():
 
     from msg_schemas.convert import clock_msg, to_msg
 
-    values = {"stamp_s": 1633039200.0, "pv_w": 1.0, "load_w": 2.0, "draw_l": 3.0}
+    values = {"stamp_s": 1633039200.0, "pv_w": 1.0, "load_w": 2.0, "draw_l": 3.0, "f_e": 0.5, "f_p_w": 4000.0}
     assert stamp_ns(HOUSEHOLD.msg_type, serialize_message(to_msg(HOUSEHOLD, values))) == 1633039200 * 10**9
     assert stamp_ns(CLOCK.msg_type, serialize_message(clock_msg(1633039200.25))) == 1633039200_250_000_000
     assert stamp_ns(HOUSEHOLD.msg_type, b"\x00\x01") is None
@@ -206,7 +206,7 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         deadline = time.monotonic() + 20
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
-        sent = [{"stamp_s": 1.6e9 + 900.0 * k, "pv_w": k * 0.5, "load_w": 300.0 + k, "draw_l": k % 7}
+        sent = [{"stamp_s": 1.6e9 + 900.0 * k, "pv_w": k * 0.5, "load_w": 300.0 + k, "draw_l": k % 7, "f_e": 0.5, "f_p_w": 4000.0}
                 for k in range(n)]
         for values in sent:
             pub.publish(to_msg(HOUSEHOLD, values))
@@ -271,8 +271,12 @@ def test_truncated_foreign_and_missing_files_give_clear_errors(recorded_week, tm
         assert "error: " in capsys.readouterr().err
     with pytest.raises(RecordingError, match="cannot read"):
         read_log(tmp_path / "absent.mcap")
+    from mcap.reader import make_reader
+    with open(mcap_of(folder), "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[1]
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2   # inside a chunk's compressed data
     corrupt = bytearray(data)
-    corrupt[len(data) // 3: len(data) // 3 + 64] = bytes(64)
+    corrupt[middle: middle + 64] = bytes(64)
     (tmp_path / "corrupt.mcap").write_bytes(bytes(corrupt))
     with pytest.raises(RecordingError, match="corrupted MCAP file"):
         list(read_log(tmp_path / "corrupt.mcap"))
@@ -294,13 +298,13 @@ def test_gaps_wrong_schemas_and_foreign_topics_are_named(tmp_path):
     for k in [0, 1, 2, 5, 6, 7]:  # steps 3 and 4 missing
         stamp = t0 + 900.0 * k
         rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
-            "stamp_s": stamp, "pv_w": 0.0, "load_w": 500.0, "draw_l": 0.0})), k * 10)
+            "stamp_s": stamp, "pv_w": 0.0, "load_w": 500.0, "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0})), k * 10)
         rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
             "stamp_s": stamp, "p_ewh_w": 2400.0, "t_outlet_c": 50.0, "cutout": 0.0})), k * 10 + 1)
     rec.add(EWH_POWER.topic, serialize_message(to_msg(HOUSEHOLD, {   # wrong schema
-        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0})), 100)
+        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0})), 100)
     rec.add("/stranger", serialize_message(to_msg(HOUSEHOLD, {
-        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0})), 101)
+        "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0})), 101)
     rec.close()
     problems = [(m.topic, m.log_time_ns, m.problem) for m in read_log(path) if m.problem]
     assert problems == [(EWH_POWER.topic, 100, f"fields '{HOUSEHOLD.label}', expected '{EWH_POWER.label}'"),

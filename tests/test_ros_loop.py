@@ -26,10 +26,11 @@ def ros_run(scenario, one_process, first_day=0.0, days=2.0, **plant):
     return result
 
 
-@pytest.mark.parametrize("one_process, first_day", [(False, 0.0), (True, 240.0)])
-def test_ros_loop_equals_in_process_run(ros_domain, one_process, first_day):
+@pytest.mark.parametrize("one_process, first_day, controller",
+                         [(False, 0.0, "hc"), (True, 240.0, "ppo")])
+def test_ros_loop_equals_in_process_run(ros_domain, one_process, first_day, controller):
     """Same action every step, same temperatures and powers, same bill (two days each)."""
-    scenario = make_scenario(days=2, first_day=first_day)
+    scenario = make_scenario(days=2, first_day=first_day, controller=controller)
     trace, tariff_last, _ = ros_run(scenario, one_process, first_day=first_day)
     expected = run_in_process(scenario)
     for name in Trace.__dataclass_fields__:
@@ -163,7 +164,7 @@ def test_agent_node_takes_the_safe_action_on_a_nan_reading(ros_domain):
             state_pub.publish(to_msg(EWH_STATE, {"stamp_s": stamp, "t_top_c": t_mean, "t_bottom_c": t_backup,
                                                  "t_backup_c": t_backup, "t_mean_c": t_mean}))
             household_pub.publish(to_msg(HOUSEHOLD, {"stamp_s": stamp, "pv_w": 0.0, "load_w": 0.0,
-                                                     "draw_l": 0.0}))
+                                                     "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0}))
         deadline = time.monotonic() + 20
         while len(commands) < 3 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
