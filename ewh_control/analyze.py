@@ -11,9 +11,8 @@ gaps in the steps are reported by name; they never stop the analysis of what is 
 from __future__ import annotations
 
 import argparse
-import os
+import io
 import sys
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ewh_control.controllers import ComfortBand
+from ewh_control.atomic import write_atomically
 from ewh_control.launch import write_json_atomically
 from ewh_control.recording import RecordingError, describe_gaps, read_log, step_gaps
 from ewh_control.simulation import Trace, format_summary, summarize
@@ -156,15 +156,12 @@ def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
     ax_t.set_xlabel("UTC")
     ax_t.legend(loc="upper right")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp.png")
-    os.close(fd)
+    png = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, out)
+        fig.savefig(png, format="png", dpi=100)
     finally:
-        Path(tmp).unlink(missing_ok=True)
         plt.close(fig)
+    write_atomically(out, png.getvalue())
     return len(t_in)
 
 

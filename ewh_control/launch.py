@@ -20,12 +20,12 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ewh_control.simulation import Scenario, Trace, format_summary, make_scenario, meter_trace, summarize
+from ewh_control.atomic import write_atomically
+from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
 
 NODES = {  # node name -> (module whose main() runs it, its Node class)
     "plant": ("ewh_sim.plant_node", "PlantNode"),
@@ -80,13 +80,7 @@ def ros_args(params: dict, log_level: str) -> list[str]:
 
 
 def write_json_atomically(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomically(path, json.dumps(data, indent=2))
 
 
 def controller_param(text: str) -> tuple[str, float | str]:

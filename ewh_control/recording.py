@@ -16,7 +16,6 @@ import math
 import os
 import struct
 import sys
-import tempfile
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
+from ewh_control.atomic import write_atomically
 from msg_schemas.contract import CLOCK, RECORDS, QosSpec
 from msg_schemas.definitions import SCHEMA_ENCODING, definition
 
@@ -128,22 +128,6 @@ def contract_qos_dict(spec: QosSpec) -> dict:
 
 
 # --- writing --------------------------------------------------------------------------------
-
-def write_text_atomically(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes it 0600; bag metadata is as readable as the bag
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
 
 @dataclass
 class TopicLog:
@@ -256,7 +240,7 @@ def bag_metadata(mcap_name: str, topics: list[TopicLog], start_ns: int | None,
 
 def write_metadata(mcap_path: Path, topics: list[TopicLog], start_ns, end_ns) -> Path:
     path = mcap_path.parent / METADATA_FILE
-    write_text_atomically(path, yaml.safe_dump(
+    write_atomically(path, yaml.safe_dump(
         bag_metadata(mcap_path.name, topics, start_ns, end_ns), sort_keys=False))
     return path
 

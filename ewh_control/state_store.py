@@ -13,11 +13,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ewh_control.atomic import write_atomically
 
 MAGIC = b"EWHSTATE1\n"
 _META = "__meta__"
@@ -37,21 +37,7 @@ def save(path, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:
     np.savez(buffer, **{name: np.asarray(a) for name, a in arrays.items()}, **{_META: meta_bytes})
     payload = buffer.getvalue()
     digest = hashlib.sha256(payload).hexdigest().encode()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(MAGIC + digest + b"\n" + payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)   # make the rename itself durable
-    finally:
-        os.close(dir_fd)
+    write_atomically(path, MAGIC + digest + b"\n" + payload)
 
 
 def load(path) -> tuple[dict[str, np.ndarray], dict]:

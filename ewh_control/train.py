@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -30,9 +29,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
+from safetensors.torch import save
 from tqdm import tqdm
 
+from ewh_control.atomic import write_atomically
 from ewh_control.controllers import ComfortBand
 from ewh_control.env import EWHVecEnv, actor_input, critic_input
 from ewh_control.mdp import reward_kw
@@ -78,11 +78,7 @@ def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) ->
     """Write atomically: a temporary file in the same directory, fsync, then os.replace."""
     tensors = {k: v.detach().contiguous().clone() for k, v in tensors.items()}
     header = {"ewh_control": json.dumps({**meta, "sha256": _digest(tensors)}, sort_keys=True)}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save_file(tensors, str(tmp), metadata=header)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_atomically(path, save(tensors, metadata=header))
 
 
 def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
@@ -345,9 +341,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(), progr
         return None
     save_checkpoint(run_dir / FINAL, test.tensors(), _meta(test, cfg, run, band, test_agents))
     results = _results(test, test_agents, pretrain.reward_history, cfg)
-    tmp = run_dir / f".{RESULTS}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(results, indent=1))
-    os.replace(tmp, run_dir / RESULTS)
+    write_atomically(run_dir / RESULTS, json.dumps(results, indent=1))
     return results
 
 
