@@ -135,25 +135,6 @@ class MqttHeater:
         return sum(a != b for a, b in zip(relays, relays[1:]))
 
 
-def shm_files() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("*fastrtps*")}
-
-
-def remove_orphaned_shm(created: set[str]) -> None:
-    """Delete the new Fast DDS SHM files that no other live process maps (the killed agent's)."""
-    mapped = set()
-    for maps in Path("/proc").glob("[0-9]*/maps"):
-        if maps.parent.name == str(os.getpid()):
-            continue
-        try:
-            mapped |= {line.rsplit("/", 1)[-1].strip() for line in maps.read_text().splitlines()
-                       if "/dev/shm/" in line}
-        except OSError:
-            continue
-    for name in created - mapped:
-        Path("/dev/shm", name).unlink(missing_ok=True)
-
-
 def node(module: str, log: Path, *params: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", module, "--ros-args"]
     for p in params:
@@ -161,7 +142,8 @@ def node(module: str, log: Path, *params: str) -> subprocess.Popen:
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(log, "ab"))
 
 
-def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_domain, tmp_path):
+def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_domain, dds_shm_cleanup,
+                                                                        tmp_path):
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
@@ -180,7 +162,6 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     bridge_log, agent_log = tmp_path / "bridge.log", tmp_path / "agent.log"
     agent_params = ("clock_mode:=wall", "period_s:=2.0", "stale_s:=1.0",
                     f"state_file:={tmp_path / 'agent.state'}")
-    shm_before = shm_files()
     broker.start()
     heater = MqttHeater(broker.port)
     procs = {"bridge": node("ewh_control.mqtt_bridge", bridge_log, f"config:={tmp_path / 'heater.yaml'}",
@@ -250,7 +231,6 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
         rclpy.try_shutdown()
         heater.close()
         broker.stop()
-        remove_orphaned_shm(shm_files() - shm_before)
 
     (tmp_path / "trace.json").write_text(json.dumps({"heater": heater.log, "t0": t0, "t_end": t_end,
                                                      "events": events, "commands": commands}))

@@ -159,31 +159,8 @@ def test_inputs_only_replay_drives_the_loop_to_the_same_run(recorded_week, tmp_p
     assert again["tariff_monitor"] == live["tariff_monitor"] and again["ewh_kwh"] == live["ewh_kwh"]
 
 
-def shm_files() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("*fastrtps*")}
-
-
-def remove_orphaned_shm(created: set[str]) -> None:
-    """Delete the SHM files this test's killed process left: new ones no other live process maps.
-
-    This process (its ROS already shut down) still maps segments it shared with the killed
-    recorder, whose use counts the kill left behind, so it does not count.
-    """
-    mapped = set()
-    for maps in Path("/proc").glob("[0-9]*/maps"):
-        if maps.parent.name == str(os.getpid()):
-            continue
-        try:
-            mapped |= {line.rsplit("/", 1)[-1].strip() for line in maps.read_text().splitlines()
-                       if "/dev/shm/" in line}
-        except OSError:
-            continue
-    for name in created - mapped:
-        Path("/dev/shm", name).unlink(missing_ok=True)
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
-def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain, tmp_path, sig):
+def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain, dds_shm_cleanup, tmp_path, sig):
     """SIGINT/SIGTERM: a whole file with every message; SIGKILL: recovered, at most a chunk lost."""
     import rclpy
     from rclpy.duration import Duration
@@ -195,7 +172,6 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     from msg_schemas.rosnode import record_publisher
 
     n, path = 3000, tmp_path / "bag" / "bag_0.mcap"
-    before = shm_files()
     rclpy.init()
     node = Node("flood")
     pub = record_publisher(node, HOUSEHOLD)
@@ -232,7 +208,6 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         got = [m.value for m in read_log(path)]
         assert got == sent
         return
-    remove_orphaned_shm(shm_files() - before)
     with pytest.raises(RecordingError, match="truncated.*recover"):
         read_log(path)
     saved = tmp_path / "saved" / "saved_0.mcap"
