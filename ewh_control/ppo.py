@@ -105,6 +105,21 @@ def _scaled_temperature(t_c: torch.Tensor, band: ComfortBand) -> torch.Tensor:
     return (t_c - band.t_min_c) / (band.t_max_c - band.t_min_c)
 
 
+def _two_hidden_layers(shape: tuple, n_in: int, first: int, second: int,
+                       out_gain: float) -> nn.ModuleList:
+    """Stacked n_in -> first -> second -> 1, init gain sqrt(2) for the ReLU layers, `out_gain` last."""
+    return nn.ModuleList([StackedLinear(shape, n_in, first, math.sqrt(2)),
+                          StackedLinear(shape, first, second, math.sqrt(2)),
+                          StackedLinear(shape, second, 1, out_gain)])
+
+
+def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
+    """ReLU between the layers, linear output with its unit axis dropped."""
+    x = F.relu(layers[0](x))
+    x = F.relu(layers[1](x))
+    return layers[2](x).squeeze(-1)
+
+
 class Critic(nn.Module):
     """V(x) on the critic state Eq. 17: fully connected 2 x 28 ReLU (paper)."""
 
@@ -112,18 +127,14 @@ class Critic(nn.Module):
         super().__init__()
         self.band = band
         h = cfg.critic_hidden
-        self.layers = nn.ModuleList([StackedLinear((n_agents,), 9, h, math.sqrt(2)),
-                                     StackedLinear((n_agents,), h, h, math.sqrt(2)),
-                                     StackedLinear((n_agents,), h, 1, 1.0)])
+        self.layers = _two_hidden_layers((n_agents,), 9, h, h, 1.0)
 
     def forward(self, x_critic: torch.Tensor) -> torch.Tensor:
         """x_critic (A, B, 9): mu_t..mu_t3 [C], T_b - T_min [K], F_E, P_s, t_cos, t_sin -> (A, B)."""
         span = self.band.t_max_c - self.band.t_min_c
         x = torch.cat([_scaled_temperature(x_critic[..., :4], self.band),
                        x_critic[..., 4:5] / span, x_critic[..., 5:]], dim=-1)
-        x = F.relu(self.layers[0](x))
-        x = F.relu(self.layers[1](x))
-        return self.layers[2](x).squeeze(-1)
+        return _relu_mlp(self.layers, x)
 
 
 def _actor_features(x_actor: torch.Tensor, band: ComfortBand) -> torch.Tensor:
@@ -141,16 +152,12 @@ class FCActor(nn.Module):
         super().__init__()
         self.band = band
         h = cfg.fc_actor_hidden
-        self.layers = nn.ModuleList([StackedLinear((n_agents,), 5, h, math.sqrt(2)),
-                                     StackedLinear((n_agents,), h, h, math.sqrt(2)),
-                                     StackedLinear((n_agents,), h, 1, 0.01)])
+        self.layers = _two_hidden_layers((n_agents,), 5, h, h, 0.01)
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(logit, forced) with forced = -1 everywhere: the policy itself forces nothing."""
         x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0], dim=-1)
-        x = F.relu(self.layers[0](x))
-        x = F.relu(self.layers[1](x))
-        logit = self.layers[2](x).squeeze(-1)
+        logit = _relu_mlp(self.layers, x)
         return logit, torch.full_like(logit, -1.0)
 
 
@@ -173,17 +180,13 @@ class ExpertActor(nn.Module):
         self.band, self.blend = band, cfg.expert_blend_hours
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        self.layers = nn.ModuleList([StackedLinear(shape, 4, f, math.sqrt(2)),
-                                     StackedLinear(shape, f, h, math.sqrt(2)),
-                                     StackedLinear(shape, h, 1, 0.01)])
+        self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
         features = _actor_features(x_actor, self.band)
         x = features.unsqueeze(2).expand(-1, -1, N_HOURS, -1)
-        x = F.relu(self.layers[0](x))
-        x = F.relu(self.layers[1](x))
-        z = self.layers[2](x).squeeze(-1)  # (A, B, 24): every hour's logit
+        z = _relu_mlp(self.layers, x)  # (A, B, 24): every hour's logit
         quarter = x_actor[..., 4]
         if self.blend:
             # Hour centres sit at quarter 4h + 1.5; s is the position between two centres.
