@@ -93,11 +93,14 @@ class StackedLinear(nn.Module):
         for block in w:  # one (in, out) matrix per hour, or just one
             nn.init.orthogonal_(block.T, gain=self.gain, generator=generator)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # Agent layer: x (A, B, in) -> (A, B, out). Hourly layer: x (A, B, H, in) -> (A, B, H, out).
-        if self.weight.dim() == 3:
+    def forward(self, x: torch.Tensor, hours: torch.Tensor | None = None) -> torch.Tensor:
+        """Agent layer: x (A, B, in) -> (A, B, out). Hourly layer: x (A, B, K, in) and the hour of
+        each of the K slots, hours (A, B, K) -> (A, B, K, out), each slot through its hour's weights
+        (gathered per sample: 2 of 24 sub-networks run instead of all of them)."""
+        if hours is None:
             return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
-        return torch.einsum("abhi,ahio->abho", x, self.weight) + self.bias.unsqueeze(1)
+        rows = torch.arange(self.weight.shape[0]).view(-1, 1, 1)
+        return (x.unsqueeze(-1) * self.weight[rows, hours]).sum(-2) + self.bias[rows, hours]
 
 
 def _scaled_temperature(t_c: torch.Tensor, band: ComfortBand) -> torch.Tensor:
@@ -113,11 +116,11 @@ def _two_hidden_layers(shape: tuple, n_in: int, first: int, second: int,
                           StackedLinear(shape, second, 1, out_gain)])
 
 
-def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
+def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor, **kwargs) -> torch.Tensor:
     """ReLU between the layers, linear output with its unit axis dropped."""
-    x = F.relu(layers[0](x))
-    x = F.relu(layers[1](x))
-    return layers[2](x).squeeze(-1)
+    x = F.relu(layers[0](x, **kwargs))
+    x = F.relu(layers[1](x, **kwargs))
+    return layers[2](x, **kwargs).squeeze(-1)
 
 
 class Critic(nn.Module):
@@ -170,7 +173,7 @@ class ExpertActor(nn.Module):
     other have a similar policy": with expert_blend_hours the logit is interpolated linearly between
     the sub-networks of the two nearest hour centres (wrapping at midnight), so hour h dominates its
     own quarters and hands over smoothly to h +- 1; without it, hour h alone decides. All 24
-    sub-networks run as one batched matmul (stacked weights), the hour index gathers the result.
+    sub-networks' weights are stacked; each sample gathers the weights of its one or two hours.
     The final neuron is Eq. 10 applied to the probability: P(u=1) = H(T_b, sigmoid(z)), so
     P(u=1) = 1 at T_b <= T_min and 0 at T_b >= T_max; `forced` carries that decision.
     """
@@ -184,22 +187,20 @@ class ExpertActor(nn.Module):
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
-        features = _actor_features(x_actor, self.band)
-        x = features.unsqueeze(2).expand(-1, -1, N_HOURS, -1)
-        z = _relu_mlp(self.layers, x)  # (A, B, 24): every hour's logit
         quarter = x_actor[..., 4]
         if self.blend:
             # Hour centres sit at quarter 4h + 1.5; s is the position between two centres.
             s = (quarter - 1.5) / QUARTERS_PER_HOUR
             h0 = torch.floor(s)
-            w = s - h0
+            w = (s - h0).unsqueeze(-1)
             h0 = h0.long() % N_HOURS
-            h1 = (h0 + 1) % N_HOURS
-            logit = ((1 - w) * z.gather(-1, h0.unsqueeze(-1)).squeeze(-1)
-                     + w * z.gather(-1, h1.unsqueeze(-1)).squeeze(-1))
+            hours = torch.stack([h0, (h0 + 1) % N_HOURS], dim=-1)
+            mix = torch.cat([1 - w, w], dim=-1)
         else:
-            hour = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long()
-            logit = z.gather(-1, hour.unsqueeze(-1)).squeeze(-1)
+            hours = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long().unsqueeze(-1)
+            mix = torch.ones(hours.shape)
+        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
+        logit = (_relu_mlp(self.layers, x, hours=hours) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
         forced = torch.where(t_b <= self.band.t_min_c, 1.0,
                              torch.where(t_b >= self.band.t_max_c, 0.0, -1.0))
@@ -283,17 +284,24 @@ class PPO:
         # Seeded apart from the weight init stream, so sampling is independent of initial weights.
         self.generators = [torch.Generator().manual_seed(int(s) + 1_000_003) for s in self.seeds]
 
-    def _per_agent_uniform(self, shape: tuple[int, ...]) -> torch.Tensor:
-        return torch.stack([torch.rand(shape, generator=g) for g in self.generators])
+    def sample_uniforms(self, n_steps: int, n_envs: int) -> torch.Tensor:
+        """U(0, 1) for a rollout's action sampling, (n_steps, A, E): one draw per agent and rollout."""
+        return torch.stack([torch.rand((n_steps, n_envs), generator=g) for g in self.generators], 1)
 
     @torch.no_grad()
-    def act(self, x_actor: torch.Tensor, greedy: bool = False) -> torch.Tensor:
-        """u ~ pi(.|x) per agent and env (or the likelier action if greedy), x_actor (A, E, 5)."""
+    def act(self, x_actor: torch.Tensor, greedy: bool = False,
+            uniform: torch.Tensor | None = None) -> torch.Tensor:
+        """u ~ pi(.|x) per agent and env (or the likelier action if greedy), x_actor (A, E, 5).
+
+        u = 1 where uniform < P(u=1); `uniform` (A, E) comes from sample_uniforms, or is drawn here.
+        """
         logit, forced = self.model.actor(x_actor)
         p = p_on(logit, forced)
         if greedy:
             return torch.where(forced >= 0, forced, (p >= 0.5).float())
-        return (self._per_agent_uniform(tuple(p.shape[1:])) < p).float()
+        if uniform is None:
+            uniform = self.sample_uniforms(1, p.shape[1])[0]
+        return (uniform < p).float()
 
     @torch.no_grad()
     def evaluate(self, x_actor, x_critic, u) -> tuple[torch.Tensor, torch.Tensor]:

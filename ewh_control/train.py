@@ -34,9 +34,10 @@ from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
 from ewh_control.controllers import ComfortBand
-from ewh_control.env import EWHVecEnv, actor_input, critic_input
+from ewh_control.env import EWHVecEnv
 from ewh_control.mdp import reward_kw
 from ewh_control.ppo import PPO, ActorCritic, PPOConfig, Rollout, p_on
+from ewh_control.rollout import RolloutBuilder
 from ewh_sim.household import builtin_house
 from tariff_monitor.tariff import TariffMeter
 
@@ -126,35 +127,19 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-def _agent_view(x: np.ndarray, n_agents: int) -> torch.Tensor:
-    """(N, f) env rows, agent-major, -> (A, E, f) float32."""
-    return torch.from_numpy(x.astype(np.float32)).view(n_agents, -1, x.shape[1])
-
-
-def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, dict]:
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, np.ndarray]:
     """n_steps of every env under each agent's stochastic policy; also the element powers.
 
     The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u.
     Returns the rollout, V of the state after it (for GAE), and P_EWH per env and step.
     """
-    a_n, band = ppo.n_agents, ppo.band
-    xs_actor, xs_critic, us, rewards, p_ewh = [], [], [], [], []
-    x = env.state()
+    builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
+    p_ewh = []
     for _ in range(n_steps):
-        xa = _agent_view(actor_input(x, band), a_n)
-        u = ppo.act(xa)
-        out = env.step(u.reshape(-1).numpy().astype(np.int8))
-        xs_actor.append(xa)
-        xs_critic.append(_agent_view(critic_input(x), a_n))
-        us.append(u)
-        rewards.append(torch.from_numpy(out.reward_kw).float().view(a_n, -1))
+        out = env.step(builder.act(env.state()))
+        builder.reward(out.reward_kw)
         p_ewh.append(out.p_ewh_w)
-        x = env.state()
-    with torch.no_grad():
-        next_value = ppo.model.critic(_agent_view(critic_input(x), a_n))
-    rollout = Rollout(torch.stack(xs_actor), torch.stack(xs_critic), torch.stack(us),
-                      torch.stack(rewards))
-    return rollout, next_value, np.stack(p_ewh, 1)
+    return (*builder.finish(env.state()), np.stack(p_ewh, 1))
 
 
 # --- Phases -----------------------------------------------------------------------------------
