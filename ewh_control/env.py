@@ -38,6 +38,7 @@ class StepOutput:
     reward_kw: np.ndarray     # Eq. 4
     u: np.ndarray             # applied command u_phys after the backup (Eq. 10)
     p_ewh_w: np.ndarray       # mean element power of the step
+    t_outlet_c: np.ndarray    # water leaving the tank during the step (NaN without a draw)
     episode_end: np.ndarray   # True where this step was the last of the data year
 
 
@@ -98,7 +99,8 @@ class EWHVecEnv:
         self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
                                            axis=1)
         end = np.full(self.n, i == self.n_steps - 1)
-        return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, episode_end=end)
+        return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, t_outlet_c=result.t_outlet_c,
+                          episode_end=end)
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Everything that evolves, for a checkpoint (the data and parameters are rebuilt)."""

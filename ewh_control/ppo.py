@@ -56,6 +56,7 @@ class PPOConfig:
     expert_feature_width: int = 8     # expert sub-network layer 1: feature extraction (ours)
     expert_hidden_width: int = 8      # expert sub-network layer 2 (ours); layer 3 is the logit
     expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
+    expert_shared_features: bool = False  # one feature layer for all hours (ours), else hourly
 
     def __post_init__(self) -> None:
         if self.actor not in ACTORS:
@@ -72,7 +73,7 @@ class PPOConfig:
         """The fields that shape the weights: a checkpoint only loads into the same."""
         keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
                                              ["expert_feature_width", "expert_hidden_width",
-                                              "expert_blend_hours"])
+                                              "expert_blend_hours", "expert_shared_features"])
         return {k: getattr(self, k) for k in keys}
 
 
@@ -116,11 +117,11 @@ def _two_hidden_layers(shape: tuple, n_in: int, first: int, second: int,
                           StackedLinear(shape, second, 1, out_gain)])
 
 
-def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor, **kwargs) -> torch.Tensor:
+def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
     """ReLU between the layers, linear output with its unit axis dropped."""
-    x = F.relu(layers[0](x, **kwargs))
-    x = F.relu(layers[1](x, **kwargs))
-    return layers[2](x, **kwargs).squeeze(-1)
+    x = F.relu(layers[0](x))
+    x = F.relu(layers[1](x))
+    return layers[2](x).squeeze(-1)
 
 
 class Critic(nn.Module):
@@ -181,9 +182,12 @@ class ExpertActor(nn.Module):
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
         super().__init__()
         self.band, self.blend = band, cfg.expert_blend_hours
+        self.shared = cfg.expert_shared_features
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
         self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
+        if self.shared:
+            self.layers[0] = StackedLinear((n_agents,), 4, f, math.sqrt(2))
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
@@ -199,8 +203,14 @@ class ExpertActor(nn.Module):
         else:
             hours = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long().unsqueeze(-1)
             mix = torch.ones(hours.shape)
-        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
-        logit = (_relu_mlp(self.layers, x, hours=hours) * mix).sum(-1)
+        x = _actor_features(x_actor, self.band)
+        if self.shared:
+            x = F.relu(self.layers[0](x))
+        x = x.unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
+        if not self.shared:
+            x = F.relu(self.layers[0](x, hours=hours))
+        x = F.relu(self.layers[1](x, hours=hours))
+        logit = (self.layers[2](x, hours=hours).squeeze(-1) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
         forced = torch.where(t_b <= self.band.t_min_c, 1.0,
                              torch.where(t_b >= self.band.t_max_c, 0.0, -1.0))

@@ -127,19 +127,25 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, np.ndarray]:
-    """n_steps of every env under each agent's stochastic policy; also the element powers.
+TRACE_FIELDS = ("t_backup_c", "u", "p_ewh_w", "t_outlet_c")  # per env and step, test phase
+
+
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, dict]:
+    """n_steps of every env under each agent's stochastic policy, and what happened in them.
 
     The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u.
-    Returns the rollout, V of the state after it (for GAE), and P_EWH per env and step.
+    Returns the rollout, V of the state after it (for GAE), and the TRACE_FIELDS arrays
+    (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the outlet temperature.
     """
     builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
-    p_ewh = []
-    for _ in range(n_steps):
+    trace = {name: np.zeros((env.n, n_steps)) for name in TRACE_FIELDS}
+    for k in range(n_steps):
+        trace["t_backup_c"][:, k] = env.tank.t_backup_c
         out = env.step(builder.act(env.state()))
         builder.reward(out.reward_kw)
-        p_ewh.append(out.p_ewh_w)
-    return (*builder.finish(env.state()), np.stack(p_ewh, 1))
+        trace["u"][:, k], trace["p_ewh_w"][:, k], trace["t_outlet_c"][:, k] = (
+            out.u, out.p_ewh_w, out.t_outlet_c)
+    return (*builder.finish(env.state()), trace)
 
 
 # --- Phases -----------------------------------------------------------------------------------
@@ -154,7 +160,7 @@ class Phase:
     total_steps: int
     update: int = 0
     reward_history: list = field(default_factory=list)  # mean reward per update, per agent
-    p_ewh_w: np.ndarray | None = None  # test phase: element power per env and step, for metering
+    trace: dict[str, np.ndarray] | None = None  # test phase: TRACE_FIELDS per env and step
 
     @property
     def n_updates(self) -> int:
@@ -169,16 +175,16 @@ class Phase:
         out.update({f"env.{k}": torch.from_numpy(v) for k, v in self.env.get_state().items()})
         out["reward_history"] = torch.tensor(np.array(self.reward_history, dtype=np.float64)
                                              .reshape(-1, self.ppo.n_agents))
-        if self.p_ewh_w is not None:
-            out["p_ewh_w"] = torch.from_numpy(self.p_ewh_w)
+        for name, values in (self.trace or {}).items():
+            out[f"trace.{name}"] = torch.from_numpy(values)
         return out
 
     def restore(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         self.ppo.load_state_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("ppo.")})
         self.env.set_state({k[4:]: v.numpy() for k, v in tensors.items() if k.startswith("env.")})
         self.reward_history = [row for row in tensors["reward_history"].numpy()]
-        if self.p_ewh_w is not None:
-            self.p_ewh_w = tensors["p_ewh_w"].numpy().copy()
+        if self.trace is not None:
+            self.trace = {name: tensors[f"trace.{name}"].numpy().copy() for name in self.trace}
         self.update = int(meta["update"])
 
 
@@ -207,11 +213,11 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
-            rollout, next_value, p_ewh_w = collect(phase.ppo, phase.env, n)
+            rollout, next_value, trace = collect(phase.ppo, phase.env, n)
             stats = phase.ppo.update(rollout, next_value)
             phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
-            if phase.p_ewh_w is not None:
-                phase.p_ewh_w[:, start:start + n] = p_ewh_w
+            for name, values in (phase.trace or {}).items():
+                values[:, start:start + n] = trace[name]
             phase.update += 1
             if budget[0] is not None:
                 budget[0] -= 1
@@ -246,7 +252,8 @@ def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
     ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
                             if k.startswith("model.")}, weights_only=True)
     total = int(round(cfg.test_years * env.n_steps))
-    return Phase("test", ppo, env, total, p_ewh_w=np.zeros((env.n, total))), agents
+    trace = {name: np.zeros((env.n, total)) for name in TRACE_FIELDS}
+    return Phase("test", ppo, env, total, trace=trace), agents
 
 
 def _hysteresis_trace(env: EWHVecEnv, n_steps: int) -> np.ndarray:
@@ -283,7 +290,7 @@ def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: P
     out = []
     for j, agent in enumerate(agents):
         row = j * e  # the agent's first env
-        out.append({**agent, "ppo": _metrics(env, row, test.p_ewh_w[row]),
+        out.append({**agent, "ppo": _metrics(env, row, test.trace["p_ewh_w"][row]),
                     "hc": _metrics(env, row, hc[row])})
     history = np.array(pretrain)
     per_year = max(1, -(-test.env.n_steps // cfg.rollout_steps))

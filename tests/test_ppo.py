@@ -39,10 +39,11 @@ def test_log_probabilities_and_gradients_are_finite_where_the_backup_forces():
     assert torch.isfinite(logit.grad).all() and logit.grad[[0, 1, 3]].eq(0).all()
 
 
+@pytest.mark.parametrize("shared", [False, True])
 @pytest.mark.parametrize("blend, touched", [(False, range(20, 24)), (True, range(18, 26))])
-def test_the_hour_selects_the_sub_network(blend, touched):
+def test_the_hour_selects_the_sub_network(blend, touched, shared):
     """Changing sub-network 5 changes the policy at hour 5 only (and, blended, its neighbours' halves)."""
-    ppo = PPO(PPOConfig(expert_blend_hours=blend), BAND, seeds=[3])
+    ppo = PPO(PPOConfig(expert_blend_hours=blend, expert_shared_features=shared), BAND, seeds=[3])
     x = torch.stack([torch.full((96,), 50.0), torch.full((96,), 50.0), torch.full((96,), 0.6),
                      torch.full((96,), 0.4), torch.arange(96.0)], dim=1).view(1, 96, 5)
     before = ppo.model.actor(x)[0]
@@ -92,8 +93,8 @@ def test_several_envs_per_agent_share_one_agent():
     cfg = PPOConfig(rollout_steps=48, envs_per_agent=2, update_epochs=1)
     ppo, env = PPO(cfg, BAND, seeds=[1, 2]), _summer_env(4, 1)
     before = [p.detach().clone() for p in ppo.model.parameters()]
-    rollout, next_value, p_ewh_w = collect(ppo, env, 48)
+    rollout, next_value, trace = collect(ppo, env, 48)
     assert rollout.x_actor.shape == (48, 2, 2, 5) and next_value.shape == (2, 2)
-    assert p_ewh_w.shape == (4, 48)
+    assert all(values.shape == (4, 48) for values in trace.values())
     ppo.update(rollout, next_value)
     assert all(not torch.equal(b, p) for b, p in zip(before, ppo.model.parameters()))

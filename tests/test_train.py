@@ -43,7 +43,8 @@ def _assert_same_run(a: Path, b: Path) -> None:
         ta, tb = load_file(a / name), load_file(b / name)
         assert ta.keys() == tb.keys()
         for key in ta:
-            assert torch.equal(ta[key], tb[key]), f"{name}: {key} differs"
+            bits = [t.contiguous().view(-1).view(torch.uint8) for t in (ta[key], tb[key])]
+            assert torch.equal(*bits), f"{name}: {key} differs"  # bitwise: NaN outlets match too
     assert json.loads((a / RESULTS).read_text()) == json.loads((b / RESULTS).read_text())
 
 
