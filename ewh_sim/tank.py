@@ -153,8 +153,13 @@ class TwoLayerTank:
         tau_bot = self._c_bot / params.ua_bottom_w_per_k
         self._g_top = -math.expm1(-dt / tau_top)
         self._g_bot = -math.expm1(-dt / tau_bot)
-        self._tau_g_bot = tau_bot * self._g_bot
-        self._rest_bot = dt - self._tau_g_bot
+        self._loss_top = self._c_top * self._g_top        # J/K: loss per substep per K above ambient
+        self._loss_bot = self._c_bot * self._g_bot
+        self._heat_bot = tau_bot * self._g_bot / self._c_bot  # K/W: bottom warming per W of element
+        self._rest_bot = dt - tau_bot * self._g_bot         # s: element energy lost within the substep
+        # Mixed temperature = volume-weighted mean (both layers hold water of the same c_p).
+        self._f_top = self._c_top / (self._c_top + self._c_bot)
+        self._f_bot = self._c_bot / (self._c_top + self._c_bot)
 
     @property
     def t_backup_c(self) -> np.ndarray:
@@ -187,45 +192,50 @@ class TwoLayerTank:
         if np.any((on != 0.0) & (on != 1.0)):
             raise ValueError(f"element command must be 0 or 1, got {on}")
 
-        dt = p.substep_s
         dv_tap_l = draw / p.n_substeps
-        c_water = heat_capacity_j_per_k(1.0)  # J/K per litre
+        tap_span_k = p.tap_c - p.inlet_c
+        p_on_w = p.rated_power_w * on
         t_top, t_bot = self.t_top_c.copy(), self.t_bottom_c.copy()
-        e_el = np.zeros(self.n)
-        e_loss = np.zeros(self.n)
-        e_draw = np.zeros(self.n)
-        outlet_heat = np.zeros(self.n)
+        # Per-step sums: excess heat of the drawn water [L K], outlet heat [L C], litres drawn,
+        # element power summed over substeps [W], standby loss of the water's excess [J].
+        draw_lk = np.zeros(self.n)
+        outlet_lc = np.zeros(self.n)
         hot_l = np.zeros(self.n)
+        p_el_sum_w = np.zeros(self.n)
+        e_loss = np.zeros(self.n)
         cutout = np.zeros(self.n, dtype=bool)
         for _ in range(p.n_substeps):
             # 1. The tap's mixing valve takes just enough top water to reach tap_c (all of it when
-            # the top is colder); plug flow: dv leaves the top, the bottom's dv rises, inlet enters.
+            # the top is no hotter than tap_c); plug flow: dv leaves the top, the bottom's dv
+            # rises, inlet water enters the bottom.
             excess = t_top - p.inlet_c
-            share = np.minimum(1.0, (p.tap_c - p.inlet_c) / np.where(excess > 0, excess, np.inf))
-            dv_l = dv_tap_l * np.where(excess > 0, share, 1.0)
-            e_draw += c_water * dv_l * excess
-            outlet_heat += dv_l * t_top
+            dv_l = dv_tap_l * (tap_span_k / np.maximum(excess, tap_span_k))
+            draw_lk += dv_l * excess
+            outlet_lc += dv_l * t_top
             hot_l += dv_l
-            t_top = t_top + dv_l / p.top_volume_l * (t_bot - t_top)
-            t_bot = t_bot + dv_l / p.bottom_volume_l * (p.inlet_c - t_bot)
+            t_top = t_top + dv_l * (t_bot - t_top) / p.top_volume_l
+            t_bot = t_bot + dv_l * (p.inlet_c - t_bot) / p.bottom_volume_l
             # 2. Element (bottom layer, unless the safety cut-out holds it off) and standby loss.
             blocked = t_bot >= p.cutout_c
-            cutout |= blocked & (on > 0)
-            p_el = p.rated_power_w * on * ~blocked
+            cutout |= blocked
+            p_el = np.where(blocked, 0.0, p_on_w)
+            p_el_sum_w += p_el
             d_top = t_top - p.ambient_c
             d_bot = t_bot - p.ambient_c
-            e_loss += self._c_top * self._g_top * d_top
-            e_loss += self._c_bot * self._g_bot * d_bot + p_el * self._rest_bot
+            e_loss += self._loss_top * d_top + self._loss_bot * d_bot
             t_top = t_top - self._g_top * d_top
-            t_bot = t_bot - self._g_bot * d_bot + p_el * self._tau_g_bot / self._c_bot
-            e_el += p_el * dt
+            t_bot = t_bot - self._g_bot * d_bot + p_el * self._heat_bot
             # 3. Buoyancy: a warmer bottom layer mixes with the top (heat-conserving).
             inverted = t_bot > t_top
-            t_mix = (self._c_top * t_top + self._c_bot * t_bot) / (self._c_top + self._c_bot)
+            t_mix = self._f_top * t_top + self._f_bot * t_bot
             t_top = np.where(inverted, t_mix, t_top)
             t_bot = np.where(inverted, t_mix, t_bot)
+        cutout &= on > 0
+        e_el = p_el_sum_w * p.substep_s
+        e_loss += p_el_sum_w * self._rest_bot
+        e_draw = heat_capacity_j_per_k(1.0) * draw_lk
         self.t_top_c, self.t_bottom_c = t_top, t_bot
         t_outlet = np.full(self.n, np.nan)
-        np.divide(outlet_heat, hot_l, out=t_outlet, where=hot_l > 0)
+        np.divide(outlet_lc, hot_l, out=t_outlet, where=hot_l > 0)
         return StepResult(p_el_w=e_el / p.step_s, e_el_j=e_el, e_loss_j=e_loss, e_draw_j=e_draw,
                           t_outlet_c=t_outlet, cutout=cutout)
