@@ -1,6 +1,6 @@
 """End-to-end PPO training speed and learned reward: this trainer vs Stable-Baselines3, side by side.
 
-    .venv/bin/python bench/ppo_vs_sb3.py [--days 60] [--agents 8]
+    .venv/bin/python bench/ppo_vs_sb3.py [--days 60] [--agents 50]
 
 Both learn on the first DAYS days of the `training` house with the same PPO hyper-parameters
 (PPOConfig defaults: 480-step rollouts, 4 minibatches, 8 epochs, clip 0.2, gamma = lambda = 0.99,
@@ -81,7 +81,8 @@ def sb3(cfg: PPOConfig, days: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--days", type=int, default=60, help="days of training data, one pass")
-    parser.add_argument("--agents", type=int, default=8, help="agents in the batched run")
+    parser.add_argument("--agents", type=int, default=50,
+                        help="agents in the batched run (50: the grid's test phase, 10 seeds x 5 houses)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows = [("sb3 PPO, MlpPolicy, 1 agent", *sb3(PPOConfig(actor="fc"), args.days))]

@@ -1,0 +1,298 @@
+"""The paper's experiment (Sec. 3) in one command: pre-train, test, baselines, CSV and report.
+
+    python -m ewh_control.experiment                          # the full grid, report in docs/experiment
+    python -m ewh_control.experiment --preset quick --out runs/quick-report   # a quick look
+
+Grid (preset `full`, the paper's): PPO with the non-expert (fc) and the expert actor, one agent per
+seed pre-trained `pretrain_years` (15) on the `training` year, then one online test year on each
+test house (10 seeds x 5 houses, the trainer's test phase); HC and RBC with t_RBC in {10, 11, 12,
+13} h on the same houses (deterministic: one run each). Every run is metered by the tariff
+monitor's TariffMeter (capacity price 47.78 EUR/kW) and summarised by simulation.summarize, the
+launcher's own summary, so a number here means what it means after `make run`.
+
+Work (checkpoints, per-step traces) goes to WORK (default runs/experiment-PRESET); the report
+folder OUT gets runs.csv, config.json, versions.json, report.md and the figures. The two training
+jobs run in parallel worker processes (one per core) while the baselines run; an interrupted grid
+resumes from the trainers' checkpoints and skips what is finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from ewh_control.atomic import write_atomically
+from ewh_control.controllers import ComfortBand, HysteresisController, Observation, RuleBasedController
+from ewh_control.env import EWHVecEnv
+from ewh_control.mdp import reward_kw
+from ewh_control.ppo import PPOConfig
+from ewh_control.simulation import Trace, meter_trace, summarize
+from ewh_control.train import FINAL, TRACE_FIELDS, Progress, RunSpec, load_checkpoint, train
+from ewh_sim.household import HouseholdData, builtin_house
+from ewh_sim.tank import TankParams
+from tariff_monitor.tariff import TariffParams
+
+ACTORS = {"ppo": "fc", "expert_ppo": "expert"}  # controller name in the report -> PPOConfig.actor
+
+
+@dataclass(frozen=True)
+class Preset:
+    """The grid's size; the PPO hyper-parameters are PPOConfig's defaults (see config.json)."""
+
+    seeds: tuple[int, ...]
+    houses: tuple[str, ...]
+    pretrain_years: float
+    days: int | None = None  # cut every house (and the training set) to its first days
+    t_rbc_h: tuple[float, ...] = (10.0, 11.0, 12.0, 13.0)
+
+
+PRESETS = {
+    "full": Preset(seeds=tuple(range(10)), houses=tuple(f"house{i}" for i in range(1, 6)),
+                   pretrain_years=15.0),
+    # Two seeds, two houses, four weeks of data pre-trained 8 times: seconds, for a quick look and
+    # the test suite; the numbers mean little.
+    "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28),
+}
+
+
+def _controllers(preset: Preset) -> list[tuple[str, object]]:
+    """The deterministic baselines: HC and one RBC per t_RBC."""
+    return ([("hc", HysteresisController())]
+            + [(f"rbc{t:g}", RuleBasedController(t_rbc_h=t)) for t in preset.t_rbc_h])
+
+
+# --- Baselines: HC and RBC, all houses in one vectorised env -------------------------------
+
+def baseline_traces(houses: list[HouseholdData], preset: Preset, band: ComfortBand) -> dict:
+    """TRACE_FIELDS per (house, baseline), stepping every pair at once through EWHVecEnv.
+
+    Each row's proposal comes from the controller's own act() on the Observation the agent node
+    would build; the env's backup H (Eq. 10) has the last word, as in the node.
+    """
+    pairs = [(h, name, ctrl) for h in houses for name, ctrl in _controllers(preset)]
+    env = EWHVecEnv([h for h, _, _ in pairs], band=band)
+    out = {name: np.zeros((env.n, env.n_steps)) for name in TRACE_FIELDS}
+    u_prev = np.zeros(env.n, dtype=np.int8)
+    for k in range(env.n_steps):
+        t_b, t_mean = env.tank.t_backup_c, env.tank.t_mean_c
+        proposals = np.array([
+            ctrl.act(Observation(env.stamp_s[i, k], t_b[i], t_mean[i], env.pv_w[i, k],
+                                 env.load_w[i, k], int(u_prev[i])))
+            for i, (_, _, ctrl) in enumerate(pairs)], dtype=np.int8)
+        step = env.step(proposals)
+        out["t_backup_c"][:, k], out["u"][:, k] = t_b, step.u
+        out["p_ewh_w"][:, k], out["t_outlet_c"][:, k] = step.p_ewh_w, step.t_outlet_c
+        u_prev = step.u.astype(np.int8)
+    return {(h.name, name): {f: out[f][i] for f in TRACE_FIELDS} for i, (h, name, _) in enumerate(pairs)}
+
+
+# --- Metrics of one run -----------------------------------------------------------------------
+
+def run_metrics(house: HouseholdData, trace: dict[str, np.ndarray], band: ComfortBand,
+                tariff: TariffParams, tank: TankParams) -> dict:
+    """The launcher's summary (simulation.summarize) of one test year from its per-step arrays."""
+    n = len(house)
+    t = Trace.empty(n)
+    t.stamp_s[:] = house.start_s + house.step_s * np.arange(n)
+    t.pv_w[:], t.load_w[:] = house.pv_w, house.load_w
+    t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
+    for name, values in trace.items():
+        getattr(t, name)[:] = values
+    meter = meter_trace(t, tariff, house.step_s)
+    summary = summarize(t, meter, band, house.step_s)
+    summary["mean_reward_kw"] = float(reward_kw(t.p_ewh_w, t.load_w, t.pv_w).mean())
+    return summary
+
+
+def csv_row(house: str, controller: str, run: int, seed: int | str, summary: dict,
+            pretrain_reward_kw: float | str = "") -> dict:
+    """One line of runs.csv (units in the column names)."""
+    bill = summary["bill_eur"]
+    row = {"house": house, "controller": controller, "run": run, "seed": seed,
+           "mmp_kw": summary["mmp_kw"]}
+    row.update({f"peak_kw_{month}": peak for month, peak in summary["monthly_peaks_kw"]})
+    row.update({
+        "ewh_kwh": summary["ewh_kwh"], "load_kwh": summary["load_kwh"], "pv_kwh": summary["pv_kwh"],
+        "offtake_kwh": summary["offtake_kwh"], "injection_kwh": summary["injection_kwh"],
+        "ewh_self_consumed_kwh": summary["self_consumed_kwh"],
+        "self_consumption_ratio": summary["self_consumption_ratio"],
+        "bill_eur": bill["total_eur"], "energy_eur": bill["energy_eur"],
+        "capacity_eur": bill["capacity_eur"], "energy_tax_eur": bill["energy_tax_eur"],
+        "fixed_tax_eur": bill["fixed_tax_eur"],
+        "comfort_violations": summary["comfort_violations"],
+        "pretrain_final_year_reward_kw": pretrain_reward_kw,
+        "test_mean_reward_kw": summary["mean_reward_kw"],
+    })
+    return row
+
+
+# --- Jobs (each runs in a worker process) ----------------------------------------------------
+
+def _train_job(actor: str, preset: Preset, work: str, position: int) -> str:
+    run_dir = Path(work) / "train" / actor
+    if not (run_dir / "results.json").exists():
+        cfg = PPOConfig(actor=actor, pretrain_years=preset.pretrain_years)
+        spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.houses,
+                       days=preset.days)
+        train(cfg, spec, progress=Progress(position=position, label=f"{actor} "))
+    return str(run_dir)
+
+
+def _baseline_job(preset: Preset, work: str) -> str:
+    path = Path(work) / "baselines.npz"
+    if not path.exists():
+        houses = [builtin_house(h, days=preset.days) for h in preset.houses]
+        traces = baseline_traces(houses, preset, ComfortBand())
+        buf = io.BytesIO()
+        np.savez(buf, **{f"{h}.{c}.{f}": v for (h, c), tr in traces.items() for f, v in tr.items()})
+        write_atomically(path, buf.getvalue())
+    return str(path)
+
+
+# --- Collecting the grid --------------------------------------------------------------------
+
+def _ppo_runs(controller: str, run_dir: Path, preset: Preset):
+    """(house, run, seed, trace, pretrain final-year reward) of every test-phase agent."""
+    results = json.loads((run_dir / "results.json").read_text())
+    tensors, meta = load_checkpoint(run_dir / FINAL)
+    pretrain_last = results["pretrain_mean_reward_kw_last_year"]
+    envs_per_agent = len(tensors["trace.p_ewh_w"]) // len(meta["agents"])
+    for j, agent in enumerate(meta["agents"]):
+        row = j * envs_per_agent
+        trace = {f: tensors[f"trace.{f}"][row].numpy() for f in TRACE_FIELDS}
+        run = preset.seeds.index(agent["seed"])
+        yield agent["house"], run, agent["seed"], trace, pretrain_last[agent["pretrained_agent"]]
+
+
+def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffParams,
+                 tank: TankParams) -> tuple[list[dict], dict]:
+    """runs.csv rows of the whole grid and the run-0 traces the figures plot."""
+    houses = {h: builtin_house(h, days=preset.days) for h in preset.houses}
+    rows, traces = [], {}
+    with np.load(work / "baselines.npz") as z:
+        for h in preset.houses:
+            for name, _ in _controllers(preset):
+                trace = {f: z[f"{h}.{name}.{f}"] for f in TRACE_FIELDS}
+                rows.append(csv_row(h, name, 0, "", run_metrics(houses[h], trace, band, tariff, tank)))
+                traces[(h, name)] = trace
+    for controller, actor in ACTORS.items():
+        for h, run, seed, trace, pre in _ppo_runs(controller, work / "train" / actor, preset):
+            rows.append(csv_row(h, controller, run, seed,
+                                run_metrics(houses[h], trace, band, tariff, tank), pre))
+            if run == 0:
+                traces[(h, controller)] = trace
+    return rows, traces
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomically(path, buf.getvalue())
+
+
+def software_versions() -> dict:
+    """Python, platform, the pinned packages that shape the numbers, and the git commit."""
+    packages = ("numpy", "torch", "pvlib", "pandas", "demandlib", "matplotlib", "safetensors",
+                "ros-jazzy-rclpy")
+    out = {"python": sys.version.split()[0], "platform": platform.platform(),
+           "cpu_count": os.cpu_count()}
+    for p in packages:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = None
+    try:
+        root = Path(__file__).resolve().parents[1]
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                                text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain"], capture_output=True,
+                               text=True, timeout=10)
+        out["git_commit"] = commit.stdout.strip() or None
+        out["git_dirty"] = bool(dirty.stdout.strip()) if commit.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        out["git_commit"] = None
+    return out
+
+
+def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: TariffParams,
+                tank: TankParams) -> dict:
+    return {"preset": preset_name, "grid": asdict(preset),
+            "ppo": {c: asdict(PPOConfig(actor=a, pretrain_years=preset.pretrain_years))
+                    for c, a in ACTORS.items()},
+            "band": asdict(band), "tariff": asdict(tariff), "tank": asdict(tank),
+            "train_house": "training", "forecast": "perfect"}
+
+
+def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
+    """Run (or resume) the grid and write the report folder; returns the timings."""
+    preset = PRESETS[preset_name]
+    band, tariff, tank = ComfortBand(), TariffParams(), TankParams()
+    work.mkdir(parents=True, exist_ok=True)
+    config = grid_config(preset_name, preset, band, tariff, tank)
+    stored = work / "config.json"
+    if stored.exists() and json.loads(stored.read_text()) != json.loads(json.dumps(config)):
+        raise SystemExit(f"error: {stored} was written by another grid configuration; "
+                         f"use another --work directory or delete it")
+    write_atomically(stored, json.dumps(config, indent=1))
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_train_job, actor, preset, str(work), i)
+                   for i, actor in enumerate(ACTORS.values())]
+        futures.append(pool.submit(_baseline_job, preset, str(work)))
+        for f in futures:
+            f.result()
+    # Wall time of every invocation of this grid (a resumed grid took the sum).
+    log = work / "wall_s.json"
+    invocations = json.loads(log.read_text()) if log.exists() else []
+    invocations.append(time.perf_counter() - t0)
+    write_atomically(log, json.dumps(invocations))
+    rows, traces = collect_grid(preset, work, band, tariff, tank)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "runs.csv", rows)
+    write_atomically(out / "config.json", json.dumps(config, indent=1))
+    timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs}
+    write_atomically(out / "versions.json", json.dumps({**software_versions(), **timings}, indent=1))
+    from ewh_control.report import write_report
+
+    write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.houses},
+                 config)
+    return timings
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m ewh_control.experiment",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=sorted(PRESETS), default="full")
+    p.add_argument("--out", default=None, help="report folder (default docs/experiment for full, "
+                                               "runs/experiment-quick-report for quick)")
+    p.add_argument("--work", default=None, help="checkpoints and traces (default runs/experiment-PRESET)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (cores) to use")
+    args = p.parse_args(argv)
+    out = Path(args.out or ("docs/experiment" if args.preset == "full"
+                            else f"runs/experiment-{args.preset}-report"))
+    work = Path(args.work or f"runs/experiment-{args.preset}")
+    timings = run_grid(args.preset, out, work, args.jobs)
+    print(f"grid done in {timings['grid_wall_s']:.0f} s; report in {out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

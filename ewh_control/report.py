@@ -1,0 +1,401 @@
+"""The experiment's report (paper Sec. 3): tables and figures from runs.csv's rows, beside the paper's.
+
+write_report() is called by ewh_control.experiment at the end of a grid and writes, next to
+runs.csv, report.md with four PNGs:
+    days.png    example days: EWH power of HC, best RBC and expert PPO over the net load (Fig. 2)
+    year.png    monthly peak, self-consumption ratio and PV/load/DHW of one house (Fig. 3)
+    houses.png  MMP, self-consumption ratio and bill per house, spread over runs (Fig. 4)
+    scatter.png pre-training final-year vs test mean reward with Pearson's r (Fig. 5)
+The paper shows each house's best t_RBC; here that is the t_RBC of lowest mean bill per house.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from PIL import Image
+
+from ewh_control.atomic import write_atomically
+from ewh_sim.household import HouseholdData
+from ewh_sim.load import LOCAL_TZ
+from tariff_monitor.tariff import ewh_self_consumption_w
+
+MAIN = ("hc", "rbc", "ppo", "expert_ppo")  # "rbc" is each house's best t_RBC
+LABELS = {"hc": "HC", "rbc": "RBC", "ppo": "PPO", "expert_ppo": "expert PPO"}
+COLORS = {"hc": "tab:blue", "rbc": "tab:orange", "ppo": "tab:green", "expert_ppo": "tab:red"}
+# column -> (heading, scale to the shown unit, decimals)
+METRICS = {"mmp_kw": ("MMP [kW]", 1.0, 3),
+           "self_consumption_ratio": ("EWH self-consumption [%]", 100.0, 1),
+           "bill_eur": ("bill [EUR]", 1.0, 2)}
+# Sec. 3.2: expert PPO's change vs (metric, baseline) in %, averaged over the five houses
+PAPER_CHANGE_PCT = {("mmp_kw", "hc"): -16.85, ("mmp_kw", "rbc"): -6.84,
+                    ("self_consumption_ratio", "hc"): 192.34, ("self_consumption_ratio", "rbc"): 9.93,
+                    ("bill_eur", "hc"): -14.51, ("bill_eur", "rbc"): -4.59, ("bill_eur", "ppo"): -6.68}
+PAPER_PEARSON_R = 0.23  # expert PPO, mean over houses
+EXAMPLE_DAYS = (("first test days", None), ("winter days", (1, 15)), ("spring days", (4, 15)))
+WINDOW_DAYS = 3  # as in the paper's Fig. 2
+DPI = 100
+
+
+# --- Numbers --------------------------------------------------------------------------------
+
+def best_rbc(frame: pd.DataFrame) -> dict[str, str]:
+    """house -> the RBC controller (rbc10 ...) of lowest mean bill on it."""
+    rbc = frame[frame.controller.str.match(r"rbc\d")]
+    bills = rbc.groupby(["house", "controller"], as_index=False)["bill_eur"].mean()
+    best = bills.loc[bills.groupby("house")["bill_eur"].idxmin()]
+    return dict(zip(best.house, best.controller))
+
+
+def main_runs(frame: pd.DataFrame, best: dict[str, str]) -> pd.DataFrame:
+    """The rows of the four compared controllers, each house's best RBC renamed "rbc"."""
+    is_best = [best.get(h) == c for h, c in zip(frame.house, frame.controller)]
+    return pd.concat([frame[frame.controller.isin(MAIN)], frame[is_best].assign(controller="rbc")])
+
+
+def run_stats(runs: pd.DataFrame) -> pd.DataFrame:
+    """mean, std (ddof 1) and count over runs per (house, controller) and for house "mean".
+
+    The "mean" house averages each run over the houses first (run r has seed r on every house),
+    so its mean is the mean of the house means and its spread that of whole-grid runs.
+    """
+    cols = list(METRICS)
+    per_house = runs.groupby(["house", "controller"])[cols].agg(["mean", "std", "count"])
+    per_run = runs.groupby(["controller", "run"])[cols].mean()
+    overall = per_run.groupby("controller").agg(["mean", "std", "count"])
+    overall.index = pd.MultiIndex.from_product([["mean"], overall.index], names=["house", "controller"])
+    return pd.concat([per_house, overall])
+
+
+def change_pct(stats: pd.DataFrame, house: str, metric: str, baseline: str) -> float:
+    """Expert PPO vs `baseline` on one house: (mean_expert - mean_baseline) / mean_baseline."""
+    ours, theirs = (stats.loc[(house, c), (metric, "mean")] for c in ("expert_ppo", baseline))
+    return 100.0 * (ours - theirs) / theirs
+
+
+def nan_mean(values: list[float]) -> float:
+    """Mean of the defined values; nan if there are none."""
+    values = [v for v in values if not np.isnan(v)]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def pearson_r(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson's r; nan where it is undefined (fewer than 2 runs or a constant series)."""
+    if len(x) < 2 or np.std(x) == 0 or np.std(y) == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def house_pearson_r(runs: pd.DataFrame, controller: str) -> dict[str, float]:
+    """Per house, r over runs between pre-training final-year and test mean reward."""
+    rows = runs[runs.controller == controller]
+    return {h: pearson_r(g.pretrain_final_year_reward_kw.to_numpy(float), g.test_mean_reward_kw.to_numpy(float))
+            for h, g in rows.groupby("house", sort=False)}
+
+
+# --- Markdown tables ----------------------------------------------------------------------------
+
+def md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def fmt(value: float, decimals: int, signed: bool = False) -> str:
+    return "–" if np.isnan(value) else f"{value:{'+' if signed else ''}.{decimals}f}"
+
+
+def controller_label(controller: str, house: str, best: dict[str, str]) -> str:
+    if controller != "rbc":
+        return LABELS[controller]
+    return f"RBC (t_RBC = {best[house][3:]} h)" if house in best else "RBC (best t_RBC per house)"
+
+
+def metrics_table(stats: pd.DataFrame, houses: list[str], best: dict[str, str]) -> str:
+    """Table 1: every metric per house and on average, mean ± std over runs."""
+    rows = []
+    for house in houses + ["mean"]:
+        for c in MAIN:
+            cells = []
+            for metric, (_, scale, dec) in METRICS.items():
+                mean, std, n = stats.loc[(house, c), metric]
+                cells.append(fmt(mean * scale, dec) + (f" ± {fmt(std * scale, dec)}" if n > 1 else ""))
+            rows.append([house, controller_label(c, house, best), str(int(n))] + cells)
+    return md_table(["house", "controller", "runs"] + [m[0] for m in METRICS.values()], rows)
+
+
+def rbc_table(frame: pd.DataFrame, houses: list[str], best: dict[str, str]) -> str:
+    """Mean bill of every t_RBC per house: why each house's RBC is the one shown."""
+    rbc = frame[frame.controller.str.match(r"rbc\d")]
+    bills = rbc.groupby(["house", "controller"], sort=False)["bill_eur"].mean()
+    names = list(dict.fromkeys(rbc.controller))
+    rows = [[h] + [fmt(bills[(h, c)], 2) for c in names] + [f"{best[h][3:]} h"] for h in houses]
+    return md_table(["house"] + [f"t_RBC = {c[3:]} h" for c in names] + ["best"], rows)
+
+
+def change_table(stats: pd.DataFrame, houses: list[str]) -> str:
+    """Table 2: expert PPO's relative change vs HC, RBC and PPO, per house, mean, paper."""
+    rows = []
+    for metric, (heading, _, _) in METRICS.items():
+        for baseline in ("hc", "rbc", "ppo"):
+            per_house = [change_pct(stats, h, metric, baseline) for h in houses]
+            paper = PAPER_CHANGE_PCT.get((metric, baseline), float("nan"))
+            rows.append([heading.split(" [")[0], LABELS[baseline]]
+                        + [fmt(v, 2, signed=True) for v in per_house + [np.mean(per_house), paper]])
+    return md_table(["metric", "vs"] + houses + ["mean over houses", "paper"], rows)
+
+
+def pearson_table(runs: pd.DataFrame, houses: list[str]) -> str:
+    """Table 3: per-house Pearson r of pre-training vs test reward, its mean, the paper's."""
+    rows = []
+    for c in ("ppo", "expert_ppo"):
+        r = house_pearson_r(runs, c)
+        values = [r[h] for h in houses]
+        paper = fmt(PAPER_PEARSON_R, 2) if c == "expert_ppo" else "–"
+        rows.append([LABELS[c]] + [fmt(v, 2) for v in values + [nan_mean(values)]] + [paper])
+    return md_table(["controller"] + houses + ["mean over houses", "paper"], rows)
+
+
+# --- Figures ----------------------------------------------------------------------------------
+
+def save_png(fig: Figure, path: Path) -> None:
+    """Render with Agg in memory and write atomically as a 256-colour palette PNG: these
+    flat-colour plots look the same at about a third of the size (they are committed)."""
+    rgba = io.BytesIO()
+    FigureCanvasAgg(fig)
+    fig.savefig(rgba, format="png", dpi=DPI)
+    png = io.BytesIO()
+    Image.open(rgba).convert("RGB").quantize(256).save(png, format="png", optimize=True)
+    write_atomically(path, png.getvalue())
+
+
+def local_months(house: HouseholdData) -> np.ndarray:
+    """"YYYY-MM" of each step's start in local time (the tariff's months)."""
+    stamps = house.start_s + house.step_s * np.arange(len(house))
+    return pd.to_datetime(stamps, unit="s", utc=True).tz_convert(LOCAL_TZ).strftime("%Y-%m").to_numpy()
+
+
+def day_label(month_day: tuple[int, int]) -> str:
+    return f"{datetime(2000, *month_day):%d %b}"
+
+
+def example_windows(houses: dict[str, HouseholdData]) -> tuple[list[tuple], list[str]]:
+    """(title, house, first step, steps) of each example window, and a note per skipped one.
+
+    Panel i shows house i (mod the number of houses), as the paper shows one house per window.
+    A window starts at local midnight of its day (the first in the data for the first test
+    days) and is cut at the end of the data; one whose day is not in the data is skipped.
+    """
+    names = list(houses)
+    windows, skipped = [], []
+    for i, (title, month_day) in enumerate(EXAMPLE_DAYS):
+        house = houses[names[i % len(names)]]
+        first = datetime.fromtimestamp(house.start_s, LOCAL_TZ)
+        last = datetime.fromtimestamp(house.stamp_s(len(house)), LOCAL_TZ)
+        if month_day is None:
+            day = first
+        else:
+            days = [datetime(y, *month_day, tzinfo=LOCAL_TZ) for y in range(first.year, last.year + 1)]
+            day = next((d for d in days if first <= d < last), None)
+            if day is None:
+                skipped.append(f"{title} ({day_label(month_day)}): not in the data "
+                               f"({first:%d %b %Y} to {last - timedelta(seconds=1):%d %b %Y})")
+                continue
+        k0 = int(np.ceil((day.timestamp() - house.start_s) / house.step_s))
+        n = min(round(WINDOW_DAYS * 86400 / house.step_s), len(house) - k0)
+        windows.append((title, house.name, k0, n))
+    return windows, skipped
+
+
+def days_figure(path: Path, houses: dict[str, HouseholdData], traces: dict, best: dict[str, str],
+                band: dict, windows: list[tuple]) -> None:
+    """Fig. 2: per window, EWH power of HC, best RBC and expert PPO over the net uncontrollable
+    load (load - PV, grey), and the tank's backup temperature in the comfort band."""
+    fig = Figure(figsize=(9, 3.4 * len(windows)), layout="constrained")
+    axes = fig.subplots(2 * len(windows), 1, gridspec_kw={"height_ratios": [2, 1] * len(windows)})
+    for (title, name, k0, n), ax_p, ax_t in zip(windows, axes[::2], axes[1::2]):
+        house, part = houses[name], slice(k0, k0 + n)
+        hours = np.arange(n) * house.step_s / 3600.0
+        net_kw = (house.load_w[part] - house.pv_w[part]) / 1000.0
+        ax_p.fill_between(hours, net_kw, step="post", color="0.8", label="net load (load - PV)")
+        for c, key, style in (("hc", "hc", ":"), ("rbc", best[name], "--"), ("expert_ppo", "expert_ppo", "-")):
+            trace = traces[(name, key)]
+            ax_p.step(hours, trace["p_ewh_w"][part] / 1000.0, where="post", linestyle=style,
+                      color=COLORS[c], label=controller_label(c, name, best))
+            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c])
+        for limit in (band["t_min_c"], band["t_max_c"]):
+            ax_t.axhline(limit, color="grey", linewidth=0.8, linestyle="--")
+        start = datetime.fromtimestamp(house.stamp_s(k0), LOCAL_TZ)
+        end = start + timedelta(seconds=n * house.step_s - 1)
+        ax_p.set_title(f"{name}, {title}: {start:%d %b} - {end:%d %b %Y}", fontsize=10)
+        ax_p.set_ylabel("power [kW]")
+        ax_p.legend(fontsize=7, loc="upper right", ncol=2)
+        ax_t.set_ylabel("T_backup [C]")
+        ax_t.set_xlabel(f"hours from {start:%d %b %H:%M} local time")
+        for ax in (ax_p, ax_t):
+            ax.set_xlim(0, hours[-1] + house.step_s / 3600.0)
+            ax.set_xticks(np.arange(0, hours[-1] + 1, 12))
+    save_png(fig, path)
+
+
+def grouped_bars(ax, groups: list[str], values: dict[str, list[float]],
+                 errors: dict[str, list[float]] | None = None, colors: list[str] | None = None) -> None:
+    """One bar per series in each group; error bars where given (nan, as for one run: none)."""
+    width = 0.8 / len(values)
+    x = np.arange(len(groups))
+    for i, (label, v) in enumerate(values.items()):
+        err = None if errors is None else errors[label]
+        ax.bar(x + (i - (len(values) - 1) / 2) * width, v, width, yerr=err, capsize=2, label=label,
+               color=None if colors is None else colors[i])
+    ax.set_xticks(x, groups)
+
+
+def year_figure(path: Path, runs: pd.DataFrame, traces: dict, house: HouseholdData,
+                best: dict[str, str]) -> None:
+    """Fig. 3 for one house: monthly peak (mean ± std over runs), the monthly EWH
+    self-consumption ratio (run 0: the grid keeps one trace per controller), and the month's PV
+    and load energy and mean hot-water draw."""
+    months = local_months(house)
+    labels = list(dict.fromkeys(months))
+    rows = runs[runs.house == house.name]
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    ax_peak, ax_sc, ax_in = fig.subplots(3, 1, sharex=True)
+    peaks = {LABELS[c]: rows[rows.controller == c][[f"peak_kw_{m}" for m in labels]] for c in MAIN}
+    grouped_bars(ax_peak, labels, {k: v.mean().to_numpy() for k, v in peaks.items()},
+                 {k: v.std().to_numpy() for k, v in peaks.items()}, [COLORS[c] for c in MAIN])
+    ax_peak.set_ylabel("monthly peak [kW]")
+    ax_peak.legend(fontsize=7, ncol=4)
+    ratios = {}
+    for c in MAIN:
+        p_w = traces[(house.name, best[house.name] if c == "rbc" else c)]["p_ewh_w"]
+        sc_w = ewh_self_consumption_w(p_w, house.load_w, house.pv_w)
+        sums = pd.DataFrame({"sc": sc_w, "p": p_w}).groupby(months, sort=False).sum()
+        ratios[LABELS[c]] = (100.0 * sums.sc / sums.p).to_numpy()
+    grouped_bars(ax_sc, labels, ratios, colors=[COLORS[c] for c in MAIN])
+    ax_sc.set_ylabel("EWH self-consumption\n(run 0) [%]")
+    kwh = house.step_s / 3.6e6
+    inputs = pd.DataFrame({"pv": house.pv_w * kwh, "load": house.load_w * kwh, "draw": house.draw_l,
+                           "days": house.step_s / 86400.0}).groupby(months, sort=False).sum()
+    grouped_bars(ax_in, labels, {"PV [kWh]": inputs.pv.to_numpy(), "load [kWh]": inputs.load.to_numpy()},
+                 colors=["gold", "grey"])
+    ax_in.set_ylabel("energy per month [kWh]")
+    ax_dhw = ax_in.twinx()
+    ax_dhw.plot(np.arange(len(labels)), inputs.draw / inputs.days, "k.-", label="DHW [l/day]")
+    ax_dhw.set_ylabel("hot water [l/day]")
+    ax_in.legend(fontsize=7, loc="upper left")
+    ax_dhw.legend(fontsize=7, loc="upper right")
+    ax_in.tick_params(axis="x", labelrotation=45)
+    fig.suptitle(f"{house.name}: test-phase months", fontsize=10)
+    save_png(fig, path)
+
+
+def houses_figure(path: Path, stats: pd.DataFrame, houses: list[str]) -> None:
+    """Fig. 4: MMP, self-consumption ratio and bill per house (and their mean), ± std over runs."""
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    groups = houses + ["mean"]
+    for ax, (metric, (heading, scale, _)) in zip(fig.subplots(3, 1, sharex=True), METRICS.items()):
+        grouped_bars(ax, groups,
+                     {LABELS[c]: [stats.loc[(h, c), (metric, "mean")] * scale for h in groups] for c in MAIN},
+                     {LABELS[c]: [stats.loc[(h, c), (metric, "std")] * scale for h in groups] for c in MAIN},
+                     [COLORS[c] for c in MAIN])
+        ax.set_ylabel(heading)
+    fig.axes[0].legend(fontsize=7, ncol=4)
+    fig.suptitle("test phase per house (RBC: best t_RBC per house; error bars: std over runs)", fontsize=10)
+    save_png(fig, path)
+
+
+def scatter_figure(path: Path, runs: pd.DataFrame, houses: list[str]) -> None:
+    """Fig. 5: per PPO variant, each run's pre-training final-year vs test mean reward, by house."""
+    fig = Figure(figsize=(9, 4), layout="constrained")
+    for ax, c in zip(fig.subplots(1, 2, sharey=True), ("ppo", "expert_ppo")):
+        rows = runs[runs.controller == c]
+        for h in houses:
+            g = rows[rows.house == h]
+            ax.scatter(g.pretrain_final_year_reward_kw, g.test_mean_reward_kw, s=16, label=h)
+            for run, x, y in zip(g.run, g.pretrain_final_year_reward_kw, g.test_mean_reward_kw):
+                ax.annotate(str(run), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
+        mean_r = fmt(nan_mean(list(house_pearson_r(runs, c).values())), 2)
+        ax.set_title(f"{LABELS[c]}: mean per-house Pearson r = {mean_r}", fontsize=10)
+        ax.set_xlabel("pre-training final-year mean reward [kW]")
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+    fig.axes[0].set_ylabel("test mean reward [kW]")
+    fig.axes[0].legend(fontsize=7)
+    save_png(fig, path)
+
+
+# --- The report ---------------------------------------------------------------------------------
+
+def header(out: Path, config: dict) -> str:
+    """Preset, grid and (if versions.json is there) wall time and commit."""
+    g = config["grid"]
+    data = f"first {g['days']} days" if g["days"] else "the whole year"
+    lines = [f"# Experiment report: preset `{config['preset']}`", "",
+             f"Grid: seeds {', '.join(map(str, g['seeds']))}; houses {', '.join(g['houses'])} "
+             f"({data} of each); PPO pre-trained {g['pretrain_years']:g} years on "
+             f"`{config['train_house']}`; t_RBC in "
+             f"{{{', '.join(f'{t:g}' for t in g['t_rbc_h'])}}} h; comfort band "
+             f"{config['band']['t_min_c']:g}-{config['band']['t_max_c']:g} C; capacity price "
+             f"{config['tariff']['capacity_price_eur_per_kw_year']:g} EUR/kW."]
+    versions = out / "versions.json"
+    if versions.exists():
+        v = json.loads(versions.read_text())
+        runs = len(v.get("invocations_wall_s", [v["grid_wall_s"]]))
+        lines.append(f"Grid wall time {v['grid_wall_s']:.0f} s with {v['jobs']} jobs"
+                     f"{f' (summed over {runs} invocations: it was resumed)' if runs > 1 else ''}; "
+                     f"commit `{v.get('git_commit')}`{' (dirty)' if v.get('git_dirty') else ''}.")
+    return "\n".join(lines)
+
+
+NOTES = """\
+How to read the numbers: every run is one test-phase period metered by the tariff monitor's
+TariffMeter (Eq. 1-3). A bill over less than 12 months has its capacity fee and fixed tax prorated
+to the covered share of a year. Values are means over runs, `±` the sample standard deviation
+(HC and RBC are deterministic: one run). The `mean` rows average each run over the houses, then
+over the runs. RBC is each house's t_RBC of lowest mean bill. Self-consumption is the share of
+the EWH's energy covered by PV surplus (Eq. 6).
+
+Relative change of expert PPO vs a baseline B on a house: (mean_expert - mean_B) / mean_B x 100 %,
+with means over runs. `mean over houses` is the mean of the per-house changes (the paper's
+"on average over all houses"); `paper` is the paper's value (Sec. 3.2)."""
+
+
+def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, HouseholdData],
+                 config: dict) -> None:
+    """Write report.md and its four PNGs into `out` (beside runs.csv)."""
+    frame = pd.DataFrame(rows)
+    frame["pretrain_final_year_reward_kw"] = pd.to_numeric(frame.pretrain_final_year_reward_kw,
+                                                            errors="coerce")
+    names = list(config["grid"]["houses"])
+    best = best_rbc(frame)
+    runs = main_runs(frame, best)
+    stats = run_stats(runs)
+    windows, skipped = example_windows(houses)
+    year_house = "house3" if "house3" in houses else names[0]  # the paper's Fig. 3 (its text)
+    days_figure(out / "days.png", houses, traces, best, config["band"], windows)
+    year_figure(out / "year.png", runs, traces, houses[year_house], best)
+    houses_figure(out / "houses.png", stats, names)
+    scatter_figure(out / "scatter.png", runs, names)
+    sections = [
+        header(out, config), NOTES,
+        "## Metrics per house and on average", metrics_table(stats, names, best),
+        "## RBC: mean bill [EUR] per t_RBC", rbc_table(frame, names, best),
+        "## Expert PPO's relative change [%]", change_table(stats, names),
+        "## Pearson r: pre-training final-year vs test mean reward",
+        "Per house over runs (undefined, `–`, with fewer than two runs or a constant reward).",
+        pearson_table(runs, names),
+        "## Figures",
+        "Example days (one house per window, in turn; RBC at its best t_RBC).",
+        *(["\n".join(f"- skipped: {s}" for s in skipped)] if skipped else []),
+        "![example days](days.png)",
+        f"Monthly metrics of {year_house}.", "![test year](year.png)",
+        "Per house.", "![per house](houses.png)",
+        "Pre-training vs test reward per run (labels: run).", "![reward scatter](scatter.png)",
+    ]
+    write_atomically(out / "report.md", "\n\n".join(sections) + "\n")

@@ -1,0 +1,145 @@
+"""The experiment grid end to end (quick preset, run once): report files, numbers consistent
+with the tariff, resume without retraining, and a work dir of another configuration refused."""
+
+import csv
+import hashlib
+import json
+import re
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ewh_control import experiment
+from ewh_sim.household import builtin_house
+from tariff_monitor.tariff import TariffParams
+
+PRESET = experiment.PRESETS["quick"]
+FIGURES = ("days.png", "year.png", "houses.png", "scatter.png")
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """The quick grid, run once: (report folder, work folder, runs.csv as dicts)."""
+    out, work = tmp_path_factory.mktemp("report"), tmp_path_factory.mktemp("work")
+    experiment.run_grid("quick", out, work, jobs=2)
+    with open(out / "runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return out, work, rows
+
+
+def covered_year_fraction(house) -> float:
+    """Metered share of each local calendar month's real length (DST included), summed, / 12."""
+    tz = TariffParams().timezone
+    stamps = pd.to_datetime(house.start_s + house.step_s * np.arange(len(house)), unit="s", utc=True)
+    fraction = 0.0
+    for month, steps in Counter(stamps.tz_convert(tz).strftime("%Y-%m")).items():
+        start = pd.Timestamp(f"{month}-01", tz=tz)
+        length_s = (start + pd.offsets.MonthBegin(1) - start).total_seconds()
+        fraction += steps * house.step_s / length_s
+    return fraction / 12
+
+
+def test_report_files_exist_and_are_linked(grid):
+    out, _, _ = grid
+    for name in ("runs.csv", "config.json", "versions.json", "report.md") + FIGURES:
+        assert (out / name).stat().st_size > 0, name
+    report = (out / "report.md").read_text()
+    for name in FIGURES:
+        assert f"]({name})" in report, name
+        png = (out / name).read_bytes()
+        assert png.startswith(b"\x89PNG") and len(png) < 150_000, name
+    assert "preset `quick`" in report and "wall time" in report
+    assert json.loads((out / "config.json").read_text())["preset"] == "quick"
+
+
+def test_controllers_and_runs_as_the_preset_says(grid):
+    _, _, rows = grid
+    runs = Counter((r["house"], r["controller"], r["run"], r["seed"]) for r in rows)
+    expected = Counter()
+    for house in PRESET.houses:
+        for c in ["hc"] + [f"rbc{t:g}" for t in PRESET.t_rbc_h]:
+            expected[(house, c, "0", "")] += 1
+        for c in ("ppo", "expert_ppo"):
+            for run, seed in enumerate(PRESET.seeds):
+                expected[(house, c, str(run), str(seed))] += 1
+    assert runs == expected
+
+
+def test_bill_and_mmp_follow_from_the_csv_columns(grid):
+    _, _, rows = grid
+    p = TariffParams()
+    fraction = {h: covered_year_fraction(builtin_house(h, days=PRESET.days)) for h in PRESET.houses}
+    for r in rows:
+        peaks = [float(v) for k, v in r.items() if k.startswith("peak_kw_")]
+        assert len(peaks) == 1 and min(peaks) >= p.peak_floor_kw  # 28 days of October
+        mmp = float(r["mmp_kw"])
+        assert mmp == pytest.approx(np.mean(peaks), rel=1e-12)
+        offtake = float(r["offtake_kwh"])
+        parts = {"energy_eur": p.energy_price_eur_per_kwh * offtake,
+                 "capacity_eur": p.capacity_price_eur_per_kw_year * mmp * fraction[r["house"]],
+                 "energy_tax_eur": p.energy_tax_eur_per_kwh * offtake,
+                 "fixed_tax_eur": p.fixed_tax_eur_per_year * fraction[r["house"]]}
+        for name, value in parts.items():
+            assert float(r[name]) == pytest.approx(value, rel=1e-9), (r["house"], r["controller"], name)
+        assert float(r["bill_eur"]) == pytest.approx(sum(parts.values()), rel=1e-9)
+
+
+def _table_cell(report: str, house: str, controller: str, column: int) -> float:
+    """The mean (before any ±) in `column` of the metrics table row of (house, controller)."""
+    line = next(l for l in report.splitlines() if l.startswith(f"| {house} | {controller} |"))
+    return float(line.split("|")[column + 1].split("±")[0])
+
+
+def test_report_tables_are_the_csv_means(grid):
+    out, _, rows = grid
+    report = (out / "report.md").read_text()
+    frame = pd.DataFrame(rows)
+    for col in ("mmp_kw", "bill_eur", "self_consumption_ratio"):
+        frame[col] = frame[col].astype(float)
+    expert = frame[frame.controller == "expert_ppo"]
+    assert _table_cell(report, "house1", "expert PPO", 3) == round(
+        expert[expert.house == "house1"].mmp_kw.mean(), 3)
+    assert _table_cell(report, "mean", "expert PPO", 5) == round(expert.bill_eur.mean(), 2)
+    # the RBC row is each house's t_RBC of lowest bill
+    rbc = frame[frame.controller.str.startswith("rbc")]
+    best = rbc.loc[rbc[rbc.house == "house2"].bill_eur.idxmin()]
+    assert _table_cell(report, "house2", f"RBC (t_RBC = {best.controller[3:]} h)", 5) == round(
+        best.bill_eur, 2)
+    hc = frame[frame.controller == "hc"].set_index("house").bill_eur
+    change = np.mean([100 * (expert[expert.house == h].bill_eur.mean() - hc[h]) / hc[h]
+                      for h in PRESET.houses])
+    line = next(l for l in report.splitlines() if l.startswith("| bill | HC |"))
+    assert float(line.split("|")[-3]) == round(change, 2)
+    assert line.split("|")[-2].strip() == "-14.51"
+
+
+def _fingerprints(work: Path) -> dict[str, tuple[int, str]]:
+    return {str(p.relative_to(work)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(work.rglob("*"))
+            if p.is_file() and p.name not in ("config.json", "wall_s.json")}  # rewritten every run
+
+
+def test_rerun_resumes_without_retraining(grid, tmp_path):
+    out, work, _ = grid
+    before = _fingerprints(work)
+    assert any(name.endswith("final.safetensors") for name in before)
+    experiment.run_grid("quick", tmp_path, work, jobs=2)
+    assert _fingerprints(work) == before
+    assert len(json.loads((work / "wall_s.json").read_text())) == 2  # both invocations timed
+    assert (tmp_path / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
+
+
+def test_work_dir_of_another_configuration_is_refused(grid, tmp_path):
+    _, work, _ = grid
+    config = json.loads((work / "config.json").read_text())
+    config["grid"]["pretrain_years"] = 1.0
+    stored = json.dumps(config, indent=1)
+    (tmp_path / "config.json").write_text(stored)
+    with pytest.raises(SystemExit, match=re.escape(f"{tmp_path / 'config.json'} was written by "
+                                                   "another grid configuration")):
+        experiment.run_grid("quick", tmp_path / "report", tmp_path, jobs=2)
+    assert (tmp_path / "config.json").read_text() == stored
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
