@@ -199,14 +199,23 @@ def _meta(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents:
             "band": asdict(band), "run": _run_key(run), "agents": agents}
 
 
+@dataclass(frozen=True)
+class Progress:
+    """How the phases show their tqdm bar (several trainers can share one terminal)."""
+
+    enabled: bool = True
+    position: int = 0
+    label: str = ""
+
+
 def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[dict],
-               progress: bool, budget: list[int | None]) -> bool:
+               progress: Progress, budget: list[int | None]) -> bool:
     """Update until the phase is done (True) or the update budget of this invocation is spent."""
     path = Path(run.run_dir) / CHECKPOINT
     a_n = phase.ppo.n_agents
     bar = tqdm(total=phase.total_steps * phase.env.n, initial=phase.steps_done * phase.env.n,
-               desc=phase.name, unit="step", unit_scale=True, disable=not progress,
-               dynamic_ncols=True)
+               desc=progress.label + phase.name, unit="step", unit_scale=True,
+               disable=not progress.enabled, position=progress.position, dynamic_ncols=True)
     with bar:
         while phase.update < phase.n_updates:
             if budget[0] is not None and budget[0] <= 0:
@@ -299,9 +308,11 @@ def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: P
             "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist()}
 
 
-def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(), progress: bool = True,
-          stop_after_updates: int | None = None) -> dict | None:
+def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
+          progress: bool | Progress = True, stop_after_updates: int | None = None) -> dict | None:
     """Run or resume both phases; the results dict, or None when stopped by the update budget."""
+    if isinstance(progress, bool):
+        progress = Progress(enabled=progress)
     torch.set_num_threads(1)
     run_dir = Path(run.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
