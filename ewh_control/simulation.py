@@ -2,6 +2,7 @@
 
 Per step k (semantics in msg_schemas.contract): read the tank at t_k, the household inputs of
 step k, decide (policy + backup, Eq. 10), step the plant with that command and the step's draw,
+hand the step's element power to a learning controller (as the agent node does from /ewh/power),
 meter the step (Eq. 5, 6, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
 equivalence test compares the two step for step.
 """
@@ -100,6 +101,7 @@ class RunResult:
     scenario: Scenario
     trace: Trace
     meter: TariffMeter = field(repr=False)
+    controller: object = field(default=None, repr=False)  # as the run left it (e.g. what it learned)
 
 
 def meter_trace(trace: Trace, params: TariffParams, step_s: float) -> TariffMeter:
@@ -116,6 +118,7 @@ def run_in_process(scenario: Scenario) -> RunResult:
     plant = Plant(scenario.tank, t_init_c=scenario.t_init_c)
     meter = TariffMeter(scenario.tariff, step_s=house.step_s)
     trace = Trace.empty(len(house))
+    observe_power = getattr(controller, "observe_power", None)  # online learning (Eq. 4 reward)
     u_prev = 0
     for k in range(len(house)):
         stamp = house.stamp_s(k)
@@ -125,13 +128,15 @@ def run_in_process(scenario: Scenario) -> RunResult:
                   "f_p_w": float(scenario.forecast[1][k])}
         decision = decide(controller, Observation.from_records(state, inputs, u_prev), scenario.band)
         power = plant.step(stamp, decision.u, inputs["draw_l"])
+        if observe_power is not None:
+            observe_power(stamp, power["p_ewh_w"])
         meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])
         for values in (state, inputs, power):
             trace.set_step(k, values)
         trace.set_step(k, {"u": decision.u, "u_policy": decision.u_policy,
                            "fallback": float(decision.fallback)})
         u_prev = decision.u
-    return RunResult(scenario, trace, meter)
+    return RunResult(scenario, trace, meter, controller)
 
 
 def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float) -> dict:
