@@ -14,6 +14,7 @@ what was recorded per topic with the steps that ran.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -25,6 +26,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ewh_control.atomic import write_atomically
+from ewh_control.controllers import controller_class
 from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
 
 NODES = {  # node name -> (module whose main() runs it, its Node class)
@@ -45,9 +47,12 @@ def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> 
     """
     house = scenario.house
     common = {"use_sim_time": True}
+    # The tariff monitor, the collector, the recorder and a learning agent read /ewh/power.
+    learning = bool(scenario.controller_params.get("learn_online", False))
+    power_subscribers = 2 + bool(recording) + learning
     params = {
         "plant": {**common, "start_s": house.start_s, "n_steps": len(house),
-                  "t_init_c": scenario.t_init_c, "min_power_subscribers": 3 if recording else 2,
+                  "t_init_c": scenario.t_init_c, "min_power_subscribers": power_subscribers,
                   "timeout_s": args.step_timeout},
         "playback": {**common, "house": args.house, "days": math.ceil(args.first_day + args.days), "seed": args.seed},
         "agent": {**common, "controller": scenario.controller, **scenario.controller_params},
@@ -83,15 +88,35 @@ def write_json_atomically(path: Path, data: dict) -> None:
     write_atomically(path, json.dumps(data, indent=2))
 
 
-def controller_param(text: str) -> tuple[str, float | str]:
-    """NAME=VALUE from the command line; numbers become floats."""
+def controller_param(text: str) -> tuple[str, str]:
+    """NAME=VALUE from the command line (typed later, by the controller's fields)."""
     name, sep, value = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        return name, float(value)
-    except ValueError:
-        return name, value
+    return name, value
+
+
+def typed_controller_params(controller: str, pairs: list[tuple[str, str]]) -> dict:
+    """--param values as the types of the controller's fields (bool, int, float or str), so the
+    ROS parameters get the types the agent node declares; ValueError naming a bad one."""
+    fields = {f.name: f for f in dataclasses.fields(controller_class(controller))}
+    out = {}
+    for name, text in pairs:
+        if name not in fields:
+            raise ValueError(f"--param {name}: controller {controller!r} has no such parameter; "
+                             f"it has {', '.join(sorted(fields))}")
+        kind = type(fields[name].default)
+        try:
+            if kind is bool:
+                out[name] = {"true": True, "false": False}[text.lower()]
+            elif kind in (int, float):
+                out[name] = kind(text)
+            else:
+                out[name] = text
+        except (KeyError, ValueError):
+            expected = {bool: "true or false", int: "an integer", float: "a number"}[kind]
+            raise ValueError(f"--param {name}={text}: expected {expected}") from None
+    return out
 
 
 def parse_args(argv=None):
@@ -129,8 +154,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     setup_environment(args)
     try:
+        params = typed_controller_params(args.controller, args.param)
         scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
-                                 controller=args.controller, controller_params=dict(args.param))
+                                 controller=args.controller, controller_params=params)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -52,6 +52,19 @@ def test_launcher_refuses_bad_scenarios_before_starting_nodes(capsys):
     assert "nowhere.csv" in capsys.readouterr().err
 
 
+def test_launcher_types_controller_params_by_the_controller_fields(capsys):
+    from ewh_control.launch import main, typed_controller_params
+    typed = typed_controller_params("ppo", [("learn_online", "true"), ("agent", "1"),
+                                            ("rated_power_w", "3000"), ("timezone", "UTC")])
+    assert typed == {"learn_online": True, "agent": 1, "rated_power_w": 3000.0, "timezone": "UTC"}
+    assert type(typed["agent"]) is int and type(typed["rated_power_w"]) is float
+    for bad, words in (("learn_online=maybe", "expected true or false"), ("agent=1.5", "expected an integer"),
+                       ("t_rbc_h=10", "no such parameter")):
+        assert main(["--days", "1", "--controller", "ppo", "--param", bad, "--no-record"]) == 2
+        err = capsys.readouterr().err
+        assert bad.split("=")[0] in err and words in err
+
+
 def test_rbc_scenario_runs_with_its_parameter():
     trace = run_in_process(make_scenario(days=1, controller="rbc",
                                          controller_params={"t_rbc_h": 11.0})).trace
