@@ -43,7 +43,8 @@ class PPOConfig:
     gae_lambda: float = 0.99          # Eq. 14 (paper)
     update_epochs: int = 8            # passes over each rollout
     minibatches: int = 4              # per epoch: 120 samples each at the defaults
-    learning_rate: float = 3e-4       # Adam, constant: the test phase keeps learning online
+    learning_rate: float = 1e-3       # Adam, constant (the test phase keeps learning online);
+    #                                   3 years of pre-training: bills 4.4 % below HC vs 0.8 % at 3e-4
     adam_eps: float = 1e-5            # CleanRL's value
     max_grad_norm: float = 0.5        # per agent, over actor and critic together
     value_coef: float = 0.5           # weight of the critic objective Eq. 12
@@ -56,7 +57,6 @@ class PPOConfig:
     expert_feature_width: int = 8     # expert sub-network layer 1: feature extraction (ours)
     expert_hidden_width: int = 8      # expert sub-network layer 2 (ours); layer 3 is the logit
     expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
-    expert_shared_features: bool = False  # one feature layer for all hours (ours), else hourly
 
     def __post_init__(self) -> None:
         if self.actor not in ACTORS:
@@ -73,7 +73,7 @@ class PPOConfig:
         """The fields that shape the weights: a checkpoint only loads into the same."""
         keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
                                              ["expert_feature_width", "expert_hidden_width",
-                                              "expert_blend_hours", "expert_shared_features"])
+                                              "expert_blend_hours"])
         return {k: getattr(self, k) for k in keys}
 
 
@@ -182,12 +182,9 @@ class ExpertActor(nn.Module):
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
         super().__init__()
         self.band, self.blend = band, cfg.expert_blend_hours
-        self.shared = cfg.expert_shared_features
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
         self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
-        if self.shared:
-            self.layers[0] = StackedLinear((n_agents,), 4, f, math.sqrt(2))
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
@@ -203,12 +200,8 @@ class ExpertActor(nn.Module):
         else:
             hours = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long().unsqueeze(-1)
             mix = torch.ones(hours.shape)
-        x = _actor_features(x_actor, self.band)
-        if self.shared:
-            x = F.relu(self.layers[0](x))
-        x = x.unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
-        if not self.shared:
-            x = F.relu(self.layers[0](x, hours=hours))
+        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
+        x = F.relu(self.layers[0](x, hours=hours))
         x = F.relu(self.layers[1](x, hours=hours))
         logit = (self.layers[2](x, hours=hours).squeeze(-1) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10

@@ -39,11 +39,10 @@ def test_log_probabilities_and_gradients_are_finite_where_the_backup_forces():
     assert torch.isfinite(logit.grad).all() and logit.grad[[0, 1, 3]].eq(0).all()
 
 
-@pytest.mark.parametrize("shared", [False, True])
 @pytest.mark.parametrize("blend, touched", [(False, range(20, 24)), (True, range(18, 26))])
-def test_the_hour_selects_the_sub_network(blend, touched, shared):
+def test_the_hour_selects_the_sub_network(blend, touched):
     """Changing sub-network 5 changes the policy at hour 5 only (and, blended, its neighbours' halves)."""
-    ppo = PPO(PPOConfig(expert_blend_hours=blend, expert_shared_features=shared), BAND, seeds=[3])
+    ppo = PPO(PPOConfig(expert_blend_hours=blend), BAND, seeds=[3])
     x = torch.stack([torch.full((96,), 50.0), torch.full((96,), 50.0), torch.full((96,), 0.6),
                      torch.full((96,), 0.4), torch.arange(96.0)], dim=1).view(1, 96, 5)
     before = ppo.model.actor(x)[0]

@@ -114,7 +114,7 @@ def test_another_architecture_or_config_is_refused(reference, tmp_path):
         train(dataclasses.replace(CFG, actor="fc"), _run(run_dir), progress=False)
     assert str(run_dir / CHECKPOINT) in str(err.value)
     with pytest.raises(CheckpointError, match=r"config values for \['learning_rate'\]"):
-        train(dataclasses.replace(CFG, learning_rate=1e-3), _run(run_dir), progress=False)
+        train(dataclasses.replace(CFG, learning_rate=CFG.learning_rate / 2), _run(run_dir), progress=False)
     (tmp_path / "x.safetensors").write_bytes(b"\x00" * 16)
     with pytest.raises(CheckpointError, match="x.safetensors"):
         load_policy(tmp_path / "x.safetensors")
