@@ -100,8 +100,11 @@ class StackedLinear(nn.Module):
         (gathered per sample: 2 of 24 sub-networks run instead of all of them)."""
         if hours is None:
             return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
-        rows = torch.arange(self.weight.shape[0]).view(-1, 1, 1)
-        return (x.unsqueeze(-1) * self.weight[rows, hours]).sum(-2) + self.bias[rows, hours]
+        n_agents, n_hours, n_in, n_out = self.weight.shape
+        flat = (torch.arange(n_agents).view(-1, 1, 1) * n_hours + hours).reshape(-1)
+        w = self.weight.reshape(-1, n_in * n_out).index_select(0, flat).view(*hours.shape, n_in, n_out)
+        b = self.bias.reshape(-1, n_out).index_select(0, flat).view(*hours.shape, n_out)
+        return (x.unsqueeze(-1) * w).sum(-2) + b
 
 
 def _scaled_temperature(t_c: torch.Tensor, band: ComfortBand) -> torch.Tensor:
