@@ -1,5 +1,5 @@
 # The two README commands are `make run` and `make test`; each bootstraps .venv on first use.
-.PHONY: run test bench venv
+.PHONY: run test bench experiment venv
 ARGS ?=
 
 venv:
@@ -13,3 +13,6 @@ test:
 
 bench: venv
 	. scripts/ros-env && .venv/bin/python bench/closed_loop_speed.py $(ARGS)
+
+experiment: venv
+	.venv/bin/python -m ewh_control.experiment $(ARGS)
