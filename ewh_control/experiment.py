@@ -223,8 +223,8 @@ def software_versions() -> dict:
         root = Path(__file__).resolve().parents[1]
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=10)
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain"], capture_output=True,
-                               text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)  # outputs are untracked
         out["git_commit"] = commit.stdout.strip() or None
         out["git_dirty"] = bool(dirty.stdout.strip()) if commit.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
@@ -252,6 +252,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
         raise SystemExit(f"error: {stored} was written by another grid configuration; "
                          f"use another --work directory or delete it")
     write_atomically(stored, json.dumps(config, indent=1))
+    versions = software_versions()  # the code that runs, before anything (e.g. this report) changes
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(_train_job, actor, preset, str(work), i)
@@ -269,7 +270,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     write_csv(out / "runs.csv", rows)
     write_atomically(out / "config.json", json.dumps(config, indent=1))
     timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs}
-    write_atomically(out / "versions.json", json.dumps({**software_versions(), **timings}, indent=1))
+    write_atomically(out / "versions.json", json.dumps({**versions, **timings}, indent=1))
     from ewh_control.report import write_report
 
     write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.houses},
