@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ewh_control.controllers import ComfortBand, backup_action
+from ewh_control.controllers import ComfortBand, Observation, backup_action
 from ewh_control.mdp import P_C_KW, quarter_of_day, reward_kw, state
 from ewh_sim.forecast import house_forecast_features
 from ewh_sim.household import HouseholdData
@@ -29,6 +29,9 @@ from ewh_sim.tank import TankParams, TwoLayerTank
 _MU_T, _DTB, _F_E, _P_S, _T = 0, 4, 5, 6, 9
 ACTOR_FIELDS = ("t_backup_c", "mu_t", "f_e", "pv_over_f_p", "t")  # Eq. 16
 CRITIC_COLUMNS = slice(0, 9)  # Eq. 17: Eq. 7 without t (mu_t..mu_t3, dT_b, F_E, P_s, t_cos, t_sin)
+# What a run records per env and step: T_b at the step's start, then the applied u, P_EWH [W] and
+# the outlet temperature [C] of the step (the trainer's test phase and the experiment's baselines).
+TRACE_FIELDS = ("t_backup_c", "u", "p_ewh_w", "t_outlet_c")
 
 
 @dataclass(frozen=True)
@@ -128,3 +131,33 @@ def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:
 def critic_input(x: np.ndarray) -> np.ndarray:
     """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9)."""
     return x[:, CRITIC_COLUMNS]
+
+
+def new_trace(n_envs: int, n_steps: int) -> dict[str, np.ndarray]:
+    return {name: np.zeros((n_envs, n_steps)) for name in TRACE_FIELDS}
+
+
+def record_step(trace: dict[str, np.ndarray], k: int, t_backup_c: np.ndarray, out: StepOutput) -> None:
+    """Column k of a trace: T_b at the step's start and what the step did."""
+    trace["t_backup_c"][:, k] = t_backup_c
+    trace["u"][:, k], trace["p_ewh_w"][:, k], trace["t_outlet_c"][:, k] = out.u, out.p_ewh_w, out.t_outlet_c
+
+
+def run_controllers(env: EWHVecEnv, controllers: list, n_steps: int) -> dict[str, np.ndarray]:
+    """n_steps from reset with one rule-based controller per env row (HC, RBC): each proposes on
+    the Observation the agent node would build, the env's backup H (Eq. 10) has the last word."""
+    if len(controllers) != env.n:
+        raise ValueError(f"run_controllers needs one controller per env ({env.n}), got {len(controllers)}")
+    env.reset()
+    trace = new_trace(env.n, n_steps)
+    u_prev = np.zeros(env.n, dtype=np.int8)
+    for k in range(n_steps):
+        i, t_b, t_mean = env.data_index, env.tank.t_backup_c, env.tank.t_mean_c
+        proposals = np.array([
+            c.act(Observation(env.stamp_s[r, i], t_b[r], t_mean[r], env.pv_w[r, i], env.load_w[r, i],
+                              int(u_prev[r]), env.f_e[r, i], env.f_p_w[r, i]))
+            for r, c in enumerate(controllers)], dtype=np.int8)
+        out = env.step(proposals)
+        record_step(trace, k, t_b, out)
+        u_prev = out.u.astype(np.int8)
+    return trace

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import io
 import json
 import os
@@ -37,12 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from ewh_control.atomic import write_atomically
-from ewh_control.controllers import ComfortBand, HysteresisController, Observation, RuleBasedController
-from ewh_control.env import EWHVecEnv
+from ewh_control.controllers import ComfortBand, HysteresisController, RuleBasedController
+from ewh_control.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.mdp import reward_kw
 from ewh_control.ppo import PPOConfig
 from ewh_control.simulation import Trace, meter_trace, summarize
-from ewh_control.train import FINAL, TRACE_FIELDS, Progress, RunSpec, load_checkpoint, train
+from ewh_control.train import FINAL, Progress, RunSpec, load_checkpoint, train
 from ewh_sim.household import HouseholdData, builtin_house
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
@@ -79,25 +78,10 @@ def _controllers(preset: Preset) -> list[tuple[str, object]]:
 # --- Baselines: HC and RBC, all houses in one vectorised env -------------------------------
 
 def baseline_traces(houses: list[HouseholdData], preset: Preset, band: ComfortBand) -> dict:
-    """TRACE_FIELDS per (house, baseline), stepping every pair at once through EWHVecEnv.
-
-    Each row's proposal comes from the controller's own act() on the Observation the agent node
-    would build; the env's backup H (Eq. 10) has the last word, as in the node.
-    """
+    """TRACE_FIELDS per (house, baseline), every pair stepped at once through EWHVecEnv."""
     pairs = [(h, name, ctrl) for h in houses for name, ctrl in _controllers(preset)]
     env = EWHVecEnv([h for h, _, _ in pairs], band=band)
-    out = {name: np.zeros((env.n, env.n_steps)) for name in TRACE_FIELDS}
-    u_prev = np.zeros(env.n, dtype=np.int8)
-    for k in range(env.n_steps):
-        t_b, t_mean = env.tank.t_backup_c, env.tank.t_mean_c
-        proposals = np.array([
-            ctrl.act(Observation(env.stamp_s[i, k], t_b[i], t_mean[i], env.pv_w[i, k],
-                                 env.load_w[i, k], int(u_prev[i])))
-            for i, (_, _, ctrl) in enumerate(pairs)], dtype=np.int8)
-        step = env.step(proposals)
-        out["t_backup_c"][:, k], out["u"][:, k] = t_b, step.u
-        out["p_ewh_w"][:, k], out["t_outlet_c"][:, k] = step.p_ewh_w, step.t_outlet_c
-        u_prev = step.u.astype(np.int8)
+    out = run_controllers(env, [ctrl for _, _, ctrl in pairs], env.n_steps)
     return {(h.name, name): {f: out[f][i] for f in TRACE_FIELDS} for i, (h, name, _) in enumerate(pairs)}
 
 
@@ -166,7 +150,7 @@ def _baseline_job(preset: Preset, work: str) -> str:
 
 # --- Collecting the grid --------------------------------------------------------------------
 
-def _ppo_runs(controller: str, run_dir: Path, preset: Preset):
+def _ppo_runs(run_dir: Path, preset: Preset):
     """(house, run, seed, trace, pretrain final-year reward) of every test-phase agent."""
     results = json.loads((run_dir / "results.json").read_text())
     tensors, meta = load_checkpoint(run_dir / FINAL)
@@ -191,7 +175,7 @@ def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffPa
                 rows.append(csv_row(h, name, 0, "", run_metrics(houses[h], trace, band, tariff, tank)))
                 traces[(h, name)] = trace
     for controller, actor in ACTORS.items():
-        for h, run, seed, trace, pre in _ppo_runs(controller, work / "train" / actor, preset):
+        for h, run, seed, trace, pre in _ppo_runs(work / "train" / actor, preset):
             rows.append(csv_row(h, controller, run, seed,
                                 run_metrics(houses[h], trace, band, tariff, tank), pre))
             if run == 0:

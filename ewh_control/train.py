@@ -33,8 +33,8 @@ from safetensors.torch import save
 from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
-from ewh_control.controllers import ComfortBand
-from ewh_control.env import EWHVecEnv
+from ewh_control.controllers import ComfortBand, HysteresisController
+from ewh_control.env import EWHVecEnv, new_trace, record_step, run_controllers
 from ewh_control.mdp import reward_kw
 from ewh_control.ppo import PPO, ActorCritic, PPOConfig, Rollout, p_on
 from ewh_control.rollout import RolloutBuilder
@@ -127,9 +127,6 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-TRACE_FIELDS = ("t_backup_c", "u", "p_ewh_w", "t_outlet_c")  # per env and step, test phase
-
-
 def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, dict]:
     """n_steps of every env under each agent's stochastic policy, and what happened in them.
 
@@ -138,13 +135,12 @@ def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tens
     (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the outlet temperature.
     """
     builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
-    trace = {name: np.zeros((env.n, n_steps)) for name in TRACE_FIELDS}
+    trace = new_trace(env.n, n_steps)
     for k in range(n_steps):
-        trace["t_backup_c"][:, k] = env.tank.t_backup_c
+        t_backup_c = env.tank.t_backup_c
         out = env.step(builder.act(env.state()))
         builder.reward(out.reward_kw)
-        trace["u"][:, k], trace["p_ewh_w"][:, k], trace["t_outlet_c"][:, k] = (
-            out.u, out.p_ewh_w, out.t_outlet_c)
+        record_step(trace, k, t_backup_c, out)
     return (*builder.finish(env.state()), trace)
 
 
@@ -261,19 +257,7 @@ def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
     ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
                             if k.startswith("model.")}, weights_only=True)
     total = int(round(cfg.test_years * env.n_steps))
-    trace = {name: np.zeros((env.n, total)) for name in TRACE_FIELDS}
-    return Phase("test", ppo, env, total, trace=trace), agents
-
-
-def _hysteresis_trace(env: EWHVecEnv, n_steps: int) -> np.ndarray:
-    """P_EWH of the baseline HC (keep the last command, Eq. 10 switches) on the env's houses."""
-    env.reset()
-    u = np.zeros(env.n, dtype=np.int8)
-    p = np.zeros((env.n, n_steps))
-    for k in range(n_steps):
-        out = env.step(u)
-        u, p[:, k] = out.u, out.p_ewh_w
-    return p
+    return Phase("test", ppo, env, total, trace=new_trace(env.n, total)), agents
 
 
 def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
@@ -295,7 +279,7 @@ def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: P
     """Per agent: its test year and HC's on the same house; pre-training's first and last year."""
     env = test.env
     e = cfg.envs_per_agent
-    hc = _hysteresis_trace(env, test.total_steps)
+    hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)["p_ewh_w"]
     out = []
     for j, agent in enumerate(agents):
         row = j * e  # the agent's first env
