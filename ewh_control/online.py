@@ -35,7 +35,7 @@ from ewh_control.controllers import ComfortBand, Observation
 from ewh_control.mdp import P_C_KW, quarter_of_day, reward_kw, state
 from ewh_control.ppo import PPO, PPOConfig
 from ewh_control.rollout import RolloutBuilder
-from ewh_control.train import CheckpointError, load_checkpoint
+from ewh_control.train import CheckpointError, checkpoint_agents
 from ewh_control.wallclock import HeldSignal
 
 FORMAT = "ewh_control.online/1"
@@ -64,16 +64,10 @@ class OnlineLearner:
                         **kwargs) -> "OnlineLearner":
         """Agent `agent` of a pretrained/final/checkpoint file of ewh_control.train; CheckpointError
         naming the file if it is unusable."""
-        tensors, meta = load_checkpoint(Path(path))
-        names = {f.name for f in dataclasses.fields(PPOConfig)}
-        cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in names})
-        n_agents = len(meta["agents"])
-        if not 0 <= agent < n_agents:
-            raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
-        weights = {k[len("ppo."):]: v[agent:agent + 1] for k, v in tensors.items()
-                   if k.startswith("ppo.model.")}
+        cfg, band, weights, _ = checkpoint_agents(path, agent)
         try:
-            return cls(cfg, ComfortBand(**meta["band"]), weights, sampling_seed, **kwargs)
+            return cls(cfg, band, {k: v[agent:agent + 1] for k, v in weights.items()},
+                       sampling_seed, **kwargs)
         except RuntimeError as err:
             raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({err})") from None
 

@@ -353,19 +353,25 @@ class PolicyController:
         return int(p >= 0.5) if self.greedy else int(np.random.random() < p)
 
 
-def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:
-    """The actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
-    path = Path(path)
-    tensors, meta = load_checkpoint(path)
+def checkpoint_agents(path: str | Path, agent: int) -> tuple[PPOConfig, ComfortBand, dict, int]:
+    """Config, comfort band, `model.*` weights (all agents) and agent count of a trainer file;
+    CheckpointError naming the file if it is unusable or holds no agent `agent`."""
+    tensors, meta = load_checkpoint(Path(path))
     fields = {f.name for f in dataclasses.fields(PPOConfig)}
     cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
     n_agents = len(meta["agents"])
     if not 0 <= agent < n_agents:
         raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
-    model = ActorCritic(cfg, ComfortBand(**meta["band"]), list(range(n_agents)))
+    weights = {k[len("ppo."):]: v for k, v in tensors.items() if k.startswith("ppo.model.")}
+    return cfg, ComfortBand(**meta["band"]), weights, n_agents
+
+
+def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:
+    """The actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
+    cfg, band, weights, n_agents = checkpoint_agents(path, agent)
+    model = ActorCritic(cfg, band, list(range(n_agents)))
     try:
-        model.load_state_dict({k[len("ppo.model."):]: v for k, v in tensors.items()
-                               if k.startswith("ppo.model.")})
+        model.load_state_dict({k[len("model."):]: v for k, v in weights.items()})
     except RuntimeError as e:
         raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({e})") from None
     return PolicyController(model, n_agents, agent, greedy)
