@@ -15,4 +15,4 @@ bench: venv
 	. scripts/ros-env && .venv/bin/python bench/closed_loop_speed.py $(ARGS)
 
 experiment: venv
-	.venv/bin/python -m ewh_control.experiment $(ARGS)
+	.venv/bin/python -m ewh_control.experiment.grid $(ARGS)

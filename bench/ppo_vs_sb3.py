@@ -24,11 +24,11 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ewh_control.controllers import ComfortBand  # noqa: E402
-from ewh_control.env import EWHVecEnv, actor_input  # noqa: E402
-from ewh_control.gym_env import EWHGymEnv  # noqa: E402
-from ewh_control.ppo import PPO, PPOConfig  # noqa: E402
-from ewh_control.train import collect  # noqa: E402
-from ewh_sim.household import builtin_house  # noqa: E402
+from ewh_control.learning.env import EWHVecEnv, actor_input  # noqa: E402
+from ewh_control.learning.gym_env import EWHGymEnv  # noqa: E402
+from ewh_control.learning.ppo import PPO, PPOConfig  # noqa: E402
+from ewh_control.learning.train import collect  # noqa: E402
+from ewh_sim.datasets import builtin_house  # noqa: E402
 
 
 def ours(cfg: PPOConfig, days: int, n_agents: int) -> tuple[float, float]:

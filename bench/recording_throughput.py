@@ -24,7 +24,7 @@ import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from ewh_control.recording import read_log  # noqa: E402
+from ewh_control.recording.bag import read_log  # noqa: E402
 from msg_schemas.contract import RECORDS  # noqa: E402
 from msg_schemas.convert import to_msg  # noqa: E402
 from msg_schemas.rosnode import record_publisher  # noqa: E402
@@ -33,7 +33,7 @@ from msg_schemas.rosnode import record_publisher  # noqa: E402
 def one_run(n: int, folder: Path) -> dict:
     path = folder / "bench_0.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    recorder = subprocess.Popen([sys.executable, "-m", "ewh_control.recorder_node", "--ros-args",
+    recorder = subprocess.Popen([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                                  "-p", f"output:={path}",
                                  "-p", "topics:=" + ",".join(r.topic for r in RECORDS)],
                                 cwd=ROOT, env=env, stdout=subprocess.DEVNULL)

@@ -11,7 +11,7 @@ are NaN. No /clock, no lockstep join. u_prev is the relay state the bridge last 
 fail-safe may have switched within the period, e.g. Eq. 10 at T_max), else the agent's own last
 command.
 
-Online learning (`controller:=ppo` with `learn_online:=true`, ewh_control.online) needs each
+Online learning (`controller:=ppo` with `learn_online:=true`, ewh_control.learning.online) needs each
 step's mean element power P_EWH for its reward (Eq. 4); the node hands it to the controller's
 `observe_power` before the next decision:
 - sim: from /ewh/power. The plant publishes step k's power before the state of step k+1, but two
@@ -42,15 +42,16 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control import state_store
-from ewh_control.controllers import ComfortBand, Observation, controller_class, decide
-from ewh_control.wallclock import check_period, period_start
+from ewh_control.control.decision import Observation, decide
+from ewh_control.controllers import controller_class
+from ewh_control.hardware import state_store
+from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import HEATER, live
 from msg_schemas.lockstep import StepJoin
-from msg_schemas.rosnode import (dataclass_from_params, declare, record_publisher,
-                                 record_subscription, run)
+from msg_schemas.rosnode import dataclass_from_params, declare, record_publisher, record_subscription, run
+from msg_schemas.wallclock import check_period, period_start
 
 _CONTROLLER_PREFIX = "controller/"
 
@@ -93,7 +94,7 @@ class AgentNode(Node):
                 raise ValueError(f"parameter stale_s must be > 0, got {self.stale_s}")
             self.latest: dict[str, dict] = {}
             if self.learns:
-                from ewh_control.online import PeriodPower
+                from ewh_control.learning.online import PeriodPower
 
                 self.heater_power = PeriodPower(self.stale_s, 2 * self.period_s + self.stale_s,
                                                 self.controller.rated_power_w)

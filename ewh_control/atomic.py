@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -28,3 +29,7 @@ def write_atomically(path: str | os.PathLike, data: bytes | str) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def write_json_atomically(path: str | os.PathLike, data: dict) -> None:
+    write_atomically(path, json.dumps(data, indent=2))

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import signal
@@ -25,7 +24,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ewh_control.atomic import write_atomically
+from ewh_control.atomic import write_json_atomically
 from ewh_control.controllers import controller_class
 from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
 
@@ -35,7 +34,7 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
     "agent": ("ewh_control.agent_node", "AgentNode"),
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
 }
-RECORDER = ("ewh_control.recorder_node", "RecorderNode")  # started when params has "recorder"
+RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 RECORDER_GRACE_S = 10.0  # wall seconds the recorder may take to catch up once the run is done
 
@@ -82,10 +81,6 @@ def ros_args(params: dict, log_level: str) -> list[str]:
             value, float) else str(value)
         out += ["-p", f"{name}:={text}"]
     return out
-
-
-def write_json_atomically(path: Path, data: dict) -> None:
-    write_atomically(path, json.dumps(data, indent=2))
 
 
 def controller_param(text: str) -> tuple[str, str]:
@@ -207,7 +202,7 @@ def check_recording(folder: Path, n_steps: int) -> bool:
     Every record topic carries one message per step (more when the plant asked again), /clock at
     least one per step; fewer means the recording lost messages.
     """
-    from ewh_control.recording import RecordingError, read_metadata
+    from ewh_control.recording.bag import RecordingError, read_metadata
 
     try:
         info = read_metadata(folder)

@@ -13,9 +13,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
-from ewh_sim.household import HouseholdData
+from ewh_control.control.decision import Observation, decide
+from ewh_control.controllers import make_controller
+from ewh_sim.comfort import ComfortBand
 from ewh_sim.forecast import house_forecast_features
+from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams

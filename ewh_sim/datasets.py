@@ -23,14 +23,15 @@ import json
 import math
 import sys
 import zipfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime
-from functools import lru_cache
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
 
-from ewh_sim.household import BUILTIN_HOUSES, HouseholdData, builtin_house
+from ewh_sim.household import HouseholdData, default_house
 from ewh_sim.load import LOCAL_TZ, STEP_S, load_w, local_time, utc_offsets_s
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -294,6 +295,36 @@ def main(argv: list[str] | None = None) -> int:
     plot_week(args.name, args.out, args.first_day)
     print(f"wrote {args.out}")
     return 0
+
+# --- Built-in households by name ------------------------------------------------------------
+
+def _shipped_house(name: str, days: int | None = None, seed: int = 0) -> HouseholdData:
+    return load_dataset(name, days=days, seed=seed)
+
+
+SHIPPED_HOUSES = ("training", "house1", "house2", "house3", "house4", "house5")
+
+BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {
+    "default": default_house,
+    **{name: partial(_shipped_house, name) for name in SHIPPED_HOUSES},
+}
+
+
+def builtin_house(name: str, days: int | None = None, seed: int = 0, **kwargs) -> HouseholdData:
+    """A built-in household by name; days=None gives all its data (365 days for ``default``).
+
+    Shipped datasets are fixed: ``days`` cuts their first days (ValueError beyond the data) and
+    a seed other than 0 or the dataset's own raises ValueError.
+    """
+    try:
+        factory = BUILTIN_HOUSES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown household {name!r}; known: {', '.join(sorted(BUILTIN_HOUSES))}"
+        ) from None
+    if days is not None:
+        kwargs["days"] = days
+    return factory(seed=seed, **kwargs)
 
 
 if __name__ == "__main__":

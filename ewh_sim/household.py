@@ -14,10 +14,8 @@ time, while the series itself advances in uniform UTC steps.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
-from functools import partial
 
 import numpy as np
 
@@ -248,35 +246,3 @@ def default_house(start: datetime | None = None, days: int = 365, seed: int = 0)
         draw_l=_draw_l(draw_rng, local),
         inverter_w=PV_PEAK_W,
     )
-
-
-def _shipped_house(name: str, days: int | None = None, seed: int = 0) -> HouseholdData:
-    # Imported here: ewh_sim.datasets imports this module for HouseholdData.
-    from ewh_sim.datasets import load_dataset
-
-    return load_dataset(name, days=days, seed=seed)
-
-
-SHIPPED_HOUSES = ("training", "house1", "house2", "house3", "house4", "house5")
-
-BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {
-    "default": default_house,
-    **{name: partial(_shipped_house, name) for name in SHIPPED_HOUSES},
-}
-
-
-def builtin_house(name: str, days: int | None = None, seed: int = 0, **kwargs) -> HouseholdData:
-    """A built-in household by name; days=None gives all its data (365 days for ``default``).
-
-    Shipped datasets are fixed: ``days`` cuts their first days (ValueError beyond the data) and
-    a seed other than 0 or the dataset's own raises ValueError.
-    """
-    try:
-        factory = BUILTIN_HOUSES[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown household {name!r}; known: {', '.join(sorted(BUILTIN_HOUSES))}"
-        ) from None
-    if days is not None:
-        kwargs["days"] = days
-    return factory(seed=seed, **kwargs)

@@ -21,7 +21,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ewh_sim.household import STEP_S, HouseholdData, builtin_house
+from ewh_sim.datasets import builtin_house
+from ewh_sim.household import STEP_S, HouseholdData
 
 GAP_POLICIES = ("refuse", "zero", "interpolate")
 FILE_SUFFIXES = (".csv", ".parquet")

@@ -14,15 +14,21 @@ import time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.controllers import ComfortBand, backup_action
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import default_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD
 from msg_schemas.convert import clock_msg, to_msg
 from msg_schemas.lockstep import StepJoin
-from msg_schemas.rosnode import (clock_publisher, dataclass_from_params, declare, record_publisher,
-                                 record_subscription, run)
+from msg_schemas.rosnode import (
+    clock_publisher,
+    dataclass_from_params,
+    declare,
+    record_publisher,
+    record_subscription,
+    run,
+)
 
 WATCHDOG_PERIOD_S = 0.02
 

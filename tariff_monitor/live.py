@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ewh_control.wallclock import HeldSignal
+from msg_schemas.wallclock import HeldSignal
 
 
 @dataclass(frozen=True)

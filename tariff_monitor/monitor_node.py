@@ -14,12 +14,12 @@ from zoneinfo import ZoneInfo
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.wallclock import check_period, period_start
 from msg_schemas.contract import EWH_POWER, HOUSEHOLD, TARIFF
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import GRID, HEATER
 from msg_schemas.lockstep import StepJoin
 from msg_schemas.rosnode import dataclass_from_params, declare, record_publisher, record_subscription, run
+from msg_schemas.wallclock import check_period, period_start
 from tariff_monitor.live import LiveMeterInputs
 from tariff_monitor.tariff import TariffMeter, TariffParams
 

@@ -1,4 +1,8 @@
-"""Test session setup: DDS stays on this machine, and each test run has its own ROS domain."""
+"""Test session setup: DDS stays on this machine, and each test run has its own ROS domain.
+
+EWH_TEST_DOMAINS=LO-HI confines the suite's ROS domain ids to LO..HI (inclusive), so two suites
+on one machine, each given its own range, never share a domain.
+"""
 
 import itertools
 import os
@@ -7,14 +11,31 @@ from pathlib import Path
 import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-_BASE_DOMAIN = int(os.environ.get("ROS_DOMAIN_ID", 20 + os.getpid() % 150))
-_domains = itertools.count()
+
+
+def domain_range(text: str | None) -> range:
+    """The ROS domain ids the suite may use: EWH_TEST_DOMAINS "LO-HI", else 20..229."""
+    if not text:
+        return range(20, 230)
+    try:
+        lo, hi = (int(x) for x in text.split("-"))
+    except ValueError:
+        raise ValueError(f"EWH_TEST_DOMAINS must be LO-HI (e.g. 100-140), got {text!r}") from None
+    if not 0 <= lo <= hi <= 232:
+        raise ValueError(f"EWH_TEST_DOMAINS {text!r}: ids must satisfy 0 <= LO <= HI <= 232 (Fast DDS)")
+    return range(lo, hi + 1)
+
+
+_DOMAINS = domain_range(os.environ.get("EWH_TEST_DOMAINS"))
+_start = os.getpid() % len(_DOMAINS)
+_domains = itertools.count(1)
+os.environ["ROS_DOMAIN_ID"] = str(_DOMAINS[_start])  # for tests that take no fixture
 
 
 @pytest.fixture
 def ros_domain(monkeypatch):
-    """A ROS domain no other test of this run uses (ids stay within Fast DDS's 0-232)."""
-    domain = 20 + (_BASE_DOMAIN - 20 + 37 * next(_domains)) % 210
+    """A ROS domain of the suite's range that no other test of this run uses (until it wraps)."""
+    domain = _DOMAINS[(_start + next(_domains)) % len(_DOMAINS)]
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     return domain
 

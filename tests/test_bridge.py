@@ -24,13 +24,13 @@ import paho.mqtt.client as mqtt
 import pytest
 import yaml
 
-from ewh_control.failsafe import Mode
+from ewh_control.hardware.failsafe import Mode
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
 
 ROOT = Path(__file__).resolve().parents[1]
 MOSQUITTO = "/usr/sbin/mosquitto"
-PREFIX = "shellyplus1pm-ewh"   # the topic prefix of ewh_control/config/shelly_plus_1pm.yaml
+PREFIX = "shellyplus1pm-ewh"   # the topic prefix of ewh_control/hardware/config/shelly_plus_1pm.yaml
 USER, PASSWORD = "ewh", "heater-test-pw"
 SPEEDUP = 450.0                # simulated seconds per wall second
 T_MIN, T_MAX, TOLERANCE = 45.0, 55.0, 0.6   # one heater step + one bridge tick of overshoot
@@ -152,7 +152,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     from msg_schemas.hardware import FALLBACK, live
     from msg_schemas.rosnode import record_subscription
 
-    config = yaml.safe_load((ROOT / "ewh_control/config/shelly_plus_1pm.yaml").read_text())
+    config = yaml.safe_load((ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml").read_text())
     broker = Broker(tmp_path)
     (tmp_path / "pw").write_text(PASSWORD + "\n")
     config["broker"] = {"host": "127.0.0.1", "port": broker.port, "username": USER,
@@ -164,7 +164,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
                     f"state_file:={tmp_path / 'agent.state'}")
     broker.start()
     heater = MqttHeater(broker.port)
-    procs = {"bridge": node("ewh_control.mqtt_bridge", bridge_log, f"config:={tmp_path / 'heater.yaml'}",
+    procs = {"bridge": node("ewh_control.hardware.mqtt_bridge", bridge_log, f"config:={tmp_path / 'heater.yaml'}",
                             "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=1.0"),
              "agent": node("ewh_control.agent_node", agent_log, *agent_params)}
     rclpy.init()
@@ -253,8 +253,8 @@ def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_read
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control import state_store
     from ewh_control.agent_node import AgentNode
+    from ewh_control.hardware import state_store
     from msg_schemas.contract import EWH_COMMAND, EWH_STATE
     from msg_schemas.convert import to_msg
     from msg_schemas.hardware import HEATER, live
@@ -322,10 +322,10 @@ def test_agent_refuses_bad_wall_clock_parameters(ros_domain, tmp_path, params, n
 
 
 @pytest.mark.parametrize("module, params, named", [
-    ("ewh_control.mqtt_bridge", [], "parameter config"),
-    ("ewh_control.mqtt_bridge", ["config:=/nonexistent.yaml"], "/nonexistent.yaml: cannot read"),
-    ("ewh_control.mqtt_bridge", ["config:=ewh_control/config/home_assistant.yaml"], "broker.password_file"),
-    ("ewh_control.p1_reader", ["source:=dongle:23"], "parameter source"),
+    ("ewh_control.hardware.mqtt_bridge", [], "parameter config"),
+    ("ewh_control.hardware.mqtt_bridge", ["config:=/nonexistent.yaml"], "/nonexistent.yaml: cannot read"),
+    ("ewh_control.hardware.mqtt_bridge", ["config:=ewh_control/hardware/config/home_assistant.yaml"], "broker.password_file"),
+    ("ewh_control.hardware.p1_reader", ["source:=dongle:23"], "parameter source"),
     ("tariff_monitor.monitor_node", ["clock_mode:=wall", "step_s:=7.0"], "period_s"),
 ])
 def test_hardware_nodes_name_the_bad_parameter(ros_domain, module, params, named):
@@ -359,7 +359,7 @@ def test_bridge_talks_tls_with_a_password_and_hands_an_unread_heater_to_its_ther
     broker = Broker(tmp_path, tls={"cafile": certs["ca"], "certfile": certs["server"],
                                    "keyfile": certs["server_key"]})
     (tmp_path / "pw").write_text(PASSWORD + "\n")
-    config = yaml.safe_load((ROOT / "ewh_control/config/home_assistant.yaml").read_text())
+    config = yaml.safe_load((ROOT / "ewh_control/hardware/config/home_assistant.yaml").read_text())
     config["broker"] = {"host": "127.0.0.1", "port": broker.port, "username": USER,
                         "password_file": str(tmp_path / "pw"), "tls": {"ca_certs": str(certs["ca"])}}
     (tmp_path / "heater.yaml").write_text(yaml.safe_dump(config))
@@ -373,7 +373,7 @@ def test_bridge_talks_tls_with_a_password_and_hands_an_unread_heater_to_its_ther
     client.connect("127.0.0.1", broker.port)
     client.loop_start()
     log = tmp_path / "bridge.log"
-    bridge = node("ewh_control.mqtt_bridge", log, f"config:={tmp_path / 'heater.yaml'}",
+    bridge = node("ewh_control.hardware.mqtt_bridge", log, f"config:={tmp_path / 'heater.yaml'}",
                   "tick_s:=0.05", "reading_timeout_s:=1.0")
     try:
         deadline = time.monotonic() + 20

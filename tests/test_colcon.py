@@ -27,7 +27,7 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
     assert (install / "share" / "ewh_control" / "package.xml").is_file()
     site = next(install.glob("lib/python3*/site-packages"))
     assert (site / "ewh_sim" / "data" / "house1.npz").is_file()        # shipped datasets
-    assert (site / "ewh_control" / "config" / "shelly_plus_1pm.yaml").is_file()
+    assert (site / "ewh_control" / "hardware" / "config" / "shelly_plus_1pm.yaml").is_file()
     for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader"):
         assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
     # the installed agent runs from the install space (here: refusing a bad parameter)

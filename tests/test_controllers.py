@@ -5,8 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from ewh_control.controllers import (ComfortBand, HysteresisController, Observation, backup_action,
-                                     decide, make_controller)
+from ewh_control.control.decision import Observation, decide
+from ewh_control.control.rules import HysteresisController
+from ewh_control.controllers import make_controller
+from ewh_sim.comfort import ComfortBand, backup_action
 
 BAND = ComfortBand()
 

@@ -8,7 +8,7 @@ import pytest
 
 from ewh_control.simulation import make_scenario
 from ewh_sim import datasets
-from ewh_sim.household import BUILTIN_HOUSES, SHIPPED_HOUSES, builtin_house
+from ewh_sim.datasets import BUILTIN_HOUSES, SHIPPED_HOUSES, builtin_house
 
 BRUSSELS = ZoneInfo("Europe/Brussels")
 # Peirelinck et al., Table 1: DHW l/day, sum E^D kWh, sum E^PV kWh.

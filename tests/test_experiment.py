@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ewh_control import experiment
-from ewh_sim.household import builtin_house
+from ewh_control.experiment import grid as experiment
+from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffParams
 
 PRESET = experiment.PRESETS["quick"]

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import yaml
 
-from ewh_control import state_store
-from ewh_control.bridge_config import BridgeConfigError, load_config, parse_config
-from ewh_control.controllers import ComfortBand
-from ewh_control.failsafe import Failsafe, FailsafeParams, Mode, legionella_window_start
-from ewh_control.wallclock import HeldSignal, check_period, period_start
+from ewh_control.hardware import state_store
+from ewh_control.hardware.bridge_config import BridgeConfigError, load_config, parse_config
+from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, legionella_window_start
+from ewh_sim.comfort import ComfortBand
+from msg_schemas.wallclock import HeldSignal, check_period, period_start
 
 ROOT = Path(__file__).resolve().parents[1]
 BAND = ComfortBand()               # 45 .. 55 C
@@ -24,8 +24,8 @@ BRUSSELS = ZoneInfo("Europe/Brussels")
 
 
 def test_hardware_core_imports_no_rclpy():
-    modules = ["ewh_control.failsafe", "ewh_control.bridge_config", "ewh_control.state_store",
-               "ewh_control.wallclock", "ewh_control.p1", "tariff_monitor.live"]
+    modules = ["ewh_control.hardware.failsafe", "ewh_control.hardware.bridge_config", "ewh_control.hardware.state_store",
+               "msg_schemas.wallclock", "ewh_control.hardware.p1", "tariff_monitor.live"]
     code = f"import sys; import {', '.join(modules)}; print('rclpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
@@ -150,7 +150,7 @@ def test_shipped_configs_parse(tmp_path):
             data["broker"]["tls"]["ca_certs"] = str(ca)
         config = parse_config(data, name)
         assert config.broker.password == "s3cret" and config.t_backup.unit == "C"
-    shelly = parse_config({**yaml.safe_load((ROOT / "ewh_control/config/shelly_plus_1pm.yaml").read_text()),
+    shelly = parse_config({**yaml.safe_load((ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml").read_text()),
                            "broker": {"host": "x"}})
     status = b'{"id":0,"source":"MQTT","output":true,"apower":2391.4,"voltage":231.2}'
     assert shelly.relay.state.switch_state(status) == 1.0 and shelly.power.value(status) == 2391.4

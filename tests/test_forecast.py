@@ -6,9 +6,9 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_sim.datasets import clear_sky_pv_w
+from ewh_sim.datasets import builtin_house, clear_sky_pv_w
 from ewh_sim.forecast import daily_features, house_forecast_features, pv_forecast_features
-from ewh_sim.household import HouseholdData, builtin_house
+from ewh_sim.household import HouseholdData
 from ewh_sim.load import local_day_index
 
 BRUSSELS = ZoneInfo("Europe/Brussels")

@@ -7,13 +7,8 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_sim.household import (
-    BUILTIN_HOUSES,
-    STEP_S,
-    HouseholdData,
-    builtin_house,
-    default_house,
-)
+from ewh_sim.datasets import BUILTIN_HOUSES, builtin_house
+from ewh_sim.household import STEP_S, HouseholdData, default_house
 
 BRUSSELS = ZoneInfo("Europe/Brussels")
 

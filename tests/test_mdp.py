@@ -6,7 +6,7 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_control.mdp import STATE_FIELDS, quarter_of_day, reward_kw, state
+from ewh_control.learning.mdp import STATE_FIELDS, quarter_of_day, reward_kw, state
 
 
 @pytest.mark.parametrize("p_ewh, p_load, p_pv, expected", [

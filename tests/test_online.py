@@ -1,4 +1,4 @@
-"""Online learning (ewh_control.online): the trainer's test phase step by step, in the node and in
+"""Online learning (ewh_control.learning.online): the trainer's test phase step by step, in the node and in
 process alike, and a learner state on disk that survives restarts and refuses what does not fit."""
 
 import math
@@ -13,14 +13,17 @@ import numpy as np
 import pytest
 import torch
 
-from ewh_control import state_store
-from ewh_control.controllers import ComfortBand, Observation, decide, make_controller
-from ewh_control.mdp import reward_kw
-from ewh_control.online import OnlineLearner, PeriodPower
-from ewh_control.ppo import PPO, PPOConfig
+from ewh_control.control.decision import Observation, decide
+from ewh_control.controllers import make_controller
+from ewh_control.hardware import state_store
+from ewh_control.learning.checkpoint import load_checkpoint
+from ewh_control.learning.mdp import reward_kw
+from ewh_control.learning.online import OnlineLearner, PeriodPower
+from ewh_control.learning.ppo import PPO, PPOConfig
+from ewh_control.learning.train import FINAL, PRETRAINED, RunSpec, train
 from ewh_control.simulation import Scenario, Trace, make_scenario, run_in_process
-from ewh_control.train import FINAL, PRETRAINED, RunSpec, load_checkpoint, train
-from ewh_sim.household import builtin_house
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.datasets import builtin_house
 from ewh_sim.plant import Plant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -296,7 +299,7 @@ def test_the_agent_node_names_a_learner_state_file_that_does_not_fit(ros_domain,
 
 
 def test_the_online_learner_imports_no_rclpy():
-    code = "import sys, ewh_control.online; print('rclpy' in sys.modules)"
+    code = "import sys, ewh_control.learning.online; print('rclpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=ROOT)
     assert out.stdout.strip() == "False"

@@ -7,9 +7,9 @@ import threading
 import time
 
 import pytest
-
 from dsmr_parser.parsers import TelegramParser
-from ewh_control.p1 import Backoff, Source, TelegramStream
+
+from ewh_control.hardware.p1 import Backoff, Source, TelegramStream
 from tariff_monitor.live import LiveMeterInputs
 
 # A Fluvius e-MUCS telegram as a P1 dongle delivers it (CRLF line ends, CRC-16 after '!').
@@ -155,7 +155,7 @@ def test_p1_reader_feeds_the_wall_clock_tariff_monitor_over_tcp(ros_domain):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control.p1_reader import P1ReaderNode
+    from ewh_control.hardware.p1_reader import P1ReaderNode
     from msg_schemas.contract import TARIFF
     from msg_schemas.hardware import GRID
     from msg_schemas.rosnode import record_subscription

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from ewh_control.controllers import ComfortBand
-from ewh_control.env import EWHVecEnv
-from ewh_control.ppo import PPO, PPOConfig, gae, log_prob_entropy
-from ewh_control.train import collect
-from ewh_sim.household import builtin_house
+from ewh_control.learning.env import EWHVecEnv
+from ewh_control.learning.ppo import PPO, PPOConfig, gae, log_prob_entropy
+from ewh_control.learning.train import collect
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.datasets import builtin_house
 
 BAND = ComfortBand()
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import yaml
 
-from ewh_control.bridge_config import parse_config
+from ewh_control.hardware.bridge_config import parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

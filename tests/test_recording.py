@@ -16,10 +16,16 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from ewh_control import analyze as analyze_cli
-from ewh_control.analyze import analyze
-from ewh_control.recording import (CHUNK_SIZE, McapRecorder, RecordingError, contract_qos_dict,
-                                   read_log, stamp_ns)
+from ewh_control.recording import analyze as analyze_cli
+from ewh_control.recording.analyze import analyze
+from ewh_control.recording.bag import (
+    CHUNK_SIZE,
+    McapRecorder,
+    RecordingError,
+    contract_qos_dict,
+    read_log,
+    stamp_ns,
+)
 from msg_schemas.contract import CLOCK, EWH_POWER, HOUSEHOLD, RECORDS, TARIFF
 from msg_schemas.definitions import DEFINITIONS, SEPARATOR
 
@@ -122,7 +128,7 @@ def test_replaying_the_log_into_a_tariff_monitor_reproduces_the_bill(recorded_we
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
 
-    from ewh_control.replay import ReplayNode
+    from ewh_control.recording.replay import ReplayNode
     from msg_schemas.rosnode import record_subscription
     from tariff_monitor.monitor_node import TariffMonitorNode
 
@@ -149,7 +155,7 @@ def test_replaying_the_log_into_a_tariff_monitor_reproduces_the_bill(recorded_we
 
 def test_inputs_only_replay_drives_the_loop_to_the_same_run(recorded_week, tmp_path):
     folder, live = recorded_week
-    out = subprocess.run([sys.executable, "-m", "ewh_control.replay", str(mcap_of(folder)),
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap_of(folder)),
                           "--inputs-only", "--one-process", "--runs-dir", str(tmp_path),
                           "--domain-id", os.environ["ROS_DOMAIN_ID"]],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -165,7 +171,6 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     import rclpy
     from rclpy.duration import Duration
     from rclpy.node import Node
-
     from rclpy.serialization import serialize_message
 
     from msg_schemas.convert import to_msg
@@ -175,7 +180,7 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     rclpy.init()
     node = Node("flood")
     pub = record_publisher(node, HOUSEHOLD)
-    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.recorder_node", "--ros-args",
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                              "-p", f"output:={path}", "-p", f"topics:={HOUSEHOLD.topic}"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -211,7 +216,7 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     with pytest.raises(RecordingError, match="truncated.*recover"):
         read_log(path)
     saved = tmp_path / "saved" / "saved_0.mcap"
-    out = subprocess.run([sys.executable, "-m", "ewh_control.recording", "recover", str(path), str(saved)],
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.bag", "recover", str(path), str(saved)],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     got = [m.value for m in read_log(saved)]
@@ -225,7 +230,7 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
 
 
 def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):
-    out = subprocess.run([sys.executable, "-m", "ewh_control.recorder_node", "--ros-args",
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                           "-p", "topics:=/ewh/nope", "-p", "output:=/nonexistent/never.mcap"],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 2 and "parameter topics" in out.stderr and "/ewh/nope" in out.stderr
@@ -261,8 +266,8 @@ def test_gaps_wrong_schemas_and_foreign_topics_are_named(tmp_path):
     """A log with missing steps, a record of another schema and a stranger topic: named, skipped."""
     from rclpy.serialization import serialize_message
 
+    from ewh_control.recording.replay import inputs_only
     from msg_schemas.convert import to_msg
-    from ewh_control.replay import inputs_only
 
     path = tmp_path / "gappy_0.mcap"
     rec = McapRecorder(path)

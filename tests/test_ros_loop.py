@@ -1,7 +1,6 @@
 """The ROS 2 loop: equivalence with the in-process run, start-up checks, and lost messages."""
 
 import math
-import os
 import subprocess
 import sys
 import time
@@ -81,9 +80,9 @@ def test_lost_messages_never_deadlock_the_loop(ros_domain):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control.controllers import ComfortBand, backup_action
-    from ewh_sim.playback_node import PlaybackNode
+    from ewh_sim.comfort import ComfortBand, backup_action
     from ewh_sim.plant_node import PlantNode
+    from ewh_sim.playback_node import PlaybackNode
     from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE
     from msg_schemas.convert import to_msg
     from msg_schemas.rosnode import record_publisher, record_subscription

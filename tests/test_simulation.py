@@ -8,7 +8,7 @@ import numpy as np
 from ewh_control.simulation import format_summary, make_scenario, meter_trace, run_in_process, summarize
 
 CORE = ["ewh_sim.tank", "ewh_sim.plant", "ewh_sim.household", "tariff_monitor.tariff",
-        "ewh_control.controllers", "ewh_control.simulation", "ewh_control.mdp", "msg_schemas.contract",
+        "ewh_sim.comfort", "ewh_control.controllers", "ewh_control.simulation", "ewh_control.learning.mdp", "msg_schemas.contract",
         "msg_schemas.lockstep"]
 
 

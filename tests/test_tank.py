@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ewh_control.controllers import ComfortBand, backup_action
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import default_house
 from ewh_sim.tank import TankParams, TwoLayerTank, heat_capacity_j_per_k
 

@@ -14,9 +14,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from ewh_control.ppo import PPOConfig
-from ewh_control.train import (CHECKPOINT, FINAL, PRETRAINED, RESULTS, CheckpointError, RunSpec,
-                               load_checkpoint, load_policy, train)
+from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint, load_policy
+from ewh_control.learning.ppo import PPOConfig
+from ewh_control.learning.train import CHECKPOINT, FINAL, PRETRAINED, RESULTS, RunSpec, train
 
 REPO = Path(__file__).resolve().parents[1]
 # Two days of data, 8 pre-training and 4 test updates of 48 steps: a whole run in about a second.
@@ -75,7 +75,7 @@ def test_resume_after_kill_is_bit_identical(reference, tmp_path):
     Whatever the kill interrupts (an update after the checkpoint, or the checkpoint write itself)
     is redone from the last complete checkpoint."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "ewh_control.train", "--run-dir", str(tmp_path), *CLI]
+    cmd = [sys.executable, "-m", "ewh_control.learning.train", "--run-dir", str(tmp_path), *CLI]
     proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     while not (tmp_path / CHECKPOINT).exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -122,7 +122,7 @@ def test_another_architecture_or_config_is_refused(reference, tmp_path):
 
 def test_the_cli_reports_a_bad_checkpoint(tmp_path):
     (tmp_path / CHECKPOINT).write_bytes(b"junk")
-    from ewh_control.train import main
+    from ewh_control.learning.train import main
     assert main(["--run-dir", str(tmp_path), *CLI]) == 2
 
 

@@ -1,7 +1,7 @@
 """The paper's experiment (Sec. 3) in one command: pre-train, test, baselines, CSV and report.
 
-    python -m ewh_control.experiment                          # the full grid, report in docs/experiment
-    python -m ewh_control.experiment --preset quick --out runs/quick-report   # a quick look
+    python -m ewh_control.experiment.grid                          # the full grid, report in docs/experiment
+    python -m ewh_control.experiment.grid --preset quick --out runs/quick-report   # a quick look
 
 Grid (preset `full`, the paper's): PPO with the non-expert (fc) and the expert actor, one agent per
 seed pre-trained `pretrain_years` (15) on the `training` year, then one online test year on each
@@ -36,13 +36,16 @@ from pathlib import Path
 import numpy as np
 
 from ewh_control.atomic import write_atomically
-from ewh_control.controllers import ComfortBand, HysteresisController, RuleBasedController
-from ewh_control.env import TRACE_FIELDS, EWHVecEnv, run_controllers
-from ewh_control.mdp import reward_kw
-from ewh_control.ppo import PPOConfig
+from ewh_control.control.rules import HysteresisController, RuleBasedController
+from ewh_control.learning.checkpoint import load_checkpoint
+from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
+from ewh_control.learning.mdp import reward_kw
+from ewh_control.learning.ppo import PPOConfig
+from ewh_control.learning.train import FINAL, Progress, RunSpec, train
 from ewh_control.simulation import Trace, meter_trace, summarize
-from ewh_control.train import FINAL, Progress, RunSpec, load_checkpoint, train
-from ewh_sim.household import HouseholdData, builtin_house
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.datasets import builtin_house
+from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
 
@@ -255,7 +258,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     write_atomically(out / "config.json", json.dumps(config, indent=1))
     timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs}
     write_atomically(out / "versions.json", json.dumps({**versions, **timings}, indent=1))
-    from ewh_control.report import write_report
+    from ewh_control.experiment.report import write_report
 
     write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.houses},
                  config)
@@ -263,7 +266,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ewh_control.experiment",
+    p = argparse.ArgumentParser(prog="python -m ewh_control.experiment.grid",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", choices=sorted(PRESETS), default="full")
     p.add_argument("--out", default=None, help="report folder (default docs/experiment for full, "

@@ -19,8 +19,15 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from ewh_control.recording import (CHUNK_SIZE, RECORD_BY_TOPIC, McapRecorder, RecordingError,
-                                   contract_qos_dict, contract_topics, qos_dict)
+from ewh_control.recording.bag import (
+    CHUNK_SIZE,
+    RECORD_BY_TOPIC,
+    McapRecorder,
+    RecordingError,
+    contract_qos_dict,
+    contract_topics,
+    qos_dict,
+)
 from msg_schemas.contract import CLOCK, EWH_POWER, LOCKSTEP_QOS, QosSpec
 from msg_schemas.convert import qos_profile
 from msg_schemas.rosnode import declare, run

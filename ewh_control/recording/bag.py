@@ -6,7 +6,7 @@ channels, small zstd chunks so a crash loses little) and `metadata.yaml` (rosbag
 written atomically when the recording ends). Message log_time is the wall time the recorder
 received it; publish_time is the simulated time it is about (a record's `stamp_s`, /clock's time).
 
-    python -m ewh_control.recording recover BROKEN.mcap OUT.mcap
+    python -m ewh_control.recording.bag recover BROKEN.mcap OUT.mcap
 """
 
 from __future__ import annotations
@@ -292,7 +292,7 @@ def _check_mcap(path: Path) -> None:
     if tail != magic or size < 2 * len(magic):
         raise RecordingError(
             f"{path}: truncated MCAP file (no footer: the recorder was killed or the copy is "
-            f"incomplete); rebuild it with: python -m ewh_control.recording recover {path} OUT.mcap")
+            f"incomplete); rebuild it with: python -m ewh_control.recording.bag recover {path} OUT.mcap")
 
 
 def record_values(topic: str, decoded) -> dict | float:
@@ -425,7 +425,7 @@ def recover(broken: Path, out: Path) -> tuple[Counter, str | None]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ewh_control.recording",
+    p = argparse.ArgumentParser(prog="python -m ewh_control.recording.bag",
                                 description="Recording tools (rosbag2-compatible MCAP).")
     sub = p.add_subparsers(dest="command", required=True)
     rec = sub.add_parser("recover", help="rebuild a valid MCAP from a killed recorder's file")

@@ -1,6 +1,6 @@
 """The MQTT bridge's YAML file: broker, relay and sensor topics, payload formats, units (pure).
 
-Schema (see docs/connect-your-heater.md and ewh_control/config/*.yaml):
+Schema (see docs/connect-your-heater.md and ewh_control/hardware/config/*.yaml):
 
     broker:       host, port (1883), client_id, keepalive_s (30), username, password or
                   password_file, tls {ca_certs, certfile, keyfile, insecure}, reconnect_min_s (1),

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ewh_control.controllers import ComfortBand
+from ewh_sim.comfort import ComfortBand
 
 N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
 QUARTERS_PER_HOUR = 4

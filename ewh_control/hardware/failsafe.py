@@ -30,7 +30,7 @@ from datetime import datetime, timedelta
 from enum import IntEnum
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from ewh_control.controllers import ComfortBand, backup_action
+from ewh_sim.comfort import ComfortBand, backup_action
 
 WEEK_S = 7 * 86400.0
 

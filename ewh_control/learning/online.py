@@ -17,7 +17,7 @@ on the same house and seed it reproduces the trainer bit for bit.
 
 Persistence: `state_arrays()` holds everything a restart needs (weights, Adam, generator, the
 partial rollout, the mu history, counters, the step awaiting its power), as named numpy arrays for
-the agent node's atomic `state_file` (ewh_control.state_store); `load_state_arrays` refuses, with
+the agent node's atomic `state_file` (ewh_control.hardware.state_store); `load_state_arrays` refuses, with
 a ValueError saying why, a state of another format, architecture, configuration or comfort band.
 """
 
@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ewh_control.controllers import ComfortBand, Observation
-from ewh_control.mdp import P_C_KW, quarter_of_day, reward_kw, state
-from ewh_control.ppo import PPO, PPOConfig
-from ewh_control.rollout import RolloutBuilder
-from ewh_control.train import CheckpointError, checkpoint_agents
-from ewh_control.wallclock import HeldSignal
+from ewh_control.control.decision import Observation
+from ewh_control.learning.checkpoint import CheckpointError, checkpoint_agents
+from ewh_control.learning.mdp import P_C_KW, quarter_of_day, reward_kw, state
+from ewh_control.learning.ppo import PPO, PPOConfig
+from ewh_control.learning.rollout import RolloutBuilder
+from ewh_sim.comfort import ComfortBand
+from msg_schemas.wallclock import HeldSignal
 
 FORMAT = "ewh_control.online/1"
 
@@ -62,7 +63,7 @@ class OnlineLearner:
     @classmethod
     def from_checkpoint(cls, path: str | Path, agent: int = 0, sampling_seed: int = 1,
                         **kwargs) -> "OnlineLearner":
-        """Agent `agent` of a pretrained/final/checkpoint file of ewh_control.train; CheckpointError
+        """Agent `agent` of a pretrained/final/checkpoint file of ewh_control.learning.train; CheckpointError
         naming the file if it is unusable."""
         cfg, band, weights, _ = checkpoint_agents(path, agent)
         try:
@@ -134,7 +135,7 @@ class OnlineLearner:
                 "config": dataclasses.asdict(self.cfg), "band": dataclasses.asdict(self.band)}
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        """The complete learner state as named numpy arrays (for ewh_control.state_store)."""
+        """The complete learner state as named numpy arrays (for ewh_control.hardware.state_store)."""
         out = {f"ppo.{k}": v.numpy() for k, v in self.ppo.state_tensors().items()}
         out.update({f"rollout.{k}": v.numpy() for k, v in self.builder.state_tensors().items()})
         out["mu_history_c"] = np.empty(0) if self.mu_history_c is None else self.mu_history_c.copy()

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ewh_control.env import actor_input, critic_input
-from ewh_control.ppo import PPO, Rollout
+from ewh_control.learning.env import actor_input, critic_input
+from ewh_control.learning.ppo import PPO, Rollout
 
 
 def agent_view(x: np.ndarray, n_agents: int) -> torch.Tensor:

@@ -12,10 +12,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from ewh_control.controllers import ComfortBand
-from ewh_control.env import EWHVecEnv
-from ewh_control.mdp import STATE_FIELDS
-from ewh_sim.household import HouseholdData, builtin_house
+from ewh_control.learning.env import EWHVecEnv
+from ewh_control.learning.mdp import STATE_FIELDS
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.datasets import builtin_house
+from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams
 
 

@@ -14,7 +14,7 @@ import time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.p1 import Backoff, Source, TelegramStream
+from ewh_control.hardware.p1 import Backoff, Source, TelegramStream
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import GRID
 from msg_schemas.rosnode import declare, record_publisher, run

@@ -1,7 +1,7 @@
 """Replay a recorded run on its original topics, or feed its household inputs to a live loop.
 
-    python -m ewh_control.replay RUN.mcap [--rate R | --fast] [--topics T1,T2]
-    python -m ewh_control.replay RUN.mcap --inputs-only [simulate options, e.g. --controller hc]
+    python -m ewh_control.recording.replay RUN.mcap [--rate R | --fast] [--topics T1,T2]
+    python -m ewh_control.recording.replay RUN.mcap --inputs-only [simulate options, e.g. --controller hc]
 
 Plain replay republishes every message at its recorded (receive) time, scaled by --rate, or as
 fast as possible with --fast; either way in recorded order, which keeps each topic's records in
@@ -25,17 +25,24 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from rclpy.clock import Clock as RosClock, ClockType
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.node import Node
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from ewh_control.recording import (RECORD_BY_TOPIC, RecordingError, contract_topics, describe_gaps,
-                                   read_log, step_gaps)
+from ewh_control.recording.bag import (
+    RECORD_BY_TOPIC,
+    RecordingError,
+    contract_topics,
+    describe_gaps,
+    read_log,
+    step_gaps,
+)
 from msg_schemas.contract import CLOCK, HOUSEHOLD
 from msg_schemas.convert import clock_msg, clock_seconds, qos_profile, to_msg
 from msg_schemas.rosnode import clock_subscription, declare, record_publisher, run
@@ -206,7 +213,7 @@ def inputs_only(path: Path, simulate_argv: list[str]) -> int:
     scenario = Scenario(house=house, controller=args.controller, controller_params=dict(args.param))
     args.days = len(house) * step_s / 86400.0
     launch.setup_environment(args)
-    nodes = {**launch.NODES, "playback": ("ewh_control.replay", "LogPlaybackNode")}
+    nodes = {**launch.NODES, "playback": ("ewh_control.recording.replay", "LogPlaybackNode")}
     return launch.simulate(scenario, args, "replay", nodes=nodes,
                            playback_params={"use_sim_time": True, "recording": str(path.resolve())})
 

@@ -1,6 +1,6 @@
 """Offline analysis of a recorded run, from its MCAP alone: the run summary and a plot of a window.
 
-    python -m ewh_control.analyze RUN.mcap [--json FILE] [--plot START END --out FILE.png]
+    python -m ewh_control.recording.analyze RUN.mcap [--json FILE] [--plot START END --out FILE.png]
 
 The tariff is recomputed with tariff_monitor.tariff.TariffMeter, metering the steps in stamp
 order with /household/inputs and /ewh/power paired by stamp_s, exactly as the tariff monitor
@@ -20,11 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ewh_control.controllers import ComfortBand
-from ewh_control.atomic import write_atomically
-from ewh_control.launch import write_json_atomically
-from ewh_control.recording import RecordingError, describe_gaps, read_log, step_gaps
+from ewh_control.atomic import write_atomically, write_json_atomically
+from ewh_control.recording.bag import RecordingError, describe_gaps, read_log, step_gaps
 from ewh_control.simulation import Trace, format_summary, summarize
+from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
 from tariff_monitor.tariff import TariffMeter, TariffParams
 

@@ -1,6 +1,6 @@
 """The experiment's report (paper Sec. 3): tables and figures from runs.csv's rows, beside the paper's.
 
-write_report() is called by ewh_control.experiment at the end of a grid and writes, next to
+write_report() is called by ewh_control.experiment.grid at the end of a grid and writes, next to
 runs.csv, report.md with four PNGs:
     days.png    example days: EWH power of HC, best RBC and expert PPO over the net load (Fig. 2)
     year.png    monthly peak, self-consumption ratio and PV/load/DHW of one house (Fig. 3)

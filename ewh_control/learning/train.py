@@ -1,12 +1,12 @@
 """Pre-training and online test phase of the PPO agents (paper Sec. 3.1), resumable.
 
-    python -m ewh_control.train --run-dir runs/expert --seeds 0 1 2 --test-houses house1 house2
+    python -m ewh_control.learning.train --run-dir runs/expert --seeds 0 1 2 --test-houses house1 house2
 
 Phase 1 (pre-training): one agent per seed learns on the `training` year, looped
 `pretrain_years` times (15 in the paper). Phase 2 (test): every (seed, test house) pair starts from
 that seed's pre-trained weights (fresh Adam) and keeps learning online for `test_years` on the
 test house; its year is metered with the tariff monitor's own TariffMeter (Eq. 1-3) next to the
-hysteresis baseline HC on the same house. All agents of a phase run in one batch (ewh_control.ppo).
+hysteresis baseline HC on the same house. All agents of a phase run in one batch (ewh_control.learning.ppo).
 
 Checkpoints (safetensors only: weights, Adam state, generator states, environment state, step
 counter, test-phase element powers; a JSON header with the configuration and architecture; a SHA-256 over
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -28,20 +27,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError, safe_open
-from safetensors.torch import save
 from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
-from ewh_control.controllers import ComfortBand, HysteresisController
-from ewh_control.env import EWHVecEnv, new_trace, record_step, run_controllers
-from ewh_control.mdp import reward_kw
-from ewh_control.ppo import PPO, ActorCritic, PPOConfig, Rollout, p_on
-from ewh_control.rollout import RolloutBuilder
-from ewh_sim.household import builtin_house
+from ewh_control.control.rules import HysteresisController
+from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from ewh_control.learning.env import EWHVecEnv, new_trace, record_step, run_controllers
+from ewh_control.learning.mdp import reward_kw
+from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
+from ewh_control.learning.rollout import RolloutBuilder
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffMeter
 
-FORMAT = "ewh_control.train/1"
 CHECKPOINT = "checkpoint.safetensors"
 PRETRAINED = "pretrained.safetensors"
 FINAL = "final.safetensors"
@@ -60,46 +58,7 @@ class RunSpec:
     checkpoint_every_updates: int = 50
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used; the message names the file."""
-
-
-# --- Checkpoint files -------------------------------------------------------------------------
-
-def _digest(tensors: dict[str, torch.Tensor]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(tensors):
-        t = tensors[name].contiguous()
-        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
-        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
-    return h.hexdigest()
-
-
-def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    """Write atomically: a temporary file in the same directory, fsync, then os.replace."""
-    tensors = {k: v.detach().contiguous().clone() for k, v in tensors.items()}
-    header = {"ewh_control": json.dumps({**meta, "sha256": _digest(tensors)}, sort_keys=True)}
-    write_atomically(path, save(tensors, metadata=header))
-
-
-def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
-    """Tensors and metadata of a checkpoint; CheckpointError naming `path` if it is unusable."""
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            header = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({e})") from None
-    try:
-        meta = json.loads(header["ewh_control"])
-    except (KeyError, json.JSONDecodeError):
-        raise CheckpointError(f"{path}: no ewh_control metadata; not a checkpoint of this trainer") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    if meta.get("sha256") != _digest(tensors):
-        raise CheckpointError(f"{path}: corrupted (SHA-256 of the tensors does not match its header)")
-    return tensors, meta
-
+# --- Checkpoint compatibility ----------------------------------------------------------------
 
 def _check_compatible(path: Path, meta: dict, cfg: PPOConfig, run: RunSpec | None) -> None:
     """Same architecture (else the weights cannot load) and, to resume, the same run and config."""
@@ -332,55 +291,10 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
     return results
 
 
-# --- Using a trained policy -------------------------------------------------------------------
-
-class PolicyController:
-    """One trained actor for deployment: act(x_actor) -> u for a single house."""
-
-    def __init__(self, model: ActorCritic, n_agents: int, agent: int, greedy: bool = True):
-        self.model, self.n_agents, self.agent, self.greedy = model, n_agents, agent, greedy
-
-    @torch.no_grad()
-    def p_on(self, x_actor: np.ndarray) -> float:
-        """P(u=1) for Eq. 16 = (T_b [C], mu [C], F_E, P_PV/F_P, t); the backup neuron included."""
-        x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, 5)
-        x = x.expand(self.n_agents, 1, 5)  # the stacked layers run every agent of the file
-        logit, forced = self.model.actor(x)
-        return float(p_on(logit, forced)[self.agent, 0])
-
-    def act(self, x_actor: np.ndarray) -> int:
-        p = self.p_on(x_actor)
-        return int(p >= 0.5) if self.greedy else int(np.random.random() < p)
-
-
-def checkpoint_agents(path: str | Path, agent: int) -> tuple[PPOConfig, ComfortBand, dict, int]:
-    """Config, comfort band, `model.*` weights (all agents) and agent count of a trainer file;
-    CheckpointError naming the file if it is unusable or holds no agent `agent`."""
-    tensors, meta = load_checkpoint(Path(path))
-    fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
-    n_agents = len(meta["agents"])
-    if not 0 <= agent < n_agents:
-        raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
-    weights = {k[len("ppo."):]: v for k, v in tensors.items() if k.startswith("ppo.model.")}
-    return cfg, ComfortBand(**meta["band"]), weights, n_agents
-
-
-def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:
-    """The actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
-    cfg, band, weights, n_agents = checkpoint_agents(path, agent)
-    model = ActorCritic(cfg, band, list(range(n_agents)))
-    try:
-        model.load_state_dict({k[len("model."):]: v for k, v in weights.items()})
-    except RuntimeError as e:
-        raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({e})") from None
-    return PolicyController(model, n_agents, agent, greedy)
-
-
 # --- Command line -----------------------------------------------------------------------------
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m ewh_control.train", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m ewh_control.learning.train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--run-dir", required=True, help="checkpoints and results go here; resumes from it")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="one pre-trained agent per seed")

@@ -1,10 +1,10 @@
 """MQTT bridge node: the real heater's relay and sensors on one side, the ROS topics on the other.
 
 In: the device's temperature(s), relay state and element power over MQTT (topics, payloads and
-units from the YAML file of the `config` parameter, see ewh_control.bridge_config). Out on ROS:
+units from the YAML file of the `config` parameter, see ewh_control.hardware.bridge_config). Out on ROS:
 /ewh/state (each temperature as it arrives, stamped with the wall time), the heater record, and a
 fallback event at each fail-safe mode change. In from ROS: the agent's /ewh/command. Out on MQTT:
-the relay command that ewh_control.failsafe decides every `tick_s`, re-sent every `republish_s`
+the relay command that ewh_control.hardware.failsafe decides every `tick_s`, re-sent every `republish_s`
 and after every reconnect. paho's network thread reconnects with exponential back-off
 (`reconnect_min_s` doubling up to `reconnect_max_s`); its callbacks only queue what arrived, and
 the ROS timer does all the work, so there is a single thread of control.
@@ -25,9 +25,9 @@ import paho.mqtt.client as mqtt
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.bridge_config import BridgeConfig, BridgeConfigError, load_config
-from ewh_control.controllers import ComfortBand
-from ewh_control.failsafe import Failsafe, FailsafeParams, Mode
+from ewh_control.hardware.bridge_config import BridgeConfig, BridgeConfigError, load_config
+from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
+from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import FALLBACK, HEATER, live
@@ -60,7 +60,7 @@ class MqttBridgeNode(Node):
         path = declare(self, "config", "")
         if not path:
             raise ValueError("parameter config: name the bridge YAML file "
-                             "(e.g. ewh_control/config/shelly_plus_1pm.yaml)")
+                             "(e.g. ewh_control/hardware/config/shelly_plus_1pm.yaml)")
         try:
             self.config = load_config(path)
         except BridgeConfigError as err:

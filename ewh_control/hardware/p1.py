@@ -73,7 +73,7 @@ class Source:
         if self.spec.startswith("tcp://"):
             host, _, port = self.spec[len("tcp://"):].rpartition(":")
             return _Socket(socket.create_connection((host, int(port)), timeout=timeout_s))
-        import serial   # pyserial, a dsmr-parser dependency; only needed for a serial device
+        import serial  # pyserial, a dsmr-parser dependency; only needed for a serial device
         return serial.Serial(self.spec, baudrate=115200, bytesize=8, parity="N", stopbits=1,
                              timeout=timeout_s)
 

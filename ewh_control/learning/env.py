@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ewh_control.controllers import ComfortBand, Observation, backup_action
-from ewh_control.mdp import P_C_KW, quarter_of_day, reward_kw, state
+from ewh_control.control.decision import Observation
+from ewh_control.learning.mdp import P_C_KW, quarter_of_day, reward_kw, state
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.forecast import house_forecast_features
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams, TwoLayerTank

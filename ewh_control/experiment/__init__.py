@@ -1,0 +1,1 @@
+"""The paper's experiment grid (Sec. 3) and its report."""

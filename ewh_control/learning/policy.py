@@ -1,0 +1,95 @@
+"""A trained PPO actor as a controller: greedy from a checkpoint, or learning online."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from ewh_control.control.decision import Observation
+
+SHIPPED_POLICY = str(Path(__file__).resolve().parent / "policies" / "expert_ppo.safetensors")
+
+
+@dataclass(frozen=True)
+class PPOController:
+    """A PPO actor from a checkpoint of `python -m ewh_control.learning.train` (expert or fully connected).
+
+    Greedy on the actor input of Eq. 16: (T_b, mu, F_E, P_PV / F_P, t), t the local quarter of the
+    day. The default is the shipped expert actor, pre-trained 15 years on the training set.
+
+    With `learn_online` it keeps learning instead, as the trainer's test phase (ewh_control.learning.online):
+    the stochastic policy acts, every step's P_EWH comes in through `observe_power` (the node's
+    /ewh/power or heater record), and PPO updates every `rollout_steps` of the checkpoint's config.
+    `sampling_seed` seeds its generator (trainer: seed * 1009 + 1 + test-house index; the default
+    is that of seed 0 on the first test house); `rated_power_w` estimates a step's P_EWH from the
+    applied command when no power reading came.
+    """
+
+    name: ClassVar[str] = "ppo"
+    checkpoint: str = SHIPPED_POLICY
+    agent: int = 0
+    timezone: str = "Europe/Brussels"
+    learn_online: bool = False
+    sampling_seed: int = 1
+    rated_power_w: float = 2400.0  # ewh_sim.tank.TankParams' default element
+
+    def __post_init__(self) -> None:
+        from ewh_control.learning.checkpoint import CheckpointError, load_policy  # torch only when asked for
+
+        if not isinstance(self.learn_online, bool):
+            raise ValueError(f"parameter learn_online must be a bool, got "
+                             f"{type(self.learn_online).__name__} {self.learn_online!r}")
+        for name in ("agent", "sampling_seed"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ValueError(f"parameter {name} must be an int, got {type(value).__name__} {value!r}")
+        if not (math.isfinite(self.rated_power_w) and self.rated_power_w > 0):
+            raise ValueError(f"parameter rated_power_w must be > 0 W, got {self.rated_power_w!r}")
+        try:
+            if self.learn_online:
+                from ewh_control.learning.online import OnlineLearner
+
+                object.__setattr__(self, "_learner", OnlineLearner.from_checkpoint(
+                    self.checkpoint, agent=self.agent, sampling_seed=self.sampling_seed,
+                    timezone=self.timezone, rated_power_w=self.rated_power_w))
+            else:
+                object.__setattr__(self, "_policy", load_policy(self.checkpoint, agent=self.agent))
+        except (CheckpointError, OSError) as err:
+            raise ValueError(f"parameter checkpoint: {err}") from None
+
+    def act(self, obs: Observation) -> int:
+        if self.learn_online:
+            return self._learner.act(obs)
+        from ewh_control.learning.mdp import quarter_of_day
+
+        pv_share = obs.pv_w / obs.f_p_w if obs.f_p_w > 0 else 0.0
+        x = np.array([obs.t_backup_c, obs.t_mean_c, obs.f_e, pv_share,
+                      quarter_of_day(obs.stamp_s, self.timezone)[0]])
+        p_on = self._policy.p_on(x)
+        if not math.isfinite(p_on):
+            raise ValueError(f"the policy gave P(u=1) = {p_on} for input {x.tolist()}")
+        return int(p_on >= 0.5)
+
+    # --- online learning (no-ops for the greedy actor) ---
+
+    @property
+    def awaiting_power_s(self) -> float | None:
+        """Stamp of the step whose element power the learner still needs, else None."""
+        return self._learner.awaiting_power_s if self.learn_online else None
+
+    def observe_power(self, stamp_s: float, p_ewh_w: float) -> None:
+        """The mean element power [W] of step `stamp_s`, for the reward Eq. 4."""
+        if self.learn_online:
+            self._learner.observe_power(stamp_s, p_ewh_w)
+
+    def state_arrays(self) -> dict:
+        return self._learner.state_arrays() if self.learn_online else {}
+
+    def load_state_arrays(self, arrays: dict) -> None:
+        if not self.learn_online:
+            raise ValueError("it holds online-learning state but learn_online is false")
+        self._learner.load_state_arrays(arrays)

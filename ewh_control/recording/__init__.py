@@ -1,0 +1,1 @@
+"""Recordings: the MCAP bag format, the recorder node, replay and offline analysis."""
