@@ -144,7 +144,7 @@ def test_shipped_configs_parse(tmp_path):
     ca = tmp_path / "ca.pem"
     ca.write_text("not read by the parser\n")
     for name in ("shelly_plus_1pm.yaml", "home_assistant.yaml"):
-        data = yaml.safe_load((ROOT / "ewh_control" / "config" / name).read_text())
+        data = yaml.safe_load((ROOT / "ewh_control" / "hardware" / "config" / name).read_text())
         data["broker"]["password_file"] = str(secret)
         if "tls" in data["broker"]:
             data["broker"]["tls"]["ca_certs"] = str(ca)
