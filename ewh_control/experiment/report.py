@@ -87,9 +87,13 @@ def nan_mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+MIN_RUNS_FOR_R = 3  # two points always lie on a line: r = +-1 says nothing
+
+
 def pearson_r(x: np.ndarray, y: np.ndarray) -> float:
-    """Pearson's r; nan where it is undefined (fewer than 2 runs or a constant series)."""
-    if len(x) < 2 or np.std(x) == 0 or np.std(y) == 0:
+    """Pearson's r; nan where it is undefined or meaningless (fewer than MIN_RUNS_FOR_R runs, or a
+    constant series)."""
+    if len(x) < MIN_RUNS_FOR_R or np.std(x) == 0 or np.std(y) == 0:
         return float("nan")
     return float(np.corrcoef(x, y)[0, 1])
 
@@ -216,33 +220,51 @@ def example_windows(houses: dict[str, HouseholdData]) -> tuple[list[tuple], list
 
 def days_figure(path: Path, houses: dict[str, HouseholdData], traces: dict, best: dict[str, str],
                 band: dict, windows: list[tuple]) -> None:
-    """Fig. 2: per window, EWH power of HC, best RBC and expert PPO over the net uncontrollable
-    load (load - PV, grey), and the tank's backup temperature in the comfort band."""
-    fig = Figure(figsize=(9, 3.4 * len(windows)), layout="constrained")
-    axes = fig.subplots(2 * len(windows), 1, gridspec_kw={"height_ratios": [2, 1] * len(windows)})
-    for (title, name, k0, n), ax_p, ax_t in zip(windows, axes[::2], axes[1::2]):
+    """Fig. 2: per window, the net uncontrollable load (load - PV), when the element of HC, best
+    RBC and expert PPO was on (one row each: 2.4 kW step lines would hide one another), and the
+    tank's backup temperature in the comfort band."""
+    shown = (("hc", "hc", ":"), ("rbc", None, "--"), ("expert_ppo", "expert_ppo", "-"))
+    fig = Figure(figsize=(9, 4.2 * len(windows)), layout="constrained")
+    axes = fig.subplots(3 * len(windows), 1, gridspec_kw={"height_ratios": [2, 0.8, 1.4] * len(windows)})
+    for i, (title, name, k0, n) in enumerate(windows):
+        ax_p, ax_u, ax_t = axes[3 * i:3 * i + 3]
         house, part = houses[name], slice(k0, k0 + n)
-        hours = np.arange(n) * house.step_s / 3600.0
+        step_h = house.step_s / 3600.0
+        hours = np.arange(n) * step_h
         net_kw = (house.load_w[part] - house.pv_w[part]) / 1000.0
-        ax_p.fill_between(hours, net_kw, step="post", color="0.8", label="net load (load - PV)")
-        for c, key, style in (("hc", "hc", ":"), ("rbc", best[name], "--"), ("expert_ppo", "expert_ppo", "-")):
-            trace = traces[(name, key)]
-            ax_p.step(hours, trace["p_ewh_w"][part] / 1000.0, where="post", linestyle=style,
-                      color=COLORS[c], label=controller_label(c, name, best))
-            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c])
-        for limit in (band["t_min_c"], band["t_max_c"]):
+        ax_p.fill_between(hours, net_kw, step="post", color="0.75")
+        ax_p.axhline(0.0, color="black", linewidth=0.6)
+        labels = []
+        for row, (c, key, style) in enumerate(shown):
+            trace = traces[(name, key or best[name])]
+            on = np.flatnonzero(trace["p_ewh_w"][part] > 0)
+            ax_u.broken_barh([(k * step_h, step_h) for k in on], (row - 0.35, 0.7), color=COLORS[c])
+            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c],
+                      label=controller_label(c, name, best))
+            labels.append(controller_label(c, name, best))
+        for limit, label in ((band["t_min_c"], "T_min"), (band["t_max_c"], "T_max")):
             ax_t.axhline(limit, color="grey", linewidth=0.8, linestyle="--")
+            ax_t.annotate(f"{label} {limit:g} C", (1.0, limit), xycoords=("axes fraction", "data"),
+                          xytext=(3, 0), textcoords="offset points", va="center", fontsize=7, color="grey")
         start = datetime.fromtimestamp(house.stamp_s(k0), LOCAL_TZ)
         end = start + timedelta(seconds=n * house.step_s - 1)
         ax_p.set_title(f"{name}, {title}: {start:%d %b} - {end:%d %b %Y}", fontsize=10)
-        ax_p.set_ylabel("power [kW]")
-        ax_p.legend(fontsize=7, loc="upper right", ncol=2)
+        ax_p.set_ylabel("net load\n(load - PV) [kW]")
+        ax_u.set_yticks(range(len(shown)), labels, fontsize=7)
+        ax_u.set_ylim(len(shown) - 0.5, -0.5)
+        ax_u.set_title("element on", fontsize=8, loc="left")
         ax_t.set_ylabel("T_backup [C]")
         ax_t.set_xlabel(f"hours from {start:%d %b %H:%M} local time")
-        for ax in (ax_p, ax_t):
-            ax.set_xlim(0, hours[-1] + house.step_s / 3600.0)
+        low, high = ax_t.get_ylim()
+        ax_t.set_ylim(low, high + 0.35 * (high - low))  # headroom: the legend sits above the lines
+        ax_t.legend(fontsize=7, loc="upper center", ncol=3, frameon=False)
+        for ax in (ax_p, ax_u, ax_t):
+            ax.set_xlim(0, hours[-1] + step_h)
             ax.set_xticks(np.arange(0, hours[-1] + 1, 12))
     save_png(fig, path)
+
+
+MIN_GROUPS_SHOWN = 6
 
 
 def grouped_bars(ax, groups: list[str], values: dict[str, list[float]],
@@ -255,6 +277,8 @@ def grouped_bars(ax, groups: list[str], values: dict[str, list[float]],
         ax.bar(x + (i - (len(values) - 1) / 2) * width, v, width, yerr=err, capsize=2, label=label,
                color=None if colors is None else colors[i])
     ax.set_xticks(x, groups)
+    pad = max(0.0, (MIN_GROUPS_SHOWN - len(groups)) / 2)  # a month of a short run stays a bar, not a wall
+    ax.set_xlim(-0.5 - pad, len(groups) - 0.5 + pad)
 
 
 def year_figure(path: Path, runs: pd.DataFrame, traces: dict, house: HouseholdData,
@@ -287,7 +311,9 @@ def year_figure(path: Path, runs: pd.DataFrame, traces: dict, house: HouseholdDa
                  colors=["gold", "grey"])
     ax_in.set_ylabel("energy per month [kWh]")
     ax_dhw = ax_in.twinx()
-    ax_dhw.plot(np.arange(len(labels)), inputs.draw / inputs.days, "k.-", label="DHW [l/day]")
+    dhw = (inputs.draw / inputs.days).to_numpy()
+    ax_dhw.plot(np.arange(len(labels)), dhw, "k.-", label="DHW [l/day]")
+    ax_dhw.set_ylim(0, 1.25 * max(float(np.nanmax(dhw)), 1.0))  # from zero: one month is one dot
     ax_dhw.set_ylabel("hot water [l/day]")
     ax_in.legend(fontsize=7, loc="upper left")
     ax_dhw.legend(fontsize=7, loc="upper right")
@@ -321,8 +347,10 @@ def scatter_figure(path: Path, runs: pd.DataFrame, houses: list[str]) -> None:
             ax.scatter(g.pretrain_final_year_reward_kw, g.test_mean_reward_kw, s=16, label=h)
             for run, x, y in zip(g.run, g.pretrain_final_year_reward_kw, g.test_mean_reward_kw):
                 ax.annotate(str(run), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
-        mean_r = fmt(nan_mean(list(house_pearson_r(runs, c).values())), 2)
-        ax.set_title(f"{LABELS[c]}: mean per-house Pearson r = {mean_r}", fontsize=10)
+        mean_r = nan_mean(list(house_pearson_r(runs, c).values()))
+        r_text = (f"mean per-house Pearson r = {mean_r:.2f}" if not np.isnan(mean_r) else
+                  f"Pearson r undefined\n(fewer than {MIN_RUNS_FOR_R} runs per house)")
+        ax.set_title(f"{LABELS[c]}: {r_text}", fontsize=9)
         ax.set_xlabel("pre-training final-year mean reward [kW]")
         ax.xaxis.set_major_locator(MaxNLocator(4))
     fig.axes[0].set_ylabel("test mean reward [kW]")

@@ -122,8 +122,9 @@ def parse_time(text: str) -> float:
 
 
 def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
-                band: ComfortBand = ComfortBand()) -> int:
-    """PV, load and EWH power, and the tank temperatures (comfort band dashed) over [start, end)."""
+                band: ComfortBand = ComfortBand(), run_name: str = "recording") -> int:
+    """PV, load and EWH power, and the tank temperatures (comfort band dashed) over [start, end),
+    titled with `run_name` (the launcher's folder names carry house and controller)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -145,15 +146,19 @@ def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
         t, v = series(record, name)
         ax_p.step(t, np.asarray(v) / 1000.0, where="post", label=label)
     ax_p.set_ylabel("mean power per step [kW]")
-    ax_p.legend(loc="upper right")
+    ax_p.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)  # beside, not over, the data
+    ax_p.set_title(f"{run_name}: {datetime.fromtimestamp(start_s, timezone.utc):%Y-%m-%d %H:%M} to "
+                   f"{datetime.fromtimestamp(end_s, timezone.utc):%Y-%m-%d %H:%M} UTC", fontsize=10)
     for name, label in (("t_top_c", "top layer"), ("t_bottom_c", "bottom layer (backup sensor)"),
                         ("t_mean_c", "mean")):
         ax_t.plot(*series(EWH_STATE, name), label=label)
-    for limit in (band.t_min_c, band.t_max_c):
+    for limit, label in ((band.t_min_c, "T_min"), (band.t_max_c, "T_max")):
         ax_t.axhline(limit, color="grey", linestyle="--", linewidth=0.8)
+        ax_t.annotate(f"{label} {limit:g} C", (0.0, limit), xycoords=("axes fraction", "data"),
+                      xytext=(3, 2), textcoords="offset points", fontsize=7, color="grey")
     ax_t.set_ylabel("temperature [C]")
     ax_t.set_xlabel("UTC")
-    ax_t.legend(loc="upper right")
+    ax_t.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     png = io.BytesIO()
     try:
@@ -197,7 +202,7 @@ def main(argv=None) -> int:
         write_json_atomically(args.json, summary)
     if window:
         try:
-            n = plot_window(log, window[0], window[1], args.out)
+            n = plot_window(log, window[0], window[1], args.out, run_name=args.mcap.stem)
         except RecordingError as err:
             print(f"error: {err}", file=sys.stderr)
             return 1
