@@ -12,6 +12,9 @@ Schema (see docs/connect-your-heater.md and ewh_control/hardware/config/*.yaml):
                   t_top {...}                     (optional)
     poll:         topic, payload, interval_s (30) (optional: ask a device that reports only on
                   change, e.g. a Shelly, to publish its status, so fresh readings keep coming)
+    home_assistant: discovery_prefix (homeassistant), device_id (client_id with [a-zA-Z0-9_-]
+                  only), device_name (Water heater), base_topic (ewh/<device_id>) (optional:
+                  publish Home Assistant MQTT discovery, see ewh_control.hardware.ha_discovery)
 
 `field` is a dot path into a JSON payload (`temperature.tC`, `sensors.0.value`); without it the
 payload is a plain number (or on/off word for the relay state). Errors raise BridgeConfigError
@@ -109,6 +112,20 @@ class Poll:
 
 
 @dataclass(frozen=True)
+class HomeAssistant:
+    """Where the bridge announces itself to Home Assistant (MQTT discovery) and its own topics."""
+
+    device_id: str
+    discovery_prefix: str = "homeassistant"
+    device_name: str = "Water heater"
+    base_topic: str = ""
+
+    @property
+    def base(self) -> str:
+        return self.base_topic or f"ewh/{self.device_id}"
+
+
+@dataclass(frozen=True)
 class BridgeConfig:
     broker: Broker
     relay: Relay
@@ -116,6 +133,7 @@ class BridgeConfig:
     t_top: Source | None = None
     power: Source | None = None
     poll: Poll | None = None
+    home_assistant: HomeAssistant | None = None
 
     def sources(self) -> dict[str, Source]:
         """Measured values by name, without the absent optional ones."""
@@ -211,7 +229,7 @@ def _source(s: _Section, units: tuple[str, ...] | None) -> Source:
 def parse_config(data, origin: str = "<config>") -> BridgeConfig:
     """Validate the loaded YAML mapping; `origin` names the file in errors."""
     root = _Section(origin, "", data)
-    root.check_keys({"broker", "relay", "power", "temperatures", "poll"})
+    root.check_keys({"broker", "relay", "power", "temperatures", "poll", "home_assistant"})
 
     b = root.section("broker")
     b.check_keys({"host", "port", "client_id", "keepalive_s", "username", "password", "password_file",
@@ -280,8 +298,29 @@ def parse_config(data, origin: str = "<config>") -> BridgeConfig:
         poll = Poll(_topic(q, "topic"), q.get("payload", str, required=True), q.get("interval_s", float, 30.0))
         if not poll.interval_s > 0:
             raise q.error("interval_s", f"must be > 0, got {poll.interval_s}")
+    h = root.section("home_assistant", required=False)
     return BridgeConfig(broker, relay, _source(ts.section("t_backup"), TEMPERATURE_UNITS),
-                        _source(t_top, TEMPERATURE_UNITS) if t_top is not None else None, power, poll)
+                        _source(t_top, TEMPERATURE_UNITS) if t_top is not None else None, power, poll,
+                        _home_assistant(h, broker.client_id) if h is not None else None)
+
+
+_ID_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+def _home_assistant(s: _Section, client_id: str) -> HomeAssistant:
+    """Home Assistant's discovery topics allow only [a-zA-Z0-9_-] in node and object ids."""
+    s.check_keys({"discovery_prefix", "device_id", "device_name", "base_topic"})
+    default_id = "".join(c if c in _ID_CHARS else "_" for c in client_id)
+    device_id = s.get("device_id", str, default_id)
+    if not device_id or not set(device_id) <= _ID_CHARS:
+        raise s.error("device_id", f"only letters, digits, '_' and '-' are allowed, got {device_id!r}")
+    prefix = s.get("discovery_prefix", str, "homeassistant")
+    if not prefix or set(prefix) & set("+#\0") or prefix.startswith("/") or prefix.endswith("/"):
+        raise s.error("discovery_prefix", f"not a topic prefix like 'homeassistant': {prefix!r}")
+    base = s.get("base_topic", str, "")
+    if base:
+        base = _topic(s, "base_topic").rstrip("/")
+    return HomeAssistant(device_id, prefix, s.get("device_name", str, "Water heater"), base)
 
 
 def load_config(path) -> BridgeConfig:

@@ -16,19 +16,22 @@ reconnect re-sends the command and asks the device for fresh readings at once.
 
 from __future__ import annotations
 
+import json
 import math
 import queue
 import ssl
 import time
+from importlib.metadata import PackageNotFoundError, version
 
 import paho.mqtt.client as mqtt
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from ewh_control.hardware.bridge_config import BridgeConfig, BridgeConfigError, load_config
-from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
+from ewh_control.hardware import ha_discovery as ha
+from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, Output
 from ewh_sim.comfort import ComfortBand
-from msg_schemas.contract import EWH_COMMAND, EWH_STATE
+from msg_schemas.contract import EWH_COMMAND, EWH_STATE, TARIFF
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import FALLBACK, HEATER, live
 from msg_schemas.rosnode import dataclass_from_params, declare, record_publisher, record_subscription, run
@@ -85,8 +88,18 @@ class MqttBridgeNode(Node):
         self.polled_at = -math.inf
         self.connected, self.connected_at = False, -math.inf
         self.events: queue.SimpleQueue = queue.SimpleQueue()
+        # Home Assistant (optional): the agent's last record, the pause switch, the tariff
+        self.agent_command: dict | None = None
+        self.paused, self.pause_known = False, False
+        self.tariff: dict | None = None
+        self.ha_sent: dict[str, str] = {}     # state topic -> last payload published
+        if self.config.home_assistant is not None:
+            self.tariff_sub = record_subscription(self, live(TARIFF), self.on_tariff)
 
         self.client = mqtt_client(self.config, lambda *event: self.events.put(event))
+        if self.config.home_assistant is not None:
+            self.client.will_set(ha.bridge_availability(self.config.home_assistant), ha.OFFLINE,
+                                 qos=1, retain=True)
         b = self.config.broker
         self.client.connect_async(b.host, b.port, b.keepalive_s)
         self.client.loop_start()
@@ -95,6 +108,11 @@ class MqttBridgeNode(Node):
     def on_command(self, values: dict) -> None:
         if math.isfinite(values["u"]):
             self.command = (values["stamp_s"], int(values["u"]), values["fallback"] != 0.0)
+            self.agent_command = values
+
+    def on_tariff(self, values: dict) -> None:
+        if self.tariff is None or values["stamp_s"] >= self.tariff["stamp_s"]:
+            self.tariff = values
 
     def on_tick(self) -> None:
         while True:
@@ -105,7 +123,7 @@ class MqttBridgeNode(Node):
             getattr(self, f"on_mqtt_{kind}")(*args)
         now = time.time()
         reading = self.latest.get("t_backup")
-        out = self.failsafe.step(now, reading, self.command)
+        out = self.pause_override(self.failsafe.step(now, reading, self.command))
         if out.mode != self.mode:
             self.publish_fallback(now, out, reading)
         resend = self.sent is None or self.sent[0] != out.u or self.relay_disagrees(out.u) or \
@@ -122,6 +140,7 @@ class MqttBridgeNode(Node):
         if self.connected and poll is not None and time.monotonic() - self.polled_at >= poll.interval_s:
             self.client.publish(poll.topic, poll.payload, qos=1)
             self.polled_at = time.monotonic()
+        self.publish_home_assistant(now, out)
 
     def relay_disagrees(self, u: int) -> bool:
         """The device reported another state than sent, MISMATCH_RESEND_S after sending: a lost
@@ -147,6 +166,7 @@ class MqttBridgeNode(Node):
         self.get_logger().info(f"connected to MQTT broker {b.host}:{b.port}")
         for topic in self.routes:
             self.client.subscribe(topic, qos=1)
+        self.announce()
 
     def on_mqtt_disconnect(self, reason) -> None:
         self.connected = False
@@ -156,6 +176,8 @@ class MqttBridgeNode(Node):
             f"reconnected (retrying every {b.reconnect_min_s:g} s doubling to {b.reconnect_max_s:g} s)")
 
     def on_mqtt_message(self, topic: str, payload: bytes) -> None:
+        if self.on_home_assistant_message(topic, payload):
+            return
         now = time.time()
         sources = self.config.sources()
         names = self.routes.get(topic, ())
@@ -195,7 +217,93 @@ class MqttBridgeNode(Node):
             "reading_age_s": now - reading[0] if reading else nan,
             "command_age_s": now - self.command[0] if self.command else nan}))
 
+    def pause_override(self, out: Output) -> Output:
+        """The Home Assistant pause switch: relay on, the heater's own thermostat rules."""
+        if not self.paused:
+            return out
+        self.failsafe.u = 1
+        return Output(1, Mode.APPLIANCE_THERMOSTAT,
+                      "agent paused from Home Assistant: relay on, the appliance thermostat rules")
+
+    def announce(self) -> None:
+        """On (re)connect or Home Assistant's start: availability, discovery, subscriptions."""
+        config = self.config.home_assistant
+        if config is None:
+            return
+        self.client.publish(ha.bridge_availability(config), ha.ONLINE, qos=1, retain=True)
+        try:
+            sw_version = version("ewh_control")
+        except PackageNotFoundError:
+            sw_version = "source checkout"
+        for topic, payload in ha.discovery_messages(self.config, sw_version).items():
+            self.client.publish(topic, json.dumps(payload), qos=1, retain=True)
+        self.ha_sent = {}   # publish every state again
+        self.client.subscribe(ha.pause_command_topic(config), qos=1)
+        self.client.subscribe(ha.birth_topic(config), qos=1)
+        if not self.pause_known:   # the switch's retained state survives a bridge restart
+            self.client.subscribe(ha.state_topic(config, "agent_paused"), qos=1)
+
+    def on_home_assistant_message(self, topic: str, payload: bytes) -> bool:
+        """Handle the pause switch and Home Assistant's birth message; False for other topics."""
+        config = self.config.home_assistant
+        if config is None:
+            return False
+        if topic == ha.birth_topic(config):
+            if payload.strip() == b"online":
+                self.announce()
+            return True
+        restore = topic == ha.state_topic(config, "agent_paused")
+        if topic != ha.pause_command_topic(config) and not restore:
+            return False
+        paused = ha.parse_switch(payload)
+        if restore:
+            self.client.unsubscribe(topic)
+            if self.pause_known:
+                return True
+        if paused is None:
+            self.get_logger().warning(f"pause switch: expected ON or OFF on {topic}, got {payload[:40]!r}")
+            return True
+        self.pause_known = True
+        if paused != self.paused:
+            self.paused = paused
+            self.get_logger().warning("agent paused from Home Assistant: the heater's thermostat rules"
+                                      if paused else "agent resumed from Home Assistant")
+        return True
+
+    def publish_home_assistant(self, now: float, out: Output) -> None:
+        """Publish each entity's state that changed (retained), and the agent's availability."""
+        config = self.config.home_assistant
+        if config is None or not self.connected:
+            return
+        agent_online = (self.command is not None
+                        and now - self.command[0] <= self.failsafe.params.command_timeout_s)
+        latest = {key: self.latest[name][1] for key, name in
+                  (("t_backup", "t_backup"), ("t_top", "t_top"), ("element_power", "power"))
+                  if name in self.latest}
+        command = self.agent_command if agent_online else None
+        tariff = self.tariff or {}
+        values = {**latest, "relay_command": out.u,
+                  "agent_command": command["u"] if command else None,
+                  "command_reason": ha.command_reason(self.paused, out.mode, out.u, command),
+                  "failsafe_mode": out.mode.name.lower(),
+                  "month_peak": tariff.get("month_peak_kw"), "mmp": tariff.get("mmp_kw"),
+                  "bill": tariff.get("bill_eur"), "agent_paused": self.paused}
+        topics = {ha.agent_availability(config): ha.ONLINE if agent_online else ha.OFFLINE}
+        for entity in ha.entities(self.config):
+            if entity.key in values:
+                payload = ha.state_payload(entity, values[entity.key])
+                if payload is not None:
+                    topics[ha.state_topic(config, entity.key)] = payload
+        for topic, payload in topics.items():
+            if self.ha_sent.get(topic) != payload:
+                self.client.publish(topic, payload, qos=1, retain=True)
+                self.ha_sent[topic] = payload
+
     def destroy_node(self) -> None:
+        if self.config.home_assistant is not None and self.connected:
+            # a clean disconnect sends no last will: say it here
+            self.client.publish(ha.bridge_availability(self.config.home_assistant), ha.OFFLINE,
+                                qos=1, retain=True).wait_for_publish(timeout=2.0)
         self.client.disconnect()
         self.client.loop_stop()
         super().destroy_node()

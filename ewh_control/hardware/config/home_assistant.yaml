@@ -29,3 +29,7 @@ temperatures:
   t_top:
     topic: home/boiler/temperature/top
     unit: C
+home_assistant:               # Home Assistant MQTT discovery: one device "Water heater" (optional)
+  discovery_prefix: homeassistant
+  device_id: ewh_heater       # unique ids ewh_heater_<entity>; states under ewh/ewh_heater/
+  device_name: Water heater

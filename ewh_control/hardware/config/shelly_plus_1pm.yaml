@@ -33,3 +33,7 @@ poll:                         # the Shelly reports on change only; ask for all s
   topic: shellyplus1pm-ewh/command
   payload: status_update
   interval_s: 30
+home_assistant:               # Home Assistant MQTT discovery: one device "Water heater" (optional)
+  discovery_prefix: homeassistant
+  device_id: ewh_heater       # unique ids ewh_heater_<entity>; states under ewh/ewh_heater/
+  device_name: Water heater
