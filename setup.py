@@ -13,6 +13,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/config", ["config/simulation.yaml", "config/real_heater.yaml"]),
+        ("share/" + PACKAGE + "/launch", ["launch/simulation.launch.py"]),
     ],
     install_requires=["setuptools", "numpy"],
     zip_safe=True,
@@ -32,6 +34,7 @@ setup(
             "analyze = ewh_control.recording.analyze:main",
             "mqtt_bridge = ewh_control.hardware.mqtt_bridge:main",
             "p1_reader = ewh_control.hardware.p1_reader:main",
+            "foxglove = ewh_control.foxglove_node:main",
         ],
     },
 )

@@ -24,6 +24,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ewh_control import params_file
 from ewh_control.atomic import write_json_atomically
 from ewh_control.controllers import controller_class
 from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
@@ -35,6 +36,7 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
 }
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
+FOXGLOVE = ("ewh_control.foxglove_node", "FoxgloveNode")  # started with --foxglove PORT
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 RECORDER_GRACE_S = 10.0  # wall seconds the recorder may take to catch up once the run is done
 
@@ -114,7 +116,8 @@ def typed_controller_params(controller: str, pairs: list[tuple[str, str]]) -> di
     return out
 
 
-def parse_args(argv=None):
+def parse_args(argv=None, defaults: dict | None = None):
+    """The options; `defaults` (from a --params-file) replace the built-in defaults."""
     p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0])
     p.add_argument("--days", type=float, default=365, help="simulated period (default 365 days)")
     p.add_argument("--first-day", type=float, default=0, help="days into the house data to start")
@@ -135,6 +138,12 @@ def parse_args(argv=None):
                    help="do not record the run (default: record it to MCAP under --runs-dir)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"),
                    help="folder of the run folders (default ./runs)")
+    p.add_argument("--params-file", type=Path,
+                   help="ROS 2 parameter file for the nodes (e.g. config/simulation.yaml); the options "
+                        "above still win")
+    p.add_argument("--foxglove", type=int, metavar="PORT",
+                   help="also serve the topics to Foxglove on ws://127.0.0.1:PORT (0: a free port)")
+    p.set_defaults(**(defaults or {}))
     return p.parse_args(argv)
 
 
@@ -147,11 +156,18 @@ def setup_environment(args) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    setup_environment(args)
+    file_params, overrides = {}, {}
     try:
-        params = typed_controller_params(args.controller, args.param)
+        if args.params_file is not None:
+            file_params = params_file.launcher_params(args.params_file)
+            args = parse_args(argv, params_file.launcher_defaults(file_params))
+            overrides = params_file.scenario_overrides(file_params)
+        args.node_params = file_params
+        setup_environment(args)
+        params = {**params_file.fields_of(controller_class(args.controller), file_params.get("agent", {})),
+                  **typed_controller_params(args.controller, args.param)}
         scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
-                                 controller=args.controller, controller_params=params)
+                                 controller=args.controller, controller_params=params, **overrides)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -169,6 +185,13 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
               if args.record else None)
     mcap = folder / f"{folder.name}_0.mcap" if folder else None
     params = node_parameters(scenario, args, mcap)
+    for name, extra in getattr(args, "node_params", {}).items():   # --params-file, under the options
+        if name in params:
+            params[name] = {**extra, **params[name]}
+    if getattr(args, "foxglove", None) is not None:
+        nodes = {**nodes, "foxglove": FOXGLOVE}
+        params["foxglove"] = {"port": args.foxglove}
+        params["plant"]["min_power_subscribers"] += 1   # the run starts once the server is up
     if playback_params is not None:
         params["playback"] = playback_params
     result = run_ros(scenario, params, args.one_process, timeout, args.log_level, nodes)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "ewh_control", "ewh_sim",
-                 "tariff_monitor", "msg_schemas"]
+                 "tariff_monitor", "msg_schemas", "config", "launch"]
 
 
 def test_colcon_build_installs_the_ros_executables(tmp_path):
@@ -28,7 +28,9 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
     site = next(install.glob("lib/python3*/site-packages"))
     assert (site / "ewh_sim" / "data" / "house1.npz").is_file()        # shipped datasets
     assert (site / "ewh_control" / "hardware" / "config" / "shelly_plus_1pm.yaml").is_file()
-    for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader"):
+    for name in ("config/simulation.yaml", "config/real_heater.yaml", "launch/simulation.launch.py"):
+        assert (install / "share" / "ewh_control" / name).is_file(), name
+    for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader", "foxglove"):
         assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
     # the installed agent runs from the install space (here: refusing a bad parameter)
     env = dict(os.environ, PYTHONPATH=str(site))

@@ -1,0 +1,111 @@
+"""ROS 2 parameter files (`--ros-args --params-file FILE`) as the launcher reads them (pure).
+
+The shipped files are in config/ (installed to share/ewh_control/config): `simulation.yaml`
+for the closed loop, `real_heater.yaml` for the nodes on a real heater. Format, as rcl reads it:
+
+    /**:                        # every node
+      ros__parameters: {t_min_c: 45.0, t_max_c: 55.0}
+    ewh_agent:                  # one node, by its ROS node name
+      ros__parameters: {controller: rbc, t_rbc_h: 12}
+
+The launcher gives each node the file's parameters (`/**` first, then the node's own section)
+under its own: the options it derives from the command line (house, days, controller, ...) win,
+and the file's controller, house, seed and plant timeout become those options' defaults.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+# launcher node (ewh_control.launch.NODES) -> ROS node name, the key of its section in a file
+NODE_NAMES = {"plant": "ewh_plant", "playback": "household_playback", "agent": "ewh_agent",
+              "tariff_monitor": "tariff_monitor"}
+WILDCARD = "/**"
+
+
+class ParamsFileError(ValueError):
+    """A parameter file that is not what rcl reads; the message names the file and the key."""
+
+
+def _flatten(prefix: str, values: dict, origin: str, out: dict) -> None:
+    """Nested mappings are dotted names, as rcl reads them (`a: {b: 1}` is `a.b`)."""
+    for key, value in values.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            _flatten(name + ".", value, origin, out)
+        elif value is None:
+            raise ParamsFileError(f"{origin}: {name}: no value")
+        else:
+            out[name] = value
+
+
+def load(path) -> dict[str, dict]:
+    """ROS node name (or `/**`) -> its parameters, from a ROS 2 parameter file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise ParamsFileError(f"{path}: cannot read the parameter file: {err.strerror}") from None
+    except yaml.YAMLError as err:
+        raise ParamsFileError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ParamsFileError(f"{path}: expected node names at the top level, got {type(data).__name__}")
+    out = {}
+    for node, section in data.items():
+        name = node if node == WILDCARD else str(node).lstrip("/")
+        if not isinstance(section, dict) or set(section) != {"ros__parameters"} or \
+                not isinstance(section["ros__parameters"], dict):
+            raise ParamsFileError(f"{path}: {node}: expected a mapping with the one key ros__parameters")
+        params: dict = {}
+        _flatten("", section["ros__parameters"], f"{path}: {node}", params)
+        out[name] = params
+    return out
+
+
+def launcher_params(path) -> dict[str, dict]:
+    """Launcher node name -> the file's parameters for it (`/**` merged under its own section);
+    a section for a node the launcher does not start is refused, so a typo does not go unseen."""
+    sections = load(path)
+    unknown = sorted(set(sections) - set(NODE_NAMES.values()) - {WILDCARD})
+    if unknown:
+        raise ParamsFileError(f"{path}: no node {unknown} in the simulation; its nodes are "
+                              f"{sorted(NODE_NAMES.values())} (or {WILDCARD} for all)")
+    common = sections.get(WILDCARD, {})
+    return {node: {**common, **sections.get(ros_name, {})} for node, ros_name in NODE_NAMES.items()}
+
+
+def launcher_defaults(params: dict[str, dict]) -> dict:
+    """The launcher options a file sets (as argparse defaults: the command line still wins)."""
+    sources = {"controller": ("agent", "controller"), "house": ("playback", "house"),
+               "seed": ("playback", "seed"), "step_timeout": ("plant", "timeout_s")}
+    return {option: params[node][name] for option, (node, name) in sources.items() if name in params[node]}
+
+
+def fields_of(cls, values: dict) -> dict:
+    """The entries of `values` that are fields of the dataclass `cls`."""
+    names = set(cls.__dataclass_fields__)
+    return {k: v for k, v in values.items() if k in names}
+
+
+def scenario_overrides(params: dict[str, dict]) -> dict:
+    """Scenario fields (tank, comfort band, tariff, initial temperature) the file sets, so the
+    launcher's own summary meters the run with the parameters the nodes got."""
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.tank import TankParams
+    from tariff_monitor.tariff import TariffParams
+
+    plant, agent = params["plant"], params["agent"]
+    band_plant, band_agent = fields_of(ComfortBand, plant), fields_of(ComfortBand, agent)
+    if band_plant != band_agent:
+        raise ParamsFileError(f"the comfort band differs between {NODE_NAMES['plant']} {band_plant} and "
+                              f"{NODE_NAMES['agent']} {band_agent}: set it once, under {WILDCARD}")
+    out = {}
+    for key, cls, values in (("tank", TankParams, plant), ("band", ComfortBand, agent),
+                             ("tariff", TariffParams, params["tariff_monitor"])):
+        if fields_of(cls, values):
+            out[key] = cls(**fields_of(cls, values))
+    if "t_init_c" in plant:
+        out["t_init_c"] = float(plant["t_init_c"])
+    return out

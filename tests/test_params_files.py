@@ -1,0 +1,259 @@
+"""The shipped ROS 2 parameter files (config/) and the launch file (launch/simulation.launch.py).
+
+- Every parameter a file names is one its node declares, and rclpy's own `--ros-args
+  --params-file` loading hands it to the node (an undeclared name would be silently ignored).
+- simulation.yaml holds the code's defaults (dataclasses, node declarations, launcher options).
+- The launcher's --params-file runs the closed loop with the file's values (the options win).
+- `launch` is not installable here, so the launch file is read as source (AST): the executables,
+  node names, arguments and parameter file it names exist and are the launcher's.
+"""
+
+import ast
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ewh_control import launch, params_file
+from ewh_control.controllers import controller_class
+from ewh_control.simulation import make_scenario, run_in_process
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+LAUNCH_FILE = ROOT / "launch" / "simulation.launch.py"
+# ROS node name -> (module, class); the node's name in a file is its key
+NODE_CLASSES = {
+    "ewh_plant": ("ewh_sim.plant_node", "PlantNode"),
+    "household_playback": ("ewh_sim.playback_node", "PlaybackNode"),
+    "ewh_agent": ("ewh_control.agent_node", "AgentNode"),
+    "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
+    "ewh_mqtt_bridge": ("ewh_control.hardware.mqtt_bridge", "MqttBridgeNode"),
+    "p1_reader": ("ewh_control.hardware.p1_reader", "P1ReaderNode"),
+}
+
+
+def node_name_in_source(module: str) -> str:
+    """The name a node module passes to Node.__init__ (read from its source)."""
+    path = ROOT / (module.replace(".", "/") + ".py")
+    for node in ast.walk(ast.parse(path.read_text())):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "__init__"
+                and node.args and isinstance(node.args[0], ast.Constant)):
+            return node.args[0].value
+    raise AssertionError(f"no node name in {path}")
+
+
+def test_node_names_are_the_nodes_own():
+    for name, (module, _) in NODE_CLASSES.items():
+        assert node_name_in_source(module) == name
+    for key, name in params_file.NODE_NAMES.items():
+        assert NODE_CLASSES[name][0] == launch.NODES[key][0]
+    assert set(params_file.NODE_NAMES) == set(launch.NODES)
+
+
+def overrides_for(name: str, tmp_path: Path) -> list:
+    """What must differ from a shipped file in a test: no real broker, meter, or system path."""
+    from rclpy.parameter import Parameter
+
+    if name == "ewh_mqtt_bridge":
+        data = yaml.safe_load((ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml").read_text())
+        data["broker"] = {"host": "127.0.0.1", "port": 9, "reconnect_min_s": 5.0}   # nothing listens
+        (tmp_path / "heater.yaml").write_text(yaml.safe_dump(data))
+        return [Parameter("config", value=str(tmp_path / "heater.yaml"))]
+    if name == "p1_reader":
+        return [Parameter("source", value="tcp://127.0.0.1:9")]
+    if name == "ewh_agent":
+        return [Parameter("state_file", value=str(tmp_path / "agent.state"))]
+    if name == "household_playback":
+        return [Parameter("days", value=1)]
+    return []
+
+
+@pytest.mark.parametrize("file", ["simulation.yaml", "real_heater.yaml"])
+def test_rclpy_loads_every_parameter_of_the_shipped_files(ros_domain, tmp_path, file):
+    from importlib import import_module
+
+    import rclpy
+
+    path = CONFIG / file
+    sections = params_file.load(path)
+    common = sections.pop(params_file.WILDCARD, {})
+    assert sections and set(sections) <= set(NODE_CLASSES), sections.keys()
+    context = rclpy.Context()
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(path)], context=context)
+    declared_somewhere = set()
+    try:
+        for name, values in sections.items():
+            module, cls = NODE_CLASSES[name]
+            node = getattr(import_module(module), cls)(context=context,
+                                                       parameter_overrides=overrides_for(name, tmp_path))
+            try:
+                overridden = {p.name for p in overrides_for(name, tmp_path)}
+                for key, value in values.items():
+                    assert node.has_parameter(key), f"{file}: {name}.{key} is not a parameter of the node"
+                    if key not in overridden:
+                        assert node.get_parameter(key).value == value, (file, name, key)
+                declared_somewhere |= {k for k in common if node.has_parameter(k)}
+                for key in common:
+                    if node.has_parameter(key):
+                        assert node.get_parameter(key).value == common[key], (file, name, key)
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    assert declared_somewhere == set(common), f"{file}: /** names {set(common) - declared_somewhere} nowhere declared"
+
+
+def code_default(node: str, key: str):
+    """The default the code gives `key` of launcher node `node`: launcher option, node
+    declaration or core dataclass."""
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.tank import TankParams
+    from tariff_monitor.tariff import TariffParams
+
+    args = launch.parse_args([])
+    launcher = {("agent", "controller"): args.controller, ("playback", "house"): args.house,
+                ("playback", "seed"): args.seed, ("plant", "timeout_s"): args.step_timeout,
+                ("plant", "t_init_c"): make_scenario(days=1).t_init_c}
+    if (node, key) in launcher:
+        return launcher[node, key]
+    if key == "use_sim_time":
+        return launch.node_parameters(make_scenario(days=1), args)[node][key]
+    if key == "max_retries":
+        return 3   # the plant node's declaration: checked against the node below
+    classes = {"plant": (TankParams, ComfortBand), "agent": (ComfortBand,), "tariff_monitor": (TariffParams,)}
+    for cls in classes.get(node, ()):
+        if key in cls.__dataclass_fields__:
+            return cls.__dataclass_fields__[key].default
+    raise AssertionError(f"simulation.yaml: {node}.{key} has no default in the code")
+
+
+def test_simulation_file_holds_the_code_defaults(ros_domain):
+    import rclpy
+
+    from ewh_sim.plant_node import PlantNode
+
+    per_node = params_file.launcher_params(CONFIG / "simulation.yaml")
+    for node, values in per_node.items():
+        for key, value in values.items():
+            if node in ("playback", "tariff_monitor") and key in ("t_min_c", "t_max_c"):
+                continue   # /** reaches every node; these two do not declare the band
+            assert value == code_default(node, key), (node, key, value)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        plant = PlantNode(context=context)
+        assert plant.get_parameter("max_retries").value == per_node["plant"]["max_retries"]
+        plant.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_launcher_runs_with_a_parameter_file_and_its_options_win(ros_domain, tmp_path):
+    data = yaml.safe_load((CONFIG / "simulation.yaml").read_text())
+    data["ewh_agent"]["ros__parameters"].update(controller="rbc", t_rbc_h=11.0)
+    data["ewh_plant"]["ros__parameters"].update(volume_l=150.0, t_init_c=48.0)
+    data["tariff_monitor"]["ros__parameters"]["energy_price_eur_per_kwh"] = 0.3
+    data["/**"]["ros__parameters"]["t_max_c"] = 54.0
+    custom = tmp_path / "custom.yaml"
+    custom.write_text(yaml.safe_dump(data))
+
+    def run(*options):
+        out = tmp_path / f"summary{len(list(tmp_path.glob('summary*')))}.json"
+        proc = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-record",
+                               "--one-process", "--params-file", str(custom), "--json", str(out), *options],
+                              capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert proc.returncode == 0, proc.stdout + proc.stderr   # 0: the tariff monitor agrees
+        return json.loads(out.read_text())
+
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.tank import TankParams
+    from tariff_monitor.tariff import TariffParams
+
+    def expected(controller, **controller_params):
+        return run_in_process(make_scenario(
+            days=1, controller=controller, controller_params=controller_params,
+            tank=TankParams(volume_l=150.0), band=ComfortBand(t_max_c=54.0),
+            tariff=TariffParams(energy_price_eur_per_kwh=0.3), t_init_c=48.0))
+
+    for summary, reference in ((run(), expected("rbc", t_rbc_h=11.0)),
+                               (run("--controller", "hc"), expected("hc"))):   # the option wins
+        np.testing.assert_allclose(summary["ewh_kwh"], float(np.nansum(reference.trace.p_ewh_w)) * 0.25 / 1000)
+        assert summary["bill_eur"]["total_eur"] == reference.meter.bill().total_eur
+
+
+def test_launcher_refuses_a_bad_parameter_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    for text, named in (("ewh_agnet:\n  ros__parameters: {controller: hc}\n", "ewh_agnet"),
+                        ("ewh_agent: {controller: hc}\n", "ros__parameters"),
+                        ("/**:\n  ros__parameters: {t_min_c: 60.0}\n", "t_min_c")):
+        bad.write_text(text)
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-record",
+                              "--params-file", str(bad)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert out.returncode == 2 and named in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+# --- the ROS 2 launch file, read as source ------------------------------------------------------
+
+def literal(tree: ast.Module, name: str):
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == name for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError(f"{LAUNCH_FILE.name} has no {name}")
+
+
+def console_scripts() -> dict[str, str]:
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    setup = next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "setup")
+    entry = next(k.value for k in setup.keywords if k.arg == "entry_points")
+    lines = ast.literal_eval(entry)["console_scripts"]
+    return {line.split("=")[0].strip(): line.split("=")[1].strip() for line in lines}
+
+
+def data_files() -> dict[str, list[str]]:
+    """setup.py's data_files (its expression evaluated with PACKAGE, the only name it uses)."""
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    setup = next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "setup")
+    value = next(k.value for k in setup.keywords if k.arg == "data_files")
+    return dict(eval(ast.unparse(value), {"PACKAGE": literal(tree, "PACKAGE")}))
+
+
+def test_launch_file_names_what_exists_with_the_launchers_defaults():
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    scripts, files = console_scripts(), data_files()
+    assert literal(tree, "PACKAGE") == "ewh_control"
+    assert "launch/simulation.launch.py" in files["share/ewh_control/launch"]
+    params = literal(tree, "PARAMS_FILE")
+    assert (CONFIG / Path(*params[1:])).is_file() and params[0] == "config"
+    assert "/".join(params) in files["share/ewh_control/config"]
+
+    nodes = literal(tree, "NODES")
+    assert set(nodes) == set(launch.NODES)
+    for key, (executable, name) in nodes.items():
+        module = launch.NODES[key][0]
+        assert scripts[executable] == f"{module}:main", (executable, scripts.get(executable))
+        assert name == node_name_in_source(module) == params_file.NODE_NAMES[key]
+
+    arguments = literal(tree, "ARGUMENTS")
+    defaults = vars(launch.parse_args([]))
+    for name, option in arguments.items():
+        dest = option.lstrip("-").replace("-", "_")
+        assert dest in defaults, option                       # a launcher option ...
+        assert str(vars(launch.parse_args([option, "3"]))[dest]).startswith("3"), option
+    declared = {}
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", "") == "DeclareLaunchArgument":
+            default = next(k.value for k in call.keywords if k.arg == "default_value")
+            declared[ast.unparse(call.args[0])] = ast.literal_eval(default)
+    # one comprehension declares every ARGUMENTS entry (as `name`), then param and params_file
+    assert declared == {"name": "", "'param'": "", "'params_file'": ""}
+    # empty defaults: the launcher's own defaults (or the file's) apply, through its parse_args
+    source = LAUNCH_FILE.read_text()
+    for call in ("launcher.parse_args(argv, params_file.launcher_defaults(file_params))",
+                 "launcher.node_parameters(scenario, args)", "params_file.scenario_overrides(file_params)"):
+        assert call in source, call
+    assert {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} >= {"Node", "OpaqueFunction"}
