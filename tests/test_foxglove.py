@@ -1,0 +1,155 @@
+"""Foxglove: the shipped layout names real fields, and the live view serves a run on 127.0.0.1."""
+
+import asyncio
+import json
+import re
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ewh_control.recording import foxglove_layout
+from msg_schemas import hardware
+from msg_schemas.contract import CLOCK, RECORDS
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYOUT = ROOT / "docs" / "foxglove" / "ewh_layout.json"
+RECORD_BY_TOPIC = {r.topic: r for r in RECORDS + hardware.RECORDS}
+SUBPROTOCOL = "foxglove.sdk.v1"   # what foxglove-sdk's server speaks (the app's current protocol)
+
+
+def mosaic_leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return mosaic_leaves(node["first"]) + mosaic_leaves(node["second"])
+
+
+def test_shipped_layout_is_current_and_every_series_names_a_contract_field():
+    assert foxglove_layout.main(["--out", str(LAYOUT), "--check"]) == 0
+    layout = json.loads(LAYOUT.read_text())
+    assert sorted(mosaic_leaves(layout["layout"])) == sorted(layout["configById"])
+    outputs = {}
+    for script in layout["userNodes"].values():
+        source = script["sourceCode"]
+        outputs[re.search(r'export const output = "([^"]+)"', source).group(1)] = source
+        inputs = json.loads(re.search(r"export const inputs = (\[[^\]]*\])", source).group(1))
+        assert set(inputs) <= set(RECORD_BY_TOPIC), inputs
+    plotted = set()
+    for panel in layout["configById"].values():
+        assert panel["foxglovePanelTitle"] and panel["paths"]
+        for s in panel["paths"]:
+            m = re.fullmatch(r"(/[a-z0-9_/]+)\.data\[(\d+)\]", s["value"])
+            if m is None:                                   # a user script's output field
+                topic, field = s["value"].rsplit(".", 1)
+                assert topic in outputs and f"{field}:" in outputs[topic], s["value"]
+                continue
+            record = RECORD_BY_TOPIC[m.group(1)]
+            field = record.fields[int(m.group(2))]
+            assert field in s["label"], (s["value"], field, s["label"])   # data[i] is the labelled field
+            plotted.add((record.topic, field))
+    for wanted in [("/ewh/state", "t_backup_c"), ("/ewh/power", "p_ewh_w"), ("/tariff/summary", "month_peak_kw"),
+                   ("/tariff/summary", "mmp_kw"), ("/tariff/summary", "bill_eur")]:
+        assert wanted in plotted, wanted
+    band = outputs[foxglove_layout.BAND_TOPIC]
+    assert "t_min_c: 45" in band and "t_max_c: 55" in band              # the shipped band (Eq. 10)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def watch(port: int, proc: subprocess.Popen, timeout_s: float) -> tuple[dict, dict, list]:
+    """Connect as the Foxglove app does, subscribe to every channel, collect until the run ends."""
+    import websockets
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
+            break
+        except OSError:
+            assert proc.poll() is None and time.monotonic() < deadline, "no Foxglove server came up"
+            await asyncio.sleep(0.05)
+    info, channels, messages = None, {}, []
+    async with ws:
+        while info is None or len(channels) < len(RECORD_BY_TOPIC) + 1:
+            frame = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            if frame["op"] == "serverInfo":
+                info = frame
+            elif frame["op"] == "advertise":
+                channels.update({c["id"]: c for c in frame["channels"]})
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": cid, "channelId": cid} for cid in channels]}))
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), 0.5)
+            except asyncio.TimeoutError:
+                continue
+            except websockets.ConnectionClosed:   # the launcher stopped the server: the run is over
+                break
+            if isinstance(frame, bytes) and frame[0] == 0x01:     # messageData
+                sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                messages.append((channels[sub_id]["topic"], log_time, frame[13:]))
+    return info, channels, messages
+
+
+def test_launcher_serves_a_run_to_a_foxglove_client_on_localhost(ros_domain):
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.launch", "--days", "10", "--controller", "hc",
+                             "--no-record", "--foxglove", str(port)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        info, channels, messages = asyncio.run(watch(port, proc, timeout_s=240))
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, out + err
+    assert info["name"] == "ewh_control"
+    topics = {c["topic"]: c for c in channels.values()}
+    assert set(topics) == set(RECORD_BY_TOPIC) | {CLOCK.topic}
+    assert all(c["encoding"] == "cdr" and c["schemaEncoding"] == "ros2msg" and "float64[]" in c["schema"]
+               for t, c in topics.items() if t != CLOCK.topic)
+    stamps: dict[str, list[float]] = {}
+    for topic, _, payload in messages:
+        if topic == CLOCK.topic:
+            deserialize_message(payload, Clock)
+            continue
+        msg = deserialize_message(payload, Float64MultiArray)
+        assert msg.layout.dim[0].label == RECORD_BY_TOPIC[topic].label
+        stamps.setdefault(topic, []).append(msg.data[0])
+    for record in RECORDS:                       # every record of the loop came through, in order
+        assert stamps.get(record.topic), f"no message on {record.topic}"
+        assert stamps[record.topic] == sorted(stamps[record.topic])
+    assert len(stamps["/ewh/state"]) >= 96       # at least a simulated day reached the client
+    print(f"Foxglove client: {len(messages)} messages, {len(stamps['/ewh/state'])} of 960 tank states")
+
+
+def test_foxglove_node_serves_only_localhost(ros_domain):
+    from ewh_control import foxglove_node
+
+    assert foxglove_node.HOST == "127.0.0.1"
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.foxglove_node", "--ros-args", "-p",
+                             f"port:={port}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == f"foxglove: ws://127.0.0.1:{port}", line + proc.stderr.read()
+        listening = [c for c in subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout.splitlines()
+                     if f":{port} " in c + " "]
+        assert listening and all("127.0.0.1:" in c for c in listening), listening
+    finally:
+        proc.send_signal(2)
+        proc.wait(timeout=20)
+    assert proc.returncode == 0
