@@ -265,6 +265,9 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
             for a in payload["availability"]:
                 assert home.get(a["topic"]) == a.get("payload_available", "online")
         assert state("agent_paused") == "OFF" and state("agent_command") == "OFF"
+        n = len(home.history)                        # Home Assistant restarts: announce again
+        home.client.publish(ha.birth_topic(conf), "online", qos=1)
+        wait_for("the discovery again", lambda: expected <= {topic for topic, _ in home.history[n:]})
 
         switch = next(p for p in configs.values() if p["_component"] == "switch")
         home.client.publish(switch["command_topic"], switch.get("payload_on", "ON"), qos=1)
