@@ -49,12 +49,12 @@ class FoxgloveNode(Node):
             self.server = foxglove.start_server(name="ewh_control", host=HOST, port=port, context=self.fox)
         except Exception as err:   # the SDK raises its own error types for a port in use
             raise ValueError(f"parameter port: cannot serve Foxglove on {HOST}:{port}: {err}") from None
-        self.get_logger().info(f"Foxglove WebSocket server on ws://{HOST}:{self.server.port}")
-        print(f"foxglove: ws://{HOST}:{self.server.port}", flush=True)
         self.subs = [self.create_subscription(
             MSG_CLASSES[spec.msg_type], topic, lambda data, t=topic: self.channels[t].log(data),
             qos_profile(CLOCK_VIEW_QOS if topic == CLOCK.topic else VIEW_QOS), raw=True)
             for topic, spec in TOPICS.items()]
+        self.get_logger().info(f"Foxglove WebSocket server on ws://{HOST}:{self.server.port}")
+        print(f"foxglove: ws://{HOST}:{self.server.port}", flush=True)
 
     def destroy_node(self) -> None:
         self.server.stop()

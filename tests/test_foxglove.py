@@ -136,20 +136,56 @@ def test_launcher_serves_a_run_to_a_foxglove_client_on_localhost(ros_domain):
     print(f"Foxglove client: {len(messages)} messages, {len(stamps['/ewh/state'])} of 960 tank states")
 
 
-def test_foxglove_node_serves_only_localhost(ros_domain):
+def test_foxglove_node_serves_only_localhost_and_forwards_what_it_receives(ros_domain):
+    import rclpy
+    from rclpy.node import Node
+
     from ewh_control import foxglove_node
+    from msg_schemas.convert import to_msg
+    from msg_schemas.hardware import FALLBACK
+    from msg_schemas.rosnode import record_publisher
 
     assert foxglove_node.HOST == "127.0.0.1"
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "ewh_control.foxglove_node", "--ros-args", "-p",
                              f"port:={port}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rclpy.init()
+    probe = Node("probe")
+    pub = record_publisher(probe, FALLBACK)
+
+    async def one_fallback_event():
+        import websockets
+
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL]) as ws:
+            channels = {}
+            while FALLBACK.topic not in channels:
+                frame = json.loads(await asyncio.wait_for(ws.recv(), 20))
+                if frame["op"] == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in frame["channels"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 7, "channelId": channels[FALLBACK.topic]}]}))
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:   # the node spins once it forwards a message
+                pub.publish(to_msg(FALLBACK, {f: 1.0 for f in FALLBACK.fields}))
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(frame, bytes) and frame[0] == 0x01:
+                    return frame
+            raise AssertionError("no message forwarded")
+
     try:
         line = proc.stdout.readline()
         assert line.strip() == f"foxglove: ws://127.0.0.1:{port}", line + proc.stderr.read()
         listening = [c for c in subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout.splitlines()
                      if f":{port} " in c + " "]
         assert listening and all("127.0.0.1:" in c for c in listening), listening
+        frame = asyncio.run(one_fallback_event())
+        assert struct.unpack_from("<I", frame, 1)[0] == 7
     finally:
+        probe.destroy_node()
+        rclpy.try_shutdown()
         proc.send_signal(2)
-        proc.wait(timeout=20)
-    assert proc.returncode == 0
+        _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0 and "Traceback" not in err, err
