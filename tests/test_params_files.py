@@ -257,3 +257,44 @@ def test_launch_file_names_what_exists_with_the_launchers_defaults():
                  "launcher.node_parameters(scenario, args)", "params_file.scenario_overrides(file_params)"):
         assert call in source, call
     assert {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} >= {"Node", "OpaqueFunction"}
+
+
+def test_launch_file_gives_the_nodes_the_launchers_parameters(monkeypatch):
+    """Run the launch file's own function with stand-ins for the `launch` API (not installable
+    here): each node gets the parameter file and the parameters the launcher computes."""
+    import types
+
+    class LaunchConfiguration:
+        values: dict = {}
+
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return self.values.get(self.name, "")
+
+    def record(**kwargs):
+        return kwargs
+
+    fakes = {"launch": {"LaunchDescription": list}, "launch.actions": {
+        "DeclareLaunchArgument": lambda name, **kw: ("argument", name, kw), "OpaqueFunction": record},
+        "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration},
+        "launch_ros.actions": {"Node": record},
+        "ament_index_python.packages": {"get_package_share_directory": lambda package: str(ROOT)}}
+    for name, attrs in fakes.items():
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attrs))
+    namespace = {}
+    exec(compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), "exec"), namespace)
+    description = namespace["generate_launch_description"]()
+    assert [a[1] for a in description[:-1]] == list(namespace["ARGUMENTS"]) + ["param", "params_file"]
+
+    LaunchConfiguration.values = {"days": "2", "controller": "rbc", "param": "t_rbc_h=12"}
+    nodes = description[-1]["function"](None)
+    args = launch.parse_args(["--days", "2", "--controller", "rbc", "--no-record"])
+    scenario = make_scenario(days=2, controller="rbc", controller_params={"t_rbc_h": 12.0})
+    expected = launch.node_parameters(scenario, args)
+    expected["plant"]["min_power_subscribers"] -= 1
+    assert [n["executable"] for n in nodes] == ["plant", "playback", "agent", "tariff_monitor"]
+    for node, key in zip(nodes, launch.NODES):
+        assert node["package"] == "ewh_control" and node["name"] == params_file.NODE_NAMES[key]
+        assert node["parameters"] == [str(CONFIG / "simulation.yaml"), expected[key]]
