@@ -107,11 +107,10 @@ def test_ppo_controller_runs_the_shipped_expert_actor_behind_the_backup():
 
 
 def test_a_nan_from_the_network_gives_the_safe_action():
-    import torch
     ppo = make_controller("ppo")
-    with torch.no_grad():
-        for p in ppo._policy.model.parameters():
-            p.fill_(float("nan"))
+    for weight, bias in ppo._policy.layers:
+        weight.fill(np.nan)
+        bias.fill(np.nan)
     obs = Observation(stamp_s=1656676800.0, t_backup_c=50.0, t_mean_c=50.0, pv_w=0.0, load_w=0.0,
                       u_prev=1, f_e=0.5, f_p_w=1000.0)
     d = decide(ppo, obs, BAND)

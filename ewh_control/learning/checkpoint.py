@@ -1,7 +1,9 @@
 """Trainer checkpoint files: safetensors weights with a JSON header and a SHA-256 over all tensors.
 
-The one reader of a trainer file, for the trainer (resume), the greedy policy and the online
-learner. Every unusable file is a CheckpointError naming it.
+The one reader of a trainer file (`read_checkpoint`: header, format and checksum, numpy arrays),
+for the trainer (resume), the greedy policy (numpy, ewh_control.learning.numpy_policy) and the
+online learner. It needs no torch: only the functions that hand out torch tensors or networks
+import it, so a greedy agent node never loads it. Every unusable file is a CheckpointError naming it.
 """
 
 from __future__ import annotations
@@ -12,45 +14,46 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save
+from safetensors.numpy import save
 
 from ewh_control.atomic import write_atomically
-from ewh_control.learning.ppo import ActorCritic, PPOConfig, p_on
+from ewh_control.learning.config import PPOConfig
 from ewh_sim.comfort import ComfortBand
 
 FORMAT = "ewh_control.train/1"
+# The digest names each dtype as torch prints it, as it did when torch wrote and read the files.
+_DTYPE_NAMES = {np.dtype(n): f"torch.{n}" for n in (
+    "float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool")}
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file."""
 
 
-
-def _digest(tensors: dict[str, torch.Tensor]) -> str:
+def _digest(arrays: dict[str, np.ndarray]) -> str:
     h = hashlib.sha256()
-    for name in sorted(tensors):
-        t = tensors[name].contiguous()
-        h.update(f"{name}:{t.dtype}:{tuple(t.shape)};".encode())
-        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    for name in sorted(arrays):
+        a = np.require(arrays[name], requirements="C")  # keeps 0-d (ascontiguousarray would not)
+        h.update(f"{name}:{_DTYPE_NAMES[a.dtype]}:{a.shape};".encode())
+        h.update(a.reshape(-1).view(np.uint8).tobytes())
     return h.hexdigest()
 
 
-def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    """Write atomically: a temporary file in the same directory, fsync, then os.replace."""
-    tensors = {k: v.detach().contiguous().clone() for k, v in tensors.items()}
-    header = {"ewh_control": json.dumps({**meta, "sha256": _digest(tensors)}, sort_keys=True)}
-    write_atomically(path, save(tensors, metadata=header))
+def save_checkpoint(path: Path, tensors: dict, meta: dict) -> None:
+    """Write torch `tensors` atomically: a temporary file in the same directory, fsync, os.replace."""
+    arrays = {k: v.detach().contiguous().numpy() for k, v in tensors.items()}
+    header = {"ewh_control": json.dumps({**meta, "sha256": _digest(arrays)}, sort_keys=True)}
+    write_atomically(path, save(arrays, metadata=header))
 
 
-def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
-    """Tensors and metadata of a checkpoint; CheckpointError naming `path` if it is unusable."""
+def read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Arrays and metadata of a checkpoint; CheckpointError naming `path` if it is unusable."""
     try:
-        with safe_open(str(path), framework="pt") as f:
+        with safe_open(str(path), framework="np") as f:
             header = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
+            arrays = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, RuntimeError, ValueError, TypeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({e})") from None
     try:
         meta = json.loads(header["ewh_control"])
@@ -58,51 +61,79 @@ def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
         raise CheckpointError(f"{path}: no ewh_control metadata; not a checkpoint of this trainer") from None
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    if meta.get("sha256") != _digest(tensors):
+    try:
+        intact = meta.get("sha256") == _digest(arrays)
+    except KeyError as e:
+        raise CheckpointError(f"{path}: a tensor of dtype {e} this trainer never writes") from None
+    if not intact:
         raise CheckpointError(f"{path}: corrupted (SHA-256 of the tensors does not match its header)")
-    return tensors, meta
+    return arrays, meta
+
+
+def load_checkpoint(path: Path) -> tuple[dict, dict]:
+    """read_checkpoint as torch tensors (sharing the arrays' memory), for the trainer."""
+    import torch
+
+    arrays, meta = read_checkpoint(path)
+    return {k: torch.from_numpy(v) for k, v in arrays.items()}, meta
 
 
 # --- Using a trained policy -------------------------------------------------------------------
 
-class PolicyController:
-    """One trained actor for deployment: act(x_actor) -> u for a single house."""
+def checkpoint_agents(path: str | Path, agent: int) -> tuple[PPOConfig, ComfortBand, dict, int]:
+    """Config, comfort band, `model.*` weights (numpy, all agents) and agent count of a trainer
+    file; CheckpointError naming the file if it is unusable or holds no agent `agent`."""
+    arrays, meta = read_checkpoint(Path(path))
+    fields = {f.name for f in dataclasses.fields(PPOConfig)}
+    try:
+        cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
+        band = ComfortBand(**meta["band"])
+        n_agents = len(meta["agents"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: unusable header ({type(e).__name__}: {e})") from None
+    if not 0 <= agent < n_agents:
+        raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
+    weights = {k[len("ppo."):]: v for k, v in arrays.items() if k.startswith("ppo.model.")}
+    return cfg, band, weights, n_agents
 
-    def __init__(self, model: ActorCritic, n_agents: int, agent: int, greedy: bool = True):
+
+class PolicyController:
+    """One trained actor as the trainer's torch network, for a single house: act(x_actor) -> u.
+
+    The reference the agent's numpy policy (ewh_control.learning.numpy_policy) is tested and
+    benchmarked against.
+    """
+
+    def __init__(self, model, n_agents: int, agent: int, greedy: bool = True):
         self.model, self.n_agents, self.agent, self.greedy = model, n_agents, agent, greedy
 
-    @torch.no_grad()
     def p_on(self, x_actor: np.ndarray) -> float:
         """P(u=1) for Eq. 16 = (T_b [C], mu [C], F_E, P_PV/F_P, t); the backup neuron included."""
-        x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, 5)
-        x = x.expand(self.n_agents, 1, 5)  # the stacked layers run every agent of the file
-        logit, forced = self.model.actor(x)
-        return float(p_on(logit, forced)[self.agent, 0])
+        import torch
+
+        from ewh_control.learning.ppo import p_on
+
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, 5)
+            x = x.expand(self.n_agents, 1, 5)  # the stacked layers run every agent of the file
+            logit, forced = self.model.actor(x)
+            return float(p_on(logit, forced)[self.agent, 0])
 
     def act(self, x_actor: np.ndarray) -> int:
         p = self.p_on(x_actor)
         return int(p >= 0.5) if self.greedy else int(np.random.random() < p)
 
 
-def checkpoint_agents(path: str | Path, agent: int) -> tuple[PPOConfig, ComfortBand, dict, int]:
-    """Config, comfort band, `model.*` weights (all agents) and agent count of a trainer file;
-    CheckpointError naming the file if it is unusable or holds no agent `agent`."""
-    tensors, meta = load_checkpoint(Path(path))
-    fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
-    n_agents = len(meta["agents"])
-    if not 0 <= agent < n_agents:
-        raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
-    weights = {k[len("ppo."):]: v for k, v in tensors.items() if k.startswith("ppo.model.")}
-    return cfg, ComfortBand(**meta["band"]), weights, n_agents
-
-
 def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:
-    """The actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
+    """The torch actor of agent `agent` from a pretrained/final/checkpoint file of this trainer."""
+    import torch
+
+    from ewh_control.learning.ppo import ActorCritic
+
     cfg, band, weights, n_agents = checkpoint_agents(path, agent)
     model = ActorCritic(cfg, band, list(range(n_agents)))
     try:
-        model.load_state_dict({k[len("model."):]: v for k, v in weights.items()})
+        model.load_state_dict({k[len("model."):]: torch.from_numpy(v) for k, v in weights.items()})
     except RuntimeError as e:
         raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({e})") from None
     return PolicyController(model, n_agents, agent, greedy)

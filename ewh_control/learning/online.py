@@ -66,9 +66,9 @@ class OnlineLearner:
         """Agent `agent` of a pretrained/final/checkpoint file of ewh_control.learning.train; CheckpointError
         naming the file if it is unusable."""
         cfg, band, weights, _ = checkpoint_agents(path, agent)
+        weights = {k: torch.from_numpy(v[agent:agent + 1]) for k, v in weights.items()}
         try:
-            return cls(cfg, band, {k: v[agent:agent + 1] for k, v in weights.items()},
-                       sampling_seed, **kwargs)
+            return cls(cfg, band, weights, sampling_seed, **kwargs)
         except RuntimeError as err:
             raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({err})") from None
 

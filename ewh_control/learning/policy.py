@@ -19,10 +19,11 @@ class PPOController:
     """A PPO actor from a checkpoint of `python -m ewh_control.learning.train` (expert or fully connected).
 
     Greedy on the actor input of Eq. 16: (T_b, mu, F_E, P_PV / F_P, t), t the local quarter of the
-    day. The default is the shipped expert actor, pre-trained 15 years on the training set.
+    day, through the actor's numpy forward (ewh_control.learning.numpy_policy: no torch in the
+    process). The default is the shipped expert actor, pre-trained 15 years on the training set.
 
-    With `learn_online` it keeps learning instead, as the trainer's test phase (ewh_control.learning.online):
-    the stochastic policy acts, every step's P_EWH comes in through `observe_power` (the node's
+    With `learn_online` it keeps learning instead, as the trainer's test phase
+    (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes in through `observe_power` (the node's
     /ewh/power or heater record), and PPO updates every `rollout_steps` of the checkpoint's config.
     `sampling_seed` seeds its generator (trainer: seed * 1009 + 1 + test-house index; the default
     is that of seed 0 on the first test house); `rated_power_w` estimates a step's P_EWH from the
@@ -38,7 +39,8 @@ class PPOController:
     rated_power_w: float = 2400.0  # ewh_sim.tank.TankParams' default element
 
     def __post_init__(self) -> None:
-        from ewh_control.learning.checkpoint import CheckpointError, load_policy  # torch only when asked for
+        from ewh_control.learning.checkpoint import CheckpointError
+        from ewh_control.learning.numpy_policy import load_numpy_policy
 
         if not isinstance(self.learn_online, bool):
             raise ValueError(f"parameter learn_online must be a bool, got "
@@ -57,7 +59,7 @@ class PPOController:
                     self.checkpoint, agent=self.agent, sampling_seed=self.sampling_seed,
                     timezone=self.timezone, rated_power_w=self.rated_power_w))
             else:
-                object.__setattr__(self, "_policy", load_policy(self.checkpoint, agent=self.agent))
+                object.__setattr__(self, "_policy", load_numpy_policy(self.checkpoint, agent=self.agent))
         except (CheckpointError, OSError) as err:
             raise ValueError(f"parameter checkpoint: {err}") from None
 

@@ -1,9 +1,10 @@
 """PPO for the EWH (paper Sec. 2.3), for A independent agents trained side by side in one batch.
 
-Reads top to bottom in the paper's order: the hyper-parameters (one dataclass), the networks
-(critic on Eq. 17; the non-expert fully connected actor and the expert actor on Eq. 16, whose final
-neuron is the backup controller Eq. 10), the rollout, GAE (Eq. 14-15) and the clipped actor
-objective (Eq. 11, ratio Eq. 13) with the critic objective (Eq. 12).
+Reads top to bottom in the paper's order: the networks (critic on Eq. 17; the non-expert fully
+connected actor and the expert actor on Eq. 16, whose final neuron is the backup controller
+Eq. 10; their hyper-parameters, PPOConfig, live torch-free in ewh_control.learning.config), the
+rollout, GAE (Eq. 14-15) and the clipped actor objective (Eq. 11, ratio Eq. 13) with the critic
+objective (Eq. 12).
 
 Every agent has its own weights, Adam moments and random generator: parameters are stacked with a
 leading agent dimension and every layer is a batched matmul, so A agents cost about one agent's
@@ -21,60 +22,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ewh_control.learning.config import N_HOURS, QUARTERS_PER_HOUR, PPOConfig
 from ewh_sim.comfort import ComfortBand
-
-N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
-QUARTERS_PER_HOUR = 4
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """Every hyper-parameter of training; the paper fixes clip, gamma, lambda and the layer sizes."""
-
-    # Experiment (Sec. 3.1): pre-training on the training year, then one year online per test house.
-    pretrain_years: float = 15.0
-    test_years: float = 1.0
-    # Rollout: steps per environment between updates (5 days; divides a 365-day year, 73 updates).
-    rollout_steps: int = 480
-    envs_per_agent: int = 1           # the paper trains each agent on one house
-    # PPO, Eq. 11-15.
-    clip_eps: float = 0.2             # epsilon of Eq. 11 (paper)
-    gamma: float = 0.99               # Eq. 14-15 (paper)
-    gae_lambda: float = 0.99          # Eq. 14 (paper)
-    update_epochs: int = 8            # passes over each rollout
-    minibatches: int = 4              # per epoch: 120 samples each at the defaults
-    learning_rate: float = 1e-3       # Adam, constant (the test phase keeps learning online);
-    #                                   3 years of pre-training: bills 4.4 % below HC vs 0.8 % at 3e-4
-    adam_eps: float = 1e-5            # CleanRL's value
-    max_grad_norm: float = 0.5        # per agent, over actor and critic together
-    value_coef: float = 0.5           # weight of the critic objective Eq. 12
-    entropy_coef: float = 0.01        # small bonus that keeps the Bernoulli policy exploring
-    normalize_advantages: bool = True  # per agent and minibatch, as CleanRL
-    # Networks (Sec. 2.3, 3.1).
-    actor: str = "expert"             # "expert" (24 hourly sub-networks) or "fc" (non-expert)
-    critic_hidden: int = 28           # critic: 2 x 28 ReLU on Eq. 17 (paper)
-    fc_actor_hidden: int = 10         # non-expert actor: 2 x 10 ReLU on Eq. 16 (paper)
-    expert_feature_width: int = 8     # expert sub-network layer 1: feature extraction (ours)
-    expert_hidden_width: int = 8      # expert sub-network layer 2 (ours); layer 3 is the logit
-    expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
-
-    def __post_init__(self) -> None:
-        if self.actor not in ACTORS:
-            raise ValueError(f"actor must be one of {sorted(ACTORS)}, got {self.actor!r}")
-        for name in ("rollout_steps", "envs_per_agent", "update_epochs", "minibatches",
-                     "critic_hidden", "fc_actor_hidden", "expert_feature_width",
-                     "expert_hidden_width"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.rollout_steps * self.envs_per_agent < self.minibatches:
-            raise ValueError("rollout_steps * envs_per_agent must be >= minibatches")
-
-    def architecture(self) -> dict:
-        """The fields that shape the weights: a checkpoint only loads into the same."""
-        keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
-                                             ["expert_feature_width", "expert_hidden_width",
-                                              "expert_blend_hours"])
-        return {k: getattr(self, k) for k in keys}
 
 
 # --- Networks ----------------------------------------------------------------------------------
@@ -213,7 +162,7 @@ class ExpertActor(nn.Module):
         return logit, forced
 
 
-ACTORS = {"expert": ExpertActor, "fc": FCActor}
+ACTORS = {"expert": ExpertActor, "fc": FCActor}  # one per config.ACTOR_KINDS
 
 
 def p_on(logit: torch.Tensor, forced: torch.Tensor) -> torch.Tensor:

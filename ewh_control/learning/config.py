@@ -1,0 +1,60 @@
+"""PPO's hyper-parameters and the actors' layout constants: no torch, so a checkpoint's header
+and the numpy greedy policy (ewh_control.learning.numpy_policy) read them without loading torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ACTOR_KINDS = ("expert", "fc")  # ewh_control.learning.ppo.ACTORS implements each
+N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
+QUARTERS_PER_HOUR = 4
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Every hyper-parameter of training; the paper fixes clip, gamma, lambda and the layer sizes."""
+
+    # Experiment (Sec. 3.1): pre-training on the training year, then one year online per test house.
+    pretrain_years: float = 15.0
+    test_years: float = 1.0
+    # Rollout: steps per environment between updates (5 days; divides a 365-day year, 73 updates).
+    rollout_steps: int = 480
+    envs_per_agent: int = 1           # the paper trains each agent on one house
+    # PPO, Eq. 11-15.
+    clip_eps: float = 0.2             # epsilon of Eq. 11 (paper)
+    gamma: float = 0.99               # Eq. 14-15 (paper)
+    gae_lambda: float = 0.99          # Eq. 14 (paper)
+    update_epochs: int = 8            # passes over each rollout
+    minibatches: int = 4              # per epoch: 120 samples each at the defaults
+    learning_rate: float = 1e-3       # Adam, constant (the test phase keeps learning online);
+    #                                   3 years of pre-training: bills 4.4 % below HC vs 0.8 % at 3e-4
+    adam_eps: float = 1e-5            # CleanRL's value
+    max_grad_norm: float = 0.5        # per agent, over actor and critic together
+    value_coef: float = 0.5           # weight of the critic objective Eq. 12
+    entropy_coef: float = 0.01        # small bonus that keeps the Bernoulli policy exploring
+    normalize_advantages: bool = True  # per agent and minibatch, as CleanRL
+    # Networks (Sec. 2.3, 3.1).
+    actor: str = "expert"             # "expert" (24 hourly sub-networks) or "fc" (non-expert)
+    critic_hidden: int = 28           # critic: 2 x 28 ReLU on Eq. 17 (paper)
+    fc_actor_hidden: int = 10         # non-expert actor: 2 x 10 ReLU on Eq. 16 (paper)
+    expert_feature_width: int = 8     # expert sub-network layer 1: feature extraction (ours)
+    expert_hidden_width: int = 8      # expert sub-network layer 2 (ours); layer 3 is the logit
+    expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
+
+    def __post_init__(self) -> None:
+        if self.actor not in ACTOR_KINDS:
+            raise ValueError(f"actor must be one of {sorted(ACTOR_KINDS)}, got {self.actor!r}")
+        for name in ("rollout_steps", "envs_per_agent", "update_epochs", "minibatches",
+                     "critic_hidden", "fc_actor_hidden", "expert_feature_width",
+                     "expert_hidden_width"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollout_steps * self.envs_per_agent < self.minibatches:
+            raise ValueError("rollout_steps * envs_per_agent must be >= minibatches")
+
+    def architecture(self) -> dict:
+        """The fields that shape the weights: a checkpoint only loads into the same."""
+        keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
+                                             ["expert_feature_width", "expert_hidden_width",
+                                              "expert_blend_hours"])
+        return {k: getattr(self, k) for k in keys}
