@@ -4,6 +4,8 @@ The file schema is documented in docs/data-format.md. Every problem with a file 
 ValueError naming the file, the row (the 1-based line of a CSV file as an editor shows it,
 the 1-based data row of a Parquet file) and the column; nothing is returned half-loaded.
 Each row describes the interval that starts at its timestamp and lasts the file's resolution.
+pandas and pyarrow load only when a file is read: a built-in house (the playback node's default,
+the launcher's) needs neither (~80 MB resident).
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ import math
 import os
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
-import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from ewh_sim.datasets import builtin_house
 from ewh_sim.household import STEP_S, HouseholdData
@@ -147,6 +150,8 @@ class _Table:
 
     def utc_seconds(self, tz: ZoneInfo) -> np.ndarray:
         """UTC epoch seconds of each row; naive local times resolved in `tz`."""
+        import pandas as pd
+
         stamps = self.columns["timestamp"]
         if isinstance(stamps.dtype, pd.DatetimeTZDtype):
             utc = stamps.dt.tz_convert("UTC").dt.tz_localize(None)
@@ -170,6 +175,8 @@ class _Table:
         return ns // 1_000_000_000
 
     def _parse_text(self, text: pd.Series) -> tuple[pd.Series | None, pd.Series | None]:
+        import pandas as pd
+
         parts = text.str.extract(_ISO_8601)
         bad = np.flatnonzero(parts[0].isna().to_numpy())
         if bad.size:
@@ -218,6 +225,8 @@ class _Table:
 
     def values(self, quantity: str) -> np.ndarray:
         """The column as float W or L; empty cells are NaN, refused unless a gap policy fills them."""
+        import pandas as pd
+
         series, column = self.columns[quantity], self.names[quantity]
         if pd.api.types.is_numeric_dtype(series) and not pd.api.types.is_bool_dtype(series):
             values = series.to_numpy(dtype=np.float64, na_value=np.nan)
@@ -299,6 +308,8 @@ class _Table:
 
 def _read_csv(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]:
     """Columns as text and each record's line number; blank lines are skipped."""
+    import pandas as pd
+
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as err:
@@ -338,6 +349,9 @@ def _read_csv(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]
 
 
 def _read_parquet(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     try:
         table = pq.read_table(pa.BufferReader(raw))
     except (OSError, pa.ArrowException) as err:
