@@ -53,7 +53,7 @@ def read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:
         with safe_open(str(path), framework="np") as f:
             header = f.metadata() or {}
             arrays = {k: f.get_tensor(k) for k in f.keys()}
-    except (SafetensorError, OSError, RuntimeError, ValueError, TypeError) as e:
+    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({e})") from None
     try:
         meta = json.loads(header["ewh_control"])
