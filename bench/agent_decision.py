@@ -60,16 +60,19 @@ def child(backend: str, obs_file: str) -> None:
                                                                     agent=node.controller.agent))
     built_kb = memory_kb()["VmRSS"]
     with np.load(obs_file) as z:
-        columns = {f: z[f] for f in OBS_FIELDS}
-    observations = [Observation(**{f: (int(columns[f][k]) if f == "u_prev" else float(columns[f][k]))
-                                   for f in OBS_FIELDS}) for k in range(len(columns["stamp_s"]))]
-    for obs in observations[:200]:  # warm-up
-        decide(node.controller, obs, node.band)
-    wall_ns = np.empty(len(observations), np.int64)
-    cpu_ns = np.empty(len(observations), np.int64)
-    u_policy = np.empty(len(observations), np.int8)
+        rows = np.column_stack([z[f] for f in OBS_FIELDS])  # 2 MB: the RSS stays the node's
+
+    def observation(k: int) -> Observation:  # plain floats, as the node gets them from a message
+        values = rows[k].tolist()
+        return Observation(*values[:5], int(values[5]), *values[6:])
+
+    for k in range(200):  # warm-up
+        decide(node.controller, observation(k), node.band)
+    n = len(rows)
+    wall_ns, cpu_ns, u_policy = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int8)
     wall, cpu = time.perf_counter_ns, time.thread_time_ns
-    for k, obs in enumerate(observations):
+    for k in range(n):
+        obs = observation(k)
         w0, c0 = wall(), cpu()
         d = decide(node.controller, obs, node.band)
         cpu_ns[k], wall_ns[k] = cpu() - c0, wall() - w0
