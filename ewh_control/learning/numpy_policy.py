@@ -1,7 +1,8 @@
 """A trainer file's actor in numpy, for the greedy agent: the same P(u=1) without torch.
 
 The agent node acts greedily on one house and one input a step; the trainer's torch networks
-(ewh_control.learning.ppo) cost it ~250 MB of resident memory and ~0.2 ms of dispatch a decision.
+(ewh_control.learning.ppo) cost it ~200 MB of resident memory and ~0.2 ms a decision
+(bench/agent_decision.py).
 This module redoes their forward pass in float32 numpy from the same safetensors weights, read
 by the one checkpoint reader (ewh_control.learning.checkpoint: header, format, SHA-256), step by
 step as ppo.FCActor / ppo.ExpertActor compute it:
