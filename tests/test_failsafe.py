@@ -13,7 +13,7 @@ import yaml
 
 from ewh_control.hardware import state_store
 from ewh_control.hardware.bridge_config import BridgeConfigError, load_config, parse_config
-from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, legionella_window_start
+from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, Output, RelayLink, legionella_window_start
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.wallclock import HeldSignal, check_period, period_start
 
@@ -115,6 +115,32 @@ def test_anti_legionella_skips_a_week_that_was_hot_and_gives_up_after_max_h():
     assert g.step(sunday_14 + 7201, (sunday_14 + 7201, 58.0), (sunday_14 + 7200, 0, False)).mode == Mode.AGENT
 
 
+def test_relay_link_sends_changes_repeats_and_resends_on_a_mismatch():
+    link = RelayLink(republish_s=60.0, reading_timeout_s=10.0, mismatch_s=1.0)
+    on, off = Output(1, Mode.AGENT, ""), Output(0, Mode.AGENT, "")
+    assert link.due(on, 0.0, 1000.0, None)                        # nothing sent yet
+    assert link.mark_sent(1, 0.0) and not link.mark_sent(1, 0.5)  # a change, then a repeat
+    assert not link.due(on, 30.0, 1030.0, (1029.5, 1.0))          # the device agrees
+    assert link.due(off, 30.0, 1030.0, (1029.5, 1.0))             # a change goes at once
+    assert link.due(on, 60.5, 1060.5, None)                       # republish_s after the last send
+    link.mark_sent(1, 40.0)
+    assert not link.due(on, 40.5, 1040.5, (1040.4, 0.0))          # mismatch, but just sent
+    assert link.due(on, 41.0, 1041.0, (1040.9, 0.0))              # mismatch 1 s after sending
+    assert not link.due(on, 41.0, 1041.0, (1039.0, 0.0))          # an old report says nothing
+    assert not link.due(on, 41.0, 1041.0, (1040.9, math.nan))     # nor an unreadable one
+
+
+def test_relay_link_after_a_reconnect_resends_but_holds_a_stale_reading_fallback_back():
+    link = RelayLink(republish_s=60.0, reading_timeout_s=10.0)
+    link.mark_sent(0, 0.0)
+    link.reconnected(100.0)
+    assert link.due(Output(0, Mode.AGENT, ""), 100.0, 0.0, None)  # same state, sent again at once
+    for mode in (Mode.APPLIANCE_THERMOSTAT, Mode.HOT_HOLD):
+        assert not link.due(Output(1, mode, ""), 109.0, 0.0, None)   # readings may come yet
+        assert link.due(Output(1, mode, ""), 110.0, 0.0, None)
+    assert link.due(Output(1, Mode.LOCAL_HYSTERESIS, ""), 101.0, 0.0, None)
+
+
 @pytest.mark.parametrize("field, value", [("command_timeout_s", 0.0), ("reading_timeout_s", math.nan),
                                           ("legionella_c", 90.0), ("legionella_weekday", 7),
                                           ("legionella_hour", 24), ("timezone", "Mars/Olympus")])
@@ -144,7 +170,7 @@ def test_shipped_configs_parse(tmp_path):
     ca = tmp_path / "ca.pem"
     ca.write_text("not read by the parser\n")
     for name in ("shelly_plus_1pm.yaml", "home_assistant.yaml"):
-        data = yaml.safe_load((ROOT / "ewh_control" / "config" / name).read_text())
+        data = yaml.safe_load((ROOT / "ewh_control" / "hardware" / "config" / name).read_text())
         data["broker"]["password_file"] = str(secret)
         if "tls" in data["broker"]:
             data["broker"]["tls"]["ca_certs"] = str(ca)

@@ -177,3 +177,42 @@ class Failsafe:
             return Output(0, Mode.HOT_HOLD, f"{why}; last seen {last[1]:.1f} C >= T_max "
                                             f"{now_s - last[0]:.0f} s ago: off")
         return Output(1, Mode.APPLIANCE_THERMOSTAT, f"{why}: relay on, the appliance thermostat rules")
+
+
+MISMATCH_RESEND_S = 1.0
+
+
+class RelayLink:
+    """When the bridge sends the relay state it decided over MQTT (pure; times are arguments).
+
+    Sends a change at once, and the same state again every `republish_s`; after a (re)connect at
+    once, and again when the device reports another state than sent `mismatch_s` after sending
+    (a lost command, e.g. the device reconnected to the broker after the bridge). Just after a
+    (re)connect with no fresh reading yet, a stale-reading fallback is held back for up to
+    `reading_timeout_s`, so an outage does not end with a needless switch. `mono_s` is a
+    monotonic clock (intervals); `now_s` and report stamps are wall time.
+    """
+
+    def __init__(self, republish_s: float, reading_timeout_s: float, mismatch_s: float = MISMATCH_RESEND_S):
+        self.republish_s, self.reading_timeout_s, self.mismatch_s = republish_s, reading_timeout_s, mismatch_s
+        self.sent: tuple[int, float] | None = None   # (u, mono_s sent)
+        self.connected_at = -math.inf
+
+    def reconnected(self, mono_s: float) -> None:
+        self.sent, self.connected_at = None, mono_s
+
+    def due(self, out: Output, mono_s: float, now_s: float, reported: tuple[float, float] | None) -> bool:
+        """Send `out.u` now? `reported` is the device's last (stamp_s, relay state), if any."""
+        if mono_s - self.connected_at < self.reading_timeout_s and out.mode in (
+                Mode.APPLIANCE_THERMOSTAT, Mode.HOT_HOLD):
+            return False
+        if self.sent is None or self.sent[0] != out.u or mono_s - self.sent[1] >= self.republish_s:
+            return True
+        return (reported is not None and math.isfinite(reported[1]) and reported[1] != out.u
+                and mono_s - self.sent[1] >= self.mismatch_s and now_s - reported[0] < self.mismatch_s)
+
+    def mark_sent(self, u: int, mono_s: float) -> bool:
+        """Record a send; True when it changed the relay state last sent."""
+        changed = self.sent is None or self.sent[0] != u
+        self.sent = (u, mono_s)
+        return changed

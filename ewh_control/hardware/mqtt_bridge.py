@@ -4,10 +4,11 @@ In: the device's temperature(s), relay state and element power over MQTT (topics
 units from the YAML file of the `config` parameter, see ewh_control.hardware.bridge_config). Out on ROS:
 /ewh/state (each temperature as it arrives, stamped with the wall time), the heater record, and a
 fallback event at each fail-safe mode change. In from ROS: the agent's /ewh/command. Out on MQTT:
-the relay command that ewh_control.hardware.failsafe decides every `tick_s`, re-sent every `republish_s`
-and after every reconnect. paho's network thread reconnects with exponential back-off
-(`reconnect_min_s` doubling up to `reconnect_max_s`); its callbacks only queue what arrived, and
-the ROS timer does all the work, so there is a single thread of control.
+the relay command that ewh_control.hardware.failsafe decides every `tick_s`, sent when its
+`RelayLink` says so (a change, every `republish_s`, after a reconnect, on a relay mismatch).
+paho's network thread reconnects with exponential back-off (`reconnect_min_s` doubling up to
+`reconnect_max_s`); its callbacks only queue what arrived, and the ROS timer does all the work,
+so there is a single thread of control.
 
 While the broker is unreachable no command can reach the relay: the device keeps its last state
 (see docs/connect-your-heater.md for the device-side guard); the bridge logs the loss, and on
@@ -26,7 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from ewh_control.hardware.bridge_config import BridgeConfig, BridgeConfigError, load_config
-from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
+from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, RelayLink
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE
 from msg_schemas.convert import to_msg
@@ -49,9 +50,6 @@ def mqtt_client(config: BridgeConfig, on_event) -> mqtt.Client:
     client.on_disconnect = lambda c, userdata, flags, reason, props: on_event("disconnect", reason)
     client.on_message = lambda c, userdata, msg: on_event("message", msg.topic, msg.payload)
     return client
-
-
-MISMATCH_RESEND_S = 1.0
 
 
 class MqttBridgeNode(Node):
@@ -81,9 +79,9 @@ class MqttBridgeNode(Node):
         self.latest: dict[str, tuple[float, float]] = {}   # name -> (wall stamp_s, value)
         self.command: tuple[float, int, bool] | None = None   # (stamp_s, u, agent fell back)
         self.mode: Mode | None = None
-        self.sent: tuple[int, float] | None = None         # (u, monotonic time sent)
+        self.link = RelayLink(self.config.relay.republish_s, self.failsafe.params.reading_timeout_s)
         self.polled_at = -math.inf
-        self.connected, self.connected_at = False, -math.inf
+        self.connected = False
         self.events: queue.SimpleQueue = queue.SimpleQueue()
 
         self.client = mqtt_client(self.config, lambda *event: self.events.put(event))
@@ -108,41 +106,23 @@ class MqttBridgeNode(Node):
         out = self.failsafe.step(now, reading, self.command)
         if out.mode != self.mode:
             self.publish_fallback(now, out, reading)
-        resend = self.sent is None or self.sent[0] != out.u or self.relay_disagrees(out.u) or \
-            time.monotonic() - self.sent[1] >= self.config.relay.republish_s
-        if self.connected and resend and not self.awaiting_readings(out):
+        if self.connected and self.link.due(out, time.monotonic(), now, self.latest.get("relay_state")):
             relay = self.config.relay
             self.client.publish(relay.command_topic, relay.payload_on if out.u else relay.payload_off,
                                 qos=relay.qos, retain=relay.retain)
-            changed = self.sent is None or self.sent[0] != out.u
-            self.sent = (out.u, time.monotonic())
-            if changed:
+            if self.link.mark_sent(out.u, time.monotonic()):
                 self.publish_heater(now)
         poll = self.config.poll
         if self.connected and poll is not None and time.monotonic() - self.polled_at >= poll.interval_s:
             self.client.publish(poll.topic, poll.payload, qos=1)
             self.polled_at = time.monotonic()
 
-    def relay_disagrees(self, u: int) -> bool:
-        """The device reported another state than sent, MISMATCH_RESEND_S after sending: a lost
-        command (e.g. the device reconnected to the broker after the bridge) is sent again."""
-        state = self.latest.get("relay_state")
-        if state is None or not math.isfinite(state[1]) or state[1] == u:
-            return False
-        return time.monotonic() - self.sent[1] >= MISMATCH_RESEND_S and time.time() - state[0] < MISMATCH_RESEND_S
-
-    def awaiting_readings(self, out) -> bool:
-        """Just (re)connected and no fresh reading yet: hold a stale-reading fallback back for up
-        to reading_timeout_s, so an outage does not end with a needless switch."""
-        waiting = time.monotonic() - self.connected_at < self.failsafe.params.reading_timeout_s
-        return waiting and out.mode in (Mode.APPLIANCE_THERMOSTAT, Mode.HOT_HOLD)
-
     def on_mqtt_connect(self, reason) -> None:
         if reason.is_failure:
             self.get_logger().error(f"MQTT broker refused the connection: {reason}")
             return
-        self.connected, self.connected_at = True, time.monotonic()
-        self.sent, self.polled_at = None, -math.inf   # re-send the command, ask for readings now
+        self.connected, self.polled_at = True, -math.inf   # re-send the command, ask for readings now
+        self.link.reconnected(time.monotonic())
         b = self.config.broker
         self.get_logger().info(f"connected to MQTT broker {b.host}:{b.port}")
         for topic in self.routes:
