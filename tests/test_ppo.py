@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from ewh_control.learning.env import EWHVecEnv
-from ewh_control.learning.ppo import PPO, PPOConfig, gae, log_prob_entropy
+from ewh_control.learning.ppo import PPO, PPOConfig, Rollout, gae, log_prob_entropy
 from ewh_control.learning.train import collect
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
@@ -97,3 +97,66 @@ def test_several_envs_per_agent_share_one_agent():
     assert all(values.shape == (4, 48) for values in trace.values())
     ppo.update(rollout, next_value)
     assert all(not torch.equal(b, p) for b, p in zip(before, ppo.model.parameters()))
+
+
+def test_update_statistics_match_an_independent_cleanrl_style_computation():
+    """approx_kl, clip_frac, the losses and entropy averaged over every minibatch of every epoch,
+    and explained variance, recomputed by a plain single-agent PPO loop (CleanRL's formulas) that
+    replays the same minibatches; that it ends at the same weights shows it is the same update."""
+    import copy
+
+    cfg = PPOConfig(actor="fc", update_epochs=4, minibatches=2, learning_rate=0.1)
+    g = torch.Generator().manual_seed(4)
+    t_n = 24
+    x_actor = torch.cat([45 + 10 * torch.rand(t_n, 1, 1, 2, generator=g), torch.rand(t_n, 1, 1, 2, generator=g),
+                         torch.randint(0, 96, (t_n, 1, 1, 1), generator=g).float()], -1)
+    x_critic = torch.cat([45 + 10 * torch.rand(t_n, 1, 1, 4, generator=g), 10 * torch.rand(t_n, 1, 1, 1, generator=g),
+                          torch.rand(t_n, 1, 1, 4, generator=g)], -1)
+    u = torch.randint(0, 2, (t_n, 1, 1), generator=g).float()
+    reward = torch.randn(t_n, 1, 1, generator=g)
+    next_value = torch.zeros(1, 1)
+    ppo = PPO(cfg, BAND, seeds=[9])
+    ref = copy.deepcopy(ppo)
+    stats = ppo.update(Rollout(x_actor, x_critic, u, reward), next_value)
+
+    xa, xc, uu = x_actor[:, 0, 0], x_critic[:, 0, 0], u[:, 0, 0]     # one agent, one env: (T, ...)
+    with torch.no_grad():
+        logit0 = ref.model.actor(xa.unsqueeze(0))[0][0]
+        old_lp = uu * torch.nn.functional.logsigmoid(logit0) + (1 - uu) * torch.nn.functional.logsigmoid(-logit0)
+        values = ref.model.critic(xc.unsqueeze(0))[0]
+    adv, returns = gae(reward, values.view(t_n, 1, 1), next_value, cfg.gamma, cfg.gae_lambda)
+    adv, returns = adv.view(-1), returns.view(-1)
+    y, y_pred = returns.numpy().astype(np.float64), values.numpy().astype(np.float64)
+    assert stats["explained_variance"][0] == pytest.approx(1 - np.var(y - y_pred) / np.var(y), rel=1e-6)
+
+    kls, clips, pls, vls, ents = [], [], [], [], []
+    size = t_n // cfg.minibatches
+    for _ in range(cfg.update_epochs):
+        order = torch.randperm(t_n, generator=ref.generators[0])
+        for m in range(cfg.minibatches):
+            i = order[m * size:(m + 1) * size]
+            logit = ref.model.actor(xa[i].unsqueeze(0))[0][0]
+            p = torch.sigmoid(logit)
+            new_lp = torch.log(torch.where(uu[i] == 1, p, 1 - p))
+            logratio = new_lp - old_lp[i]
+            ratio = logratio.exp()
+            mb_adv = (adv[i] - adv[i].mean()) / (adv[i].std() + 1e-8)
+            pg_loss = torch.max(-mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps)).mean()
+            v_loss = ((ref.model.critic(xc[i].unsqueeze(0))[0] - returns[i]) ** 2).mean()
+            entropy = -(p * torch.log(p) + (1 - p) * torch.log(1 - p)).mean()
+            kls.append(((ratio - 1) - logratio).mean().item())
+            clips.append(((ratio - 1.0).abs() > cfg.clip_eps).float().mean().item())
+            pls.append(pg_loss.item())
+            vls.append(v_loss.item())
+            ents.append(entropy.item())
+            ref.optimizer.zero_grad()
+            (pg_loss - cfg.entropy_coef * entropy + cfg.value_coef * v_loss).backward()
+            torch.nn.utils.clip_grad_norm_(ref.model.parameters(), cfg.max_grad_norm)
+            ref.optimizer.step()
+    for (name, p_lib), p_ref in zip(ppo.model.named_parameters(), ref.model.parameters()):
+        torch.testing.assert_close(p_lib, p_ref, rtol=1e-4, atol=1e-5, msg=name)
+    assert 0 < np.mean(clips) < 1 and np.mean(kls) > 0 and clips[-1] != np.mean(clips)  # not trivial
+    for name, expected in (("approx_kl", kls), ("clip_frac", clips), ("policy_loss", pls),
+                           ("value_loss", vls), ("entropy", ents)):
+        assert stats[name].shape == (1,)
+        assert stats[name][0] == pytest.approx(np.mean(expected), rel=1e-4, abs=1e-7), name

@@ -135,3 +135,14 @@ def test_a_loaded_policy_obeys_the_backup_and_matches_the_trained_actor(referenc
     assert policy.act(np.array([44.0, 50.0, 0.5, 0.5, 40])) == 1
     assert policy.act(np.array([55.0, 50.0, 0.5, 0.5, 48])) == 0
     assert 0.0 < policy.p_on(np.array([50.0, 50.0, 0.5, 0.5, 48])) < 1.0
+
+
+def test_per_update_ppo_statistics_are_kept_and_summarised(reference):
+    run_dir, results = reference
+    tensors, _ = load_checkpoint(run_dir / FINAL)
+    for name in ("approx_kl", "clip_frac", "explained_variance", "policy_loss", "value_loss", "entropy"):
+        history = tensors[f"stats.{name}"].numpy()
+        assert history.shape == (4, 4) and np.isfinite(history).all(), name   # 4 test updates x 4 agents
+        assert results["test_update_stats"][name] == pytest.approx(history.mean(0).tolist())
+        assert len(results["pretrain_update_stats_last_year"][name]) == 2     # one per seed
+    assert (tensors["stats.clip_frac"].numpy() <= 1).all() and (tensors["stats.approx_kl"].numpy() > -1e-6).all()

@@ -278,6 +278,14 @@ def gae(reward, value, next_value, gamma: float, lam: float) -> tuple[torch.Tens
     return advantages, advantages + value
 
 
+def explained_variance(value: torch.Tensor, target: torch.Tensor) -> np.ndarray:
+    """1 - Var[target - value] / Var[target] per agent (rows of (A, N)); NaN where Var[target] = 0."""
+    value, target = value.double(), target.double()
+    var = target.var(1, unbiased=False)
+    out = 1 - (target - value).var(1, unbiased=False) / var
+    return torch.where(var > 0, out, torch.nan).numpy()
+
+
 class PPO:
     """A agents: their networks, one Adam over the stacked weights, one generator per agent."""
 
@@ -316,7 +324,14 @@ class PPO:
         return log_prob_entropy(logit, forced, u)[0], self.model.critic(x_critic)
 
     def update(self, rollout: Rollout, next_value: torch.Tensor) -> dict[str, np.ndarray]:
-        """Eq. 11-15 on one rollout; per-agent statistics of the last epoch."""
+        """Eq. 11-15 on one rollout; per-agent statistics (A,) as CleanRL and SB3 log them.
+
+        approx_kl (the low-variance estimator E[(g - 1) - log g], g the ratio of Eq. 13),
+        clip_frac (share of samples with |g - 1| > clip_eps), policy_loss (-Eq. 11), value_loss
+        (Eq. 12) and entropy are means over every minibatch of every epoch, each taken before that
+        minibatch's gradient step; explained_variance = 1 - Var[V_targ - V] / Var[V_targ] of the
+        rollout's values before the update (NaN where V_targ is constant).
+        """
         cfg = self.cfg
         a_n = self.n_agents
 
@@ -333,7 +348,8 @@ class PPO:
         n = data["u"].shape[1]
         size = n // cfg.minibatches
         rows = torch.arange(a_n).unsqueeze(1)
-        stats: dict[str, list] = {"approx_kl": [], "clip_frac": [], "value_loss": [], "entropy": []}
+        sums = dict.fromkeys(("approx_kl", "clip_frac", "policy_loss", "value_loss", "entropy"),
+                             torch.zeros(a_n, dtype=torch.float64))
         for _ in range(cfg.update_epochs):
             order = torch.stack([torch.randperm(n, generator=g) for g in self.generators])
             for m in range(cfg.minibatches):
@@ -353,16 +369,19 @@ class PPO:
                 critic_loss = ((self.model.critic(mb["x_critic"]) - mb["v_targ"]) ** 2).mean(1)  # Eq. 12
                 loss = (actor_loss + cfg.value_coef * critic_loss
                         - cfg.entropy_coef * entropy.mean(1)).sum()
+                with torch.no_grad():
+                    for key, per_agent in (("approx_kl", ((ratio - 1) - log_ratio).mean(1)),
+                                           ("clip_frac", ((ratio - 1).abs() > cfg.clip_eps).float().mean(1)),
+                                           ("policy_loss", actor_loss), ("value_loss", critic_loss),
+                                           ("entropy", entropy.mean(1))):
+                        sums[key] = sums[key] + per_agent.double()
                 self.optimizer.zero_grad(set_to_none=False)
                 loss.backward()
                 self._clip_grad_per_agent()
                 self.optimizer.step()
-            with torch.no_grad():
-                stats["approx_kl"].append(((ratio - 1) - log_ratio).mean(1))
-                stats["clip_frac"].append(((ratio - 1).abs() > cfg.clip_eps).float().mean(1))
-                stats["value_loss"].append(critic_loss.detach())
-                stats["entropy"].append(entropy.mean(1).detach())
-        return {k: v[-1].numpy() for k, v in stats.items()}
+        stats = {k: (v / (cfg.update_epochs * cfg.minibatches)).numpy() for k, v in sums.items()}
+        stats["explained_variance"] = explained_variance(flat(value), data["v_targ"])
+        return stats
 
     def _clip_grad_per_agent(self) -> None:
         """clip_grad_norm_ for each agent separately (params all lead with the agent dimension)."""

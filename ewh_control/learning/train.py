@@ -44,6 +44,8 @@ CHECKPOINT = "checkpoint.safetensors"
 PRETRAINED = "pretrained.safetensors"
 FINAL = "final.safetensors"
 RESULTS = "results.json"
+# PPO.update's per-agent statistics, kept per update (checkpointed; summarised in results.json)
+UPDATE_STATS = ("approx_kl", "clip_frac", "explained_variance", "policy_loss", "value_loss", "entropy")
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,7 @@ class Phase:
     total_steps: int
     update: int = 0
     reward_history: list = field(default_factory=list)  # mean reward per update, per agent
+    stats: dict[str, list] = field(default_factory=lambda: {k: [] for k in UPDATE_STATS})  # PPO.update's
     trace: dict[str, np.ndarray] | None = None  # test phase: TRACE_FIELDS per env and step
 
     @property
@@ -130,6 +133,8 @@ class Phase:
         out.update({f"env.{k}": torch.from_numpy(v) for k, v in self.env.get_state().items()})
         out["reward_history"] = torch.tensor(np.array(self.reward_history, dtype=np.float64)
                                              .reshape(-1, self.ppo.n_agents))
+        for name, history in self.stats.items():
+            out[f"stats.{name}"] = torch.tensor(np.array(history, dtype=np.float64).reshape(-1, self.ppo.n_agents))
         for name, values in (self.trace or {}).items():
             out[f"trace.{name}"] = torch.from_numpy(values)
         return out
@@ -138,6 +143,9 @@ class Phase:
         self.ppo.load_state_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("ppo.")})
         self.env.set_state({k[4:]: v.numpy() for k, v in tensors.items() if k.startswith("env.")})
         self.reward_history = [row for row in tensors["reward_history"].numpy()]
+        missing = np.full((len(self.reward_history), self.ppo.n_agents), np.nan)  # an older checkpoint
+        self.stats = {name: list(tensors[f"stats.{name}"].numpy() if f"stats.{name}" in tensors else missing)
+                      for name in UPDATE_STATS}
         if self.trace is not None:
             self.trace = {name: tensors[f"trace.{name}"].numpy().copy() for name in self.trace}
         self.update = int(meta["update"])
@@ -180,6 +188,8 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
             rollout, next_value, trace = collect(phase.ppo, phase.env, n)
             stats = phase.ppo.update(rollout, next_value)
             phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
+            for name in UPDATE_STATS:
+                phase.stats[name].append(stats[name].astype(np.float64))
             for name, values in (phase.trace or {}).items():
                 values[:, start:start + n] = trace[name]
             phase.update += 1
@@ -191,6 +201,8 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
             bar.update(n * phase.env.n)
             bar.set_postfix(agents=a_n, reward_kw=f"{float(phase.reward_history[-1].mean()):+.3f}",
                             kl=f"{float(stats['approx_kl'].mean()):.4f}",
+                            clip=f"{float(stats['clip_frac'].mean()):.3f}",
+                            ev=f"{float(np.nanmean(stats['explained_variance'])):.2f}",
                             entropy=f"{float(stats['entropy'].mean()):.3f}")
     return True
 
@@ -234,8 +246,9 @@ def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
             "ewh_kwh": meter.ewh_kwh, "self_consumption_ratio": meter.self_consumption_ratio}
 
 
-def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: PPOConfig) -> dict:
-    """Per agent: its test year and HC's on the same house; pre-training's first and last year."""
+def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig) -> dict:
+    """Per agent: its test year and HC's on the same house; pre-training's first and last year,
+    and the mean PPO statistics of pre-training's last year and of the test phase."""
     env = test.env
     e = cfg.envs_per_agent
     hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)["p_ewh_w"]
@@ -244,11 +257,17 @@ def _results(test: Phase, agents: list[dict], pretrain: list[np.ndarray], cfg: P
         row = j * e  # the agent's first env
         out.append({**agent, "ppo": _metrics(env, row, test.trace["p_ewh_w"][row]),
                     "hc": _metrics(env, row, hc[row])})
-    history = np.array(pretrain)
+    history = np.array(pretrain.reward_history)
     per_year = max(1, -(-test.env.n_steps // cfg.rollout_steps))
+
+    def mean_stats(phase: Phase, last: int) -> dict:
+        return {k: np.nanmean(np.array(v[-last:]), axis=0).tolist() for k, v in phase.stats.items()}
+
     return {"actor": cfg.actor, "agents": out,
             "pretrain_mean_reward_kw_first_year": history[:per_year].mean(0).tolist(),
-            "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist()}
+            "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist(),
+            "pretrain_update_stats_last_year": mean_stats(pretrain, per_year),
+            "test_update_stats": mean_stats(test, len(test.reward_history))}
 
 
 def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
@@ -286,7 +305,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
     if not _run_phase(test, cfg, run, band, test_agents, progress, budget):
         return None
     save_checkpoint(run_dir / FINAL, test.tensors(), _meta(test, cfg, run, band, test_agents))
-    results = _results(test, test_agents, pretrain.reward_history, cfg)
+    results = _results(test, test_agents, pretrain, cfg)
     write_atomically(run_dir / RESULTS, json.dumps(results, indent=1))
     return results
 
