@@ -12,12 +12,22 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-paho-mqtt</exec_depend>
+  <exec_depend>python3-serial</exec_depend>
+  <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- pip only (no rosdep key), pinned in requirements.txt: torch, safetensors, mcap,
+       mcap-ros2-support, pvlib, demandlib, pyarrow, gymnasium, dsmr-parser, tzdata;
+       pillow comes with matplotlib; stable-baselines3 only for bench/ppo_vs_sb3.py. -->
 
   <test_depend>python3-pytest</test_depend>
+  <!-- pip only: colcon-common-extensions (tests/test_colcon.py) -->
 
   <export>
     <build_type>ament_python</build_type>

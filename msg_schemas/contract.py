@@ -1,6 +1,6 @@
 """Topics of the closed loop, as plain data.
 
-Only std_msgs, sensor_msgs and rosgraph_msgs types are used (no custom IDL). A lockstep record is a
+Only std_msgs and rosgraph_msgs types are used (no custom IDL). A lockstep record is a
 std_msgs/Float64MultiArray whose single layout dimension is labelled with the comma-separated
 field names (units in the names), so a log is self-describing and a receiver can refuse a record
 of another schema. The first field of every record is `stamp_s`: the UTC epoch seconds of the start
