@@ -21,7 +21,7 @@ def obs(t_backup_c, t_mean_c=None, u_prev=0):
 
 @pytest.mark.parametrize("t, u, expected", [(44.0, 0, 1), (45.0, 0, 1), (45.01, 0, 0), (50.0, 1, 1),
                                             (54.99, 1, 1), (55.0, 1, 0), (70.0, 1, 0)])
-def test_backup_controller_eq7(t, u, expected):
+def test_backup_controller_eq10(t, u, expected):
     assert backup_action(t, u, BAND) == expected
 
 

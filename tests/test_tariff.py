@@ -46,14 +46,14 @@ def local_s(year, month, day, hour=0, minute=0):
         (0.0, 400.0, 1000.0, -600.0, 0.0),
     ],
 )
-def test_eq6_eq9_scalars(ewh, load, pv, net, sc):
+def test_net_power_eq5_and_self_consumption_eq6_scalars(ewh, load, pv, net, sc):
     got_net = net_power_w(ewh, load, pv)
     got_sc = ewh_self_consumption_w(ewh, load, pv)
     assert type(got_net) is float and got_net == net
     assert type(got_sc) is float and got_sc == sc
 
 
-def test_eq6_eq9_broadcast():
+def test_net_power_eq5_and_self_consumption_eq6_broadcast():
     ewh = np.array([[0.0], [2000.0]])  # column
     load = np.array([500.0, 500.0, 500.0])  # row
     pv = 1500.0  # scalar

@@ -28,7 +28,6 @@ from ewh_sim.tank import TankParams, TwoLayerTank
 
 # Columns of mdp.STATE_FIELDS (Eq. 7) that form the actor and critic inputs.
 _MU_T, _DTB, _F_E, _P_S, _T = 0, 4, 5, 6, 9
-ACTOR_FIELDS = ("t_backup_c", "mu_t", "f_e", "pv_over_f_p", "t")  # Eq. 16
 CRITIC_COLUMNS = slice(0, 9)  # Eq. 17: Eq. 7 without t (mu_t..mu_t3, dT_b, F_E, P_s, t_cos, t_sin)
 # What a run records per env and step: T_b at the step's start, then the applied u, P_EWH [W] and
 # the outlet temperature [C] of the step (the trainer's test phase and the experiment's baselines).
@@ -62,7 +61,6 @@ class EWHVecEnv:
         self.n = len(houses)
         self.n_steps = lengths.pop()
         self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
-        self.house_names = [h.name for h in houses]
         stamps = [h.start_s + h.step_s * np.arange(self.n_steps) for h in houses]
         self.stamp_s = np.stack(stamps)
         self.pv_w = np.stack([h.pv_w for h in houses])
@@ -73,7 +71,6 @@ class EWHVecEnv:
         self.f_e = np.stack([f[0] for f in features])
         self.f_p_w = np.stack([f[1] for f in features])
         self.quarter = np.stack([quarter_of_day(s) for s in stamps])
-        self._rows = np.arange(self.n)
         self.reset()
 
     def reset(self) -> np.ndarray:
