@@ -1,19 +1,21 @@
 """The closed loop without ROS: the same step, policy and tariff calls the nodes make, in order.
 
 Per step k (semantics in msg_schemas.contract): read the tank at t_k, the household inputs of
-step k, decide (policy + backup, Eq. 10), step the plant with that command and the step's draw,
-hand the step's element power to a learning controller (as the agent node does from /ewh/power),
-meter the step (Eq. 5, 6, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
+step k, decide (policy + backup, Eq. 10, by the agent node's own AgentCore), step the plant with
+that command and the step's draw, hand the step's element power to a learning controller (as the
+agent node does from /ewh/power), meter the step (Eq. 5, 6, 1-3). The ROS loop runs exactly these calls spread over four nodes; the
 equivalence test compares the two step for step.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ewh_control.control.decision import Observation, decide
+from ewh_control.agent import AgentCore
+from ewh_control.control.decision import Observation
 from ewh_control.controllers import make_controller
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.forecast import house_forecast_features
@@ -22,6 +24,8 @@ from ewh_sim.importer import load_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffMeter, TariffParams
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -120,24 +124,21 @@ def run_in_process(scenario: Scenario) -> RunResult:
     plant = Plant(scenario.tank, t_init_c=scenario.t_init_c)
     meter = TariffMeter(scenario.tariff, step_s=house.step_s)
     trace = Trace.empty(len(house))
+    agent = AgentCore(controller, scenario.band, _LOG)  # the agent node's own decision core
     observe_power = getattr(controller, "observe_power", None)  # online learning (Eq. 4 reward)
-    u_prev = 0
     for k in range(len(house)):
         stamp = house.stamp_s(k)
         state = plant.readings(stamp)
         inputs = {"stamp_s": stamp, "pv_w": float(house.pv_w[k]), "load_w": float(house.load_w[k]),
                   "draw_l": float(house.draw_l[k]), "f_e": float(scenario.forecast[0][k]),
                   "f_p_w": float(scenario.forecast[1][k])}
-        decision = decide(controller, Observation.from_records(state, inputs, u_prev), scenario.band)
-        power = plant.step(stamp, decision.u, inputs["draw_l"])
+        command = agent.act(Observation.from_records(state, inputs, agent.u_prev))
+        power = plant.step(stamp, command["u"], inputs["draw_l"])
         if observe_power is not None:
             observe_power(stamp, power["p_ewh_w"])
         meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])
-        for values in (state, inputs, power):
+        for values in (state, inputs, power, command):
             trace.set_step(k, values)
-        trace.set_step(k, {"u": decision.u, "u_policy": decision.u_policy,
-                           "fallback": float(decision.fallback)})
-        u_prev = decision.u
     return RunResult(scenario, trace, meter, controller)
 
 

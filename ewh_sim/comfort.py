@@ -36,6 +36,10 @@ class ComfortBand:
                 "comfort parameters must satisfy plausible_min_c < t_min_c < t_max_c < plausible_max_c,"
                 f" got {self.plausible_min_c}, {self.t_min_c}, {self.t_max_c}, {self.plausible_max_c}")
 
+    def plausible(self, t_c: float) -> bool:
+        """A finite reading within [plausible_min_c, plausible_max_c] (else a sensor fault)."""
+        return math.isfinite(t_c) and self.plausible_min_c <= t_c <= self.plausible_max_c
+
 
 def backup_action(t_backup_c, u, band: ComfortBand):
     """Eq. 10: u_phys = H(T_b, u): 1 at or below T_min, 0 at or above T_max, else u."""

@@ -43,10 +43,6 @@ class Decision:
     reason: str = ""
 
 
-def _plausible(t_c: float, band: ComfortBand) -> bool:
-    return math.isfinite(t_c) and band.plausible_min_c <= t_c <= band.plausible_max_c
-
-
 def decide(controller, obs: Observation, band: ComfortBand) -> Decision:
     """One control decision: the policy, then the backup; or the safe action on a bad reading.
 
@@ -55,7 +51,7 @@ def decide(controller, obs: Observation, band: ComfortBand) -> Decision:
     own cut-out thermostat still protects the tank). A policy that fails (a NaN from a network)
     gets the same: the backup H with the element asked off.
     """
-    if _plausible(obs.t_backup_c, band) and _plausible(obs.t_mean_c, band):
+    if band.plausible(obs.t_backup_c) and band.plausible(obs.t_mean_c):
         try:
             u_policy = int(controller.act(obs))
         except ValueError as err:
@@ -63,7 +59,7 @@ def decide(controller, obs: Observation, band: ComfortBand) -> Decision:
         return Decision(int(backup_action(obs.t_backup_c, u_policy, band)), u_policy, False)
     for name in ("t_backup_c", "t_mean_c"):
         t = getattr(obs, name)
-        if _plausible(t, band):
+        if band.plausible(t):
             reason = f"implausible reading ({obs.t_backup_c=}, {obs.t_mean_c=}): backup on {name}"
             return Decision(int(backup_action(t, 0, band)), 0, True, reason)
     reason = f"no valid temperature ({obs.t_backup_c=}, {obs.t_mean_c=}): element off"

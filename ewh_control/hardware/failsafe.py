@@ -85,10 +85,6 @@ class Output:
     reason: str
 
 
-def plausible(t_c: float, band: ComfortBand) -> bool:
-    return math.isfinite(t_c) and band.plausible_min_c <= t_c <= band.plausible_max_c
-
-
 def legionella_window_start(now_s: float, params: FailsafeParams) -> float:
     """UTC epoch of the latest scheduled cycle start at or before `now_s` (local weekday/hour)."""
     tz = ZoneInfo(params.timezone)
@@ -119,7 +115,7 @@ class Failsafe:
         reading on its side) counts as none, since this layer may have fresh readings."""
         p, band = self.params, self.band
         fresh = (reading is not None and now_s - reading[0] <= p.reading_timeout_s
-                 and plausible(reading[1], band))
+                 and band.plausible(reading[1]))
         if fresh:
             self.last_plausible = reading
             if reading[1] >= p.legionella_c:
@@ -168,7 +164,7 @@ class Failsafe:
                           f"{age}: local hysteresis (Eq. 10) on T_b = {t_c:.1f} C")
         if reading is None:
             why = "no temperature reading yet"
-        elif not plausible(reading[1], band):
+        elif not band.plausible(reading[1]):
             why = f"implausible temperature {reading[1]!r} C"
         else:
             why = f"temperature reading {now_s - reading[0]:.0f} s old (limit {p.reading_timeout_s:g} s)"
