@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from ewh_control.recording import foxglove_layout
 from msg_schemas import hardware

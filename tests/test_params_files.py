@@ -9,7 +9,6 @@
 """
 
 import ast
-import dataclasses
 import json
 import subprocess
 import sys
@@ -20,7 +19,6 @@ import pytest
 import yaml
 
 from ewh_control import launch, params_file
-from ewh_control.controllers import controller_class
 from ewh_control.simulation import make_scenario, run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
