@@ -21,17 +21,27 @@ dU = E_el - E_loss - E_draw to round-off.
 The backup sensor T_b sits at mid-height (Sec. 2.2, Eq. 10), which lies in the bottom layer.
 An independent safety cut-out (the heater's own thermostat at the element) switches the element
 off within a step whenever the bottom layer has reached `cutout_c`, whatever the controller asks.
+
+The step runs as one compiled call (ewh_sim.tank_kernel, numba). A debug mode checks the balance
+at run time, as NREL OCHRE's water model does: with `check_energy=True` (or EWH_CHECK_ENERGY=1 in
+the environment) every step compares the change of heat content with E_el - E_loss - E_draw and
+raises EnergyBalanceError naming the step, the tank and the imbalance in J.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
 WATER_DENSITY_KG_PER_L = 0.988  # at about 50 C
 WATER_HEAT_CAPACITY_J_PER_KGK = 4181.0
+# Debug-mode tolerance on |dU - (E_el - E_loss - E_draw)| per step, relative to the heat content
+# (relative to 0 C water): round-off is about 1e-15 of it, a 1 W error for one substep about 1e-6.
+ENERGY_TOLERANCE_REL = 1e-9
+CHECK_ENERGY_ENV = "EWH_CHECK_ENERGY"
 
 
 @dataclass(frozen=True)
@@ -131,16 +141,34 @@ class StepResult:
     cutout: np.ndarray        # True where the safety cut-out held the element off in some substep
 
 
+class EnergyBalanceError(RuntimeError):
+    """A step whose heat balance dU = E_el - E_loss - E_draw does not close (debug mode)."""
+
+
+def _check_energy_from_env() -> bool:
+    value = os.environ.get(CHECK_ENERGY_ENV, "")
+    if value not in ("", "0", "1"):
+        raise ValueError(f"{CHECK_ENERGY_ENV} must be 0 or 1, got {value!r}")
+    return value == "1"
+
+
 class TwoLayerTank:
     """N independent two-layer tanks stepped together; state in `t_top_c`, `t_bottom_c`."""
 
-    def __init__(self, params: TankParams = TankParams(), n: int = 1, t_init_c: float = 50.0):
+    def __init__(self, params: TankParams = TankParams(), n: int = 1, t_init_c: float = 50.0,
+                 check_energy: bool | None = None):
         if n < 1:
             raise ValueError(f"tank count n must be >= 1, got {n}")
         if not (math.isfinite(t_init_c) and 0.0 < t_init_c < 100.0):
             raise ValueError(f"tank parameter t_init_c must be within (0, 100) C, got {t_init_c!r}")
+        # Imported here so that reading TankParams (the launcher) does not load numba and LLVM.
+        from ewh_sim import tank_kernel
+
+        self._kernel = tank_kernel
         self.params = params
         self.n = n
+        self.check_energy = _check_energy_from_env() if check_energy is None else bool(check_energy)
+        self.steps_done = 0  # steps run, for the debug mode's messages
         self.t_top_c = np.full(n, float(t_init_c))
         self.t_bottom_c = np.full(n, float(t_init_c))
         self._c_top = heat_capacity_j_per_k(params.top_volume_l)
@@ -160,6 +188,17 @@ class TwoLayerTank:
         # Mixed temperature = volume-weighted mean (both layers hold water of the same c_p).
         self._f_top = self._c_top / (self._c_top + self._c_bot)
         self._f_bot = self._c_bot / (self._c_top + self._c_bot)
+        coeffs = {"n_substeps": params.n_substeps, "inlet_c": params.inlet_c,
+                  "tap_span_k": params.tap_c - params.inlet_c, "top_volume_l": params.top_volume_l,
+                  "bottom_volume_l": params.bottom_volume_l, "ambient_c": params.ambient_c,
+                  "cutout_c": params.cutout_c, "rated_power_w": params.rated_power_w,
+                  "loss_top_j_per_k": self._loss_top, "loss_bottom_j_per_k": self._loss_bot,
+                  "g_top": self._g_top, "g_bottom": self._g_bot, "heat_bottom_k_per_w": self._heat_bot,
+                  "f_top": self._f_top, "f_bottom": self._f_bot, "substep_s": params.substep_s,
+                  "rest_bottom_s": self._rest_bot, "step_s": params.step_s,
+                  "heat_capacity_j_per_lk": heat_capacity_j_per_k(1.0),
+                  "max_draw_l_per_step": params.max_draw_l_per_step}
+        self._coeffs = np.array([coeffs[name] for name in tank_kernel.COEFFS], dtype=np.float64)
 
     @property
     def t_backup_c(self) -> np.ndarray:
@@ -177,65 +216,57 @@ class TwoLayerTank:
         """Sensible heat relative to 0 C water."""
         return self._c_top * self.t_top_c + self._c_bot * self.t_bottom_c
 
+    def _per_tank(self, values) -> np.ndarray:
+        """`values` as the kernel takes them: float64, shape (N,), contiguous."""
+        a = np.asarray(values, dtype=np.float64)
+        if a.shape != (self.n,):
+            a = np.broadcast_to(a, (self.n,))
+        return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+
     def step(self, on, draw_l) -> StepResult:
         """Advance one control step with element command `on` (0/1) and `draw_l` litres drawn.
 
         The draw is spread evenly over the step. Draws above `max_draw_l_per_step` are refused:
         callers validate inputs (the plant node clips and logs) before they reach the physics.
+        Per substep: 1. the tap's mixing valve takes just enough top water to reach tap_c (all of
+        it when the top is no hotter than tap_c); plug flow: the volume leaves the top, the
+        bottom's rises, inlet water enters the bottom. 2. The element heats the bottom layer
+        unless the safety cut-out holds it off; standby loss of each layer. 3. Buoyancy: a warmer
+        bottom layer mixes with the top (heat-conserving).
         """
-        p = self.params
-        on = np.broadcast_to(np.asarray(on, dtype=float), (self.n,))
-        draw = np.broadcast_to(np.asarray(draw_l, dtype=float), (self.n,))
-        if not np.all(np.isfinite(draw)) or np.any(draw < 0) or np.any(draw > p.max_draw_l_per_step):
+        n, p, kernel = self.n, self.params, self._kernel
+        on = self._per_tank(on)
+        draw = self._per_tank(draw_l)
+        t_top0 = self._per_tank(self.t_top_c)
+        t_bot0 = self._per_tank(self.t_bottom_c)
+        t_top, t_bot = np.empty(n), np.empty(n)
+        p_el, e_el, e_loss, e_draw, t_outlet = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        cutout = np.empty(n, dtype=bool)
+        status = kernel.step_tanks(t_top0, t_bot0, on, draw, self._coeffs, t_top, t_bot, p_el, e_el,
+                                   e_loss, e_draw, t_outlet, cutout)
+        if status == kernel.BAD_DRAW:
             raise ValueError(
                 f"draw_l must be finite and within [0, {p.max_draw_l_per_step:g}] L per step, got {draw}")
-        if np.any((on != 0.0) & (on != 1.0)):
+        if status == kernel.BAD_COMMAND:
             raise ValueError(f"element command must be 0 or 1, got {on}")
-
-        dv_tap_l = draw / p.n_substeps
-        tap_span_k = p.tap_c - p.inlet_c
-        p_on_w = p.rated_power_w * on
-        t_top, t_bot = self.t_top_c.copy(), self.t_bottom_c.copy()
-        # Per-step sums: excess heat of the drawn water [L K], outlet heat [L C], litres drawn,
-        # element power summed over substeps [W], standby loss of the water's excess [J].
-        draw_lk = np.zeros(self.n)
-        outlet_lc = np.zeros(self.n)
-        hot_l = np.zeros(self.n)
-        p_el_sum_w = np.zeros(self.n)
-        e_loss = np.zeros(self.n)
-        cutout = np.zeros(self.n, dtype=bool)
-        for _ in range(p.n_substeps):
-            # 1. The tap's mixing valve takes just enough top water to reach tap_c (all of it when
-            # the top is no hotter than tap_c); plug flow: dv leaves the top, the bottom's dv
-            # rises, inlet water enters the bottom.
-            excess = t_top - p.inlet_c
-            dv_l = dv_tap_l * (tap_span_k / np.maximum(excess, tap_span_k))
-            draw_lk += dv_l * excess
-            outlet_lc += dv_l * t_top
-            hot_l += dv_l
-            t_top = t_top + dv_l * (t_bot - t_top) / p.top_volume_l
-            t_bot = t_bot + dv_l * (p.inlet_c - t_bot) / p.bottom_volume_l
-            # 2. Element (bottom layer, unless the safety cut-out holds it off) and standby loss.
-            blocked = t_bot >= p.cutout_c
-            cutout |= blocked
-            p_el = np.where(blocked, 0.0, p_on_w)
-            p_el_sum_w += p_el
-            d_top = t_top - p.ambient_c
-            d_bot = t_bot - p.ambient_c
-            e_loss += self._loss_top * d_top + self._loss_bot * d_bot
-            t_top = t_top - self._g_top * d_top
-            t_bot = t_bot - self._g_bot * d_bot + p_el * self._heat_bot
-            # 3. Buoyancy: a warmer bottom layer mixes with the top (heat-conserving).
-            inverted = t_bot > t_top
-            t_mix = self._f_top * t_top + self._f_bot * t_bot
-            t_top = np.where(inverted, t_mix, t_top)
-            t_bot = np.where(inverted, t_mix, t_bot)
-        cutout &= on > 0
-        e_el = p_el_sum_w * p.substep_s
-        e_loss += p_el_sum_w * self._rest_bot
-        e_draw = heat_capacity_j_per_k(1.0) * draw_lk
+        if self.check_energy:
+            self._check_balance(t_top0, t_bot0, t_top, t_bot, e_el, e_loss, e_draw)
         self.t_top_c, self.t_bottom_c = t_top, t_bot
-        t_outlet = np.full(self.n, np.nan)
-        np.divide(outlet_lc, hot_l, out=t_outlet, where=hot_l > 0)
-        return StepResult(p_el_w=e_el / p.step_s, e_el_j=e_el, e_loss_j=e_loss, e_draw_j=e_draw,
+        self.steps_done += 1
+        return StepResult(p_el_w=p_el, e_el_j=e_el, e_loss_j=e_loss, e_draw_j=e_draw,
                           t_outlet_c=t_outlet, cutout=cutout)
+
+    def _check_balance(self, t_top0, t_bot0, t_top, t_bot, e_el, e_loss, e_draw) -> None:
+        """Debug mode: raise EnergyBalanceError where dU and E_el - E_loss - E_draw differ."""
+        u0 = self._c_top * t_top0 + self._c_bot * t_bot0
+        du = self._c_top * t_top + self._c_bot * t_bot - u0
+        imbalance = du - (e_el - e_loss - e_draw)
+        tolerance = ENERGY_TOLERANCE_REL * np.abs(u0)
+        bad = ~(np.abs(imbalance) <= tolerance)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise EnergyBalanceError(
+                f"tank energy balance does not close at step {self.steps_done} (tank {i} of {self.n}): "
+                f"dU - (E_el - E_loss - E_draw) = {imbalance[i]:+.6g} J (dU {du[i]:+.6g} J, "
+                f"E_el {e_el[i]:.6g} J, E_loss {e_loss[i]:.6g} J, E_draw {e_draw[i]:.6g} J; "
+                f"tolerance {tolerance[i]:.3g} J)")

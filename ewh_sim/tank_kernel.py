@@ -1,0 +1,104 @@
+"""Compiled step of the two-layer tank (numba): the arithmetic of ewh_sim.tank, one pass per substep.
+
+The operations and their order are those of the numpy formulation the model was written in
+(bench/numpy_tank.py keeps it as the reference), so results are equal bit for bit: no fast-math,
+no reciprocals in place of divisions. Speed comes from fusing each substep into one loop over the
+tanks (vectorised by LLVM), running the draw's arithmetic only for tanks that draw in this step,
+and from one call instead of ~480 numpy calls. Compiled once and cached next to this file
+(numba cache=True); NUMBA_DISABLE_JIT=1 runs the same code as plain Python.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# Order of the coefficient vector `k` (built by TwoLayerTank from TankParams).
+COEFFS = ("n_substeps", "inlet_c", "tap_span_k", "top_volume_l", "bottom_volume_l", "ambient_c",
+          "cutout_c", "rated_power_w", "loss_top_j_per_k", "loss_bottom_j_per_k", "g_top", "g_bottom",
+          "heat_bottom_k_per_w", "f_top", "f_bottom", "substep_s", "rest_bottom_s", "step_s",
+          "heat_capacity_j_per_lk", "max_draw_l_per_step")
+
+OK, BAD_DRAW, BAD_COMMAND = 0, 1, 2
+
+_IN = numba.types.Array(numba.float64, 1, "C", readonly=True)  # writable arrays convert to it
+_OUT = numba.float64[::1]
+_SIGNATURE = numba.int64(_IN, _IN, _IN, _IN, _IN, _OUT, _OUT, _OUT, _OUT, _OUT, _OUT, _OUT,
+                         numba.boolean[::1])
+
+
+@numba.njit(_SIGNATURE, cache=True, error_model="numpy", nogil=True)
+def step_tanks(t_top0, t_bot0, on, draw, k, t_top, t_bot, p_el_w, e_el_j, e_loss_j, e_draw_j,
+               t_outlet_c, cutout):  # pragma: no cover - compiled; run through TwoLayerTank.step
+    """One control step of n tanks from (t_top0, t_bot0) into the output arrays; OK or an error code.
+
+    Inputs are validated before anything is written: BAD_DRAW when a draw is not within
+    [0, max_draw_l_per_step] L, BAD_COMMAND when a command is not 0 or 1.
+    """
+    n = t_top0.size
+    n_sub = int(k[0])
+    inlet, tap_span, v_top, v_bot, amb = k[1], k[2], k[3], k[4], k[5]
+    cut_c, p_rated, loss_top, loss_bot, g_top, g_bot = k[6], k[7], k[8], k[9], k[10], k[11]
+    heat_bot, f_top, f_bot, dt, rest_bot, step_s, hc_l, max_draw = (
+        k[12], k[13], k[14], k[15], k[16], k[17], k[18], k[19])
+    for i in range(n):
+        if not (draw[i] >= 0.0 and draw[i] <= max_draw):
+            return BAD_DRAW
+    for i in range(n):
+        if on[i] != 0.0 and on[i] != 1.0:
+            return BAD_COMMAND
+    # Per-step sums, as in the numpy form: excess heat of the drawn water [L K] (e_draw_j), outlet
+    # heat [L C] (t_outlet_c), litres drawn, element power summed over substeps [W] (p_el_w),
+    # standby loss [J] (e_loss_j); `held_off` is 1 once the cut-out held the element off.
+    draw_lk, outlet_lc, p_sum, hot_l = e_draw_j, t_outlet_c, p_el_w, np.zeros(n)
+    dv_tap, p_on, held_off = np.empty(n), np.empty(n), np.zeros(n)
+    drawing = np.empty(n, np.int64)
+    n_drawing = 0
+    for i in range(n):
+        t_top[i] = t_top0[i]
+        t_bot[i] = t_bot0[i]
+        draw_lk[i] = 0.0
+        outlet_lc[i] = 0.0
+        p_sum[i] = 0.0
+        e_loss_j[i] = 0.0
+        dv_tap[i] = draw[i] / n_sub
+        p_on[i] = p_rated * on[i]
+        if draw[i] > 0.0:  # without a draw step 1 changes nothing (dv = 0), bit for bit
+            drawing[n_drawing] = i
+            n_drawing += 1
+    for _ in range(n_sub):
+        # 1. Mixing valve and plug flow (see TwoLayerTank.step).
+        for j in range(n_drawing):
+            i = drawing[j]
+            tt, tb = t_top[i], t_bot[i]
+            excess = tt - inlet
+            dv = dv_tap[i] * (tap_span / max(excess, tap_span))
+            draw_lk[i] += dv * excess
+            outlet_lc[i] += dv * tt
+            hot_l[i] += dv
+            t_top[i] = tt + dv * (tb - tt) / v_top
+            t_bot[i] = tb + dv * (inlet - tb) / v_bot
+        # 2. Element unless cut out, standby loss; 3. buoyancy mixing of an inversion.
+        for i in range(n):
+            tt, tb = t_top[i], t_bot[i]
+            off = tb >= cut_c
+            held_off[i] = 1.0 if off else held_off[i]
+            p = 0.0 if off else p_on[i]
+            p_sum[i] += p
+            d_top = tt - amb
+            d_bot = tb - amb
+            e_loss_j[i] += loss_top * d_top + loss_bot * d_bot
+            tt = tt - g_top * d_top
+            tb = tb - g_bot * d_bot + p * heat_bot
+            t_mix = f_top * tt + f_bot * tb
+            inverted = tb > tt
+            t_top[i] = t_mix if inverted else tt
+            t_bot[i] = t_mix if inverted else tb
+    for i in range(n):
+        cutout[i] = held_off[i] > 0.0 and on[i] > 0.0
+        e_el_j[i] = p_sum[i] * dt
+        e_loss_j[i] += p_sum[i] * rest_bot
+        p_el_w[i] = e_el_j[i] / step_s
+        e_draw_j[i] = hc_l * draw_lk[i]
+        t_outlet_c[i] = outlet_lc[i] / hot_l[i] if hot_l[i] > 0.0 else np.nan
+    return OK
