@@ -63,16 +63,28 @@ class EWHVecEnv:
         self.n_steps = lengths.pop()
         self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
         self.house_names = [h.name for h in houses]
-        stamps = [h.start_s + h.step_s * np.arange(self.n_steps) for h in houses]
-        self.stamp_s = np.stack(stamps)
-        self.pv_w = np.stack([h.pv_w for h in houses])
-        self.load_w = np.stack([h.load_w for h in houses])
+        # The trainer repeats one house object per agent and env: per-step series that need
+        # Python datetime work (forecast features Eq. 8-9, the quarter t of Eq. 7) are computed
+        # once per distinct house and per distinct calendar, then indexed out to the rows.
+        distinct = list({id(h): h for h in houses}.values())
+        position = {id(h): r for r, h in enumerate(distinct)}
+        rows = np.array([position[id(h)] for h in houses], dtype=np.int64)
+        calendars: dict[tuple[float, float], np.ndarray] = {}
+        quarters = []
+        for h in distinct:
+            key = (h.start_s, h.step_s)
+            if key not in calendars:
+                calendars[key] = quarter_of_day(h.start_s + h.step_s * np.arange(self.n_steps))
+            quarters.append(calendars[key])
+        features = [house_forecast_features(h, forecast) for h in distinct]
+        self.stamp_s = np.stack([h.start_s + h.step_s * np.arange(self.n_steps) for h in distinct])[rows]
+        self.pv_w = np.stack([h.pv_w for h in distinct])[rows]
+        self.load_w = np.stack([h.load_w for h in distinct])[rows]
         # The plant node clips draws the physics cannot take (Plant.admissible_draw_l).
-        self.draw_l = np.minimum(np.stack([h.draw_l for h in houses]), tank.max_draw_l_per_step)
-        features = [house_forecast_features(h, forecast) for h in houses]
-        self.f_e = np.stack([f[0] for f in features])
-        self.f_p_w = np.stack([f[1] for f in features])
-        self.quarter = np.stack([quarter_of_day(s) for s in stamps])
+        self.draw_l = np.minimum(np.stack([h.draw_l for h in distinct]), tank.max_draw_l_per_step)[rows]
+        self.f_e = np.stack([f[0] for f in features])[rows]
+        self.f_p_w = np.stack([f[1] for f in features])[rows]
+        self.quarter = np.stack(quarters)[rows]
         self._rows = np.arange(self.n)
         self.reset()
 
