@@ -2,9 +2,10 @@
 
 The operations and their order are those of the numpy formulation the model was written in
 (bench/numpy_tank.py keeps it as the reference), so results are equal bit for bit: no fast-math,
-no reciprocals in place of divisions. Speed comes from fusing each substep into one loop over the
-tanks (vectorised by LLVM), running the draw's arithmetic only for tanks that draw in this step,
-and from one call instead of ~480 numpy calls. Compiled once and cached next to this file
+no reciprocals in place of divisions. Speed comes from one call instead of ~480 numpy calls, from
+fusing each substep's element, loss and mixing into one loop over the tanks (vectorised by LLVM),
+from running the tanks in blocks whose arrays stay in the L1 cache over all substeps, and from
+doing the draw's arithmetic (three divisions) only for the tanks that draw in this step. Compiled once and cached next to this file
 (numba cache=True); NUMBA_DISABLE_JIT=1 runs the same code as plain Python.
 """
 
@@ -27,6 +28,30 @@ _SIGNATURE = numba.int64(_IN, _IN, _IN, _IN, _IN, _OUT, _OUT, _OUT, _OUT, _OUT, 
                          numba.boolean[::1])
 
 
+BLOCK = 256  # tanks per block: 5 arrays x 256 x 8 B = 10 kB, inside a 32-48 kB L1 data cache
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _heat_loss_mix(t_top, t_bot, p_on, p_sum, e_loss_j, cut_c, amb, loss_top, loss_bot,
+                   g_top, g_bot, heat_bot, f_top, f_bot):  # pragma: no cover - compiled
+    """Steps 2 and 3 of one substep for a block of tanks: element unless cut out, standby loss,
+    buoyancy mixing of an inversion."""
+    for i in range(t_top.size):
+        tt, tb = t_top[i], t_bot[i]
+        off = tb >= cut_c
+        p = 0.0 if off else p_on[i]
+        p_sum[i] += p
+        d_top = tt - amb
+        d_bot = tb - amb
+        e_loss_j[i] += loss_top * d_top + loss_bot * d_bot
+        tt = tt - g_top * d_top
+        tb = tb - g_bot * d_bot + p * heat_bot
+        t_mix = f_top * tt + f_bot * tb
+        inverted = tb > tt
+        t_top[i] = t_mix if inverted else tt
+        t_bot[i] = t_mix if inverted else tb
+
+
 @numba.njit(_SIGNATURE, cache=True, error_model="numpy", nogil=True)
 def step_tanks(t_top0, t_bot0, on, draw, k, t_top, t_bot, p_el_w, e_el_j, e_loss_j, e_draw_j,
                t_outlet_c, cutout):  # pragma: no cover - compiled; run through TwoLayerTank.step
@@ -47,12 +72,12 @@ def step_tanks(t_top0, t_bot0, on, draw, k, t_top, t_bot, p_el_w, e_el_j, e_loss
     for i in range(n):
         if on[i] != 0.0 and on[i] != 1.0:
             return BAD_COMMAND
-    # Per-step sums, as in the numpy form: excess heat of the drawn water [L K] (e_draw_j), outlet
-    # heat [L C] (t_outlet_c), litres drawn, element power summed over substeps [W] (p_el_w),
-    # standby loss [J] (e_loss_j); `held_off` is 1 once the cut-out held the element off.
+    # Per-step sums, as in the numpy form: excess heat of the drawn water [L K] (in e_draw_j),
+    # outlet heat [L C] (in t_outlet_c), litres drawn, element power summed over substeps [W]
+    # (in p_el_w), standby loss [J].
     draw_lk, outlet_lc, p_sum, hot_l = e_draw_j, t_outlet_c, p_el_w, np.zeros(n)
-    dv_tap, p_on, held_off = np.empty(n), np.empty(n), np.zeros(n)
-    drawing = np.empty(n, np.int64)
+    dv_tap, p_on = np.empty(n), np.empty(n)
+    drawing = np.empty(n, np.int64)  # the tanks that draw, in increasing order
     n_drawing = 0
     for i in range(n):
         t_top[i] = t_top0[i]
@@ -66,36 +91,36 @@ def step_tanks(t_top0, t_bot0, on, draw, k, t_top, t_bot, p_el_w, e_el_j, e_loss
         if draw[i] > 0.0:  # without a draw step 1 changes nothing (dv = 0), bit for bit
             drawing[n_drawing] = i
             n_drawing += 1
+    j1 = 0
+    for b0 in range(0, n, BLOCK):
+        b1 = min(b0 + BLOCK, n)
+        j0 = j1
+        while j1 < n_drawing and drawing[j1] < b1:
+            j1 += 1
+        for _ in range(n_sub):
+            # 1. Mixing valve and plug flow (see TwoLayerTank.step), for the drawing tanks.
+            for j in range(j0, j1):
+                i = drawing[j]
+                tt, tb = t_top[i], t_bot[i]
+                excess = tt - inlet
+                dv = dv_tap[i] * (tap_span / max(excess, tap_span))
+                draw_lk[i] += dv * excess
+                outlet_lc[i] += dv * tt
+                hot_l[i] += dv
+                t_top[i] = tt + dv * (tb - tt) / v_top
+                t_bot[i] = tb + dv * (inlet - tb) / v_bot
+            # 2. and 3. on slices, so that LLVM vectorises the loop (no index arithmetic).
+            _heat_loss_mix(t_top[b0:b1], t_bot[b0:b1], p_on[b0:b1], p_sum[b0:b1], e_loss_j[b0:b1],
+                           cut_c, amb, loss_top, loss_bot, g_top, g_bot, heat_bot,
+                           f_top, f_bot)
+    # A tank asked to heat was cut out in some substep exactly when its power sum falls short of
+    # n_sub additions of the rated power: the sum of m < n_sub equal positive addends is smaller.
+    # (Deriving it keeps a sixth array out of the block loop: about 10 % of the step.)
+    p_full = 0.0
     for _ in range(n_sub):
-        # 1. Mixing valve and plug flow (see TwoLayerTank.step).
-        for j in range(n_drawing):
-            i = drawing[j]
-            tt, tb = t_top[i], t_bot[i]
-            excess = tt - inlet
-            dv = dv_tap[i] * (tap_span / max(excess, tap_span))
-            draw_lk[i] += dv * excess
-            outlet_lc[i] += dv * tt
-            hot_l[i] += dv
-            t_top[i] = tt + dv * (tb - tt) / v_top
-            t_bot[i] = tb + dv * (inlet - tb) / v_bot
-        # 2. Element unless cut out, standby loss; 3. buoyancy mixing of an inversion.
-        for i in range(n):
-            tt, tb = t_top[i], t_bot[i]
-            off = tb >= cut_c
-            held_off[i] = 1.0 if off else held_off[i]
-            p = 0.0 if off else p_on[i]
-            p_sum[i] += p
-            d_top = tt - amb
-            d_bot = tb - amb
-            e_loss_j[i] += loss_top * d_top + loss_bot * d_bot
-            tt = tt - g_top * d_top
-            tb = tb - g_bot * d_bot + p * heat_bot
-            t_mix = f_top * tt + f_bot * tb
-            inverted = tb > tt
-            t_top[i] = t_mix if inverted else tt
-            t_bot[i] = t_mix if inverted else tb
+        p_full += p_rated
     for i in range(n):
-        cutout[i] = held_off[i] > 0.0 and on[i] > 0.0
+        cutout[i] = on[i] > 0.0 and p_sum[i] != p_full
         e_el_j[i] = p_sum[i] * dt
         e_loss_j[i] += p_sum[i] * rest_bot
         p_el_w[i] = e_el_j[i] / step_s
