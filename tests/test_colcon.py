@@ -36,3 +36,10 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
                           "controller:=nope"], capture_output=True, text=True, env=env, timeout=60,
                          cwd=tmp_path)
     assert out.returncode == 2 and "controller" in out.stderr, out.stderr
+    # the compiled tank step runs from the install space (numba compiles or loads its cache there)
+    step = ("from ewh_sim.tank import TwoLayerTank; import ewh_sim.tank_kernel as k; "
+            "t = TwoLayerTank(check_energy=True); r = t.step(1, 5.0); print(k.__file__, r.e_el_j[0])")
+    out = subprocess.run([sys.executable, "-c", step], capture_output=True, text=True, env=env,
+                         timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(str(site)) and out.stdout.split()[1] == str(2400.0 * 900), out.stdout
