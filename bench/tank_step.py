@@ -70,24 +70,25 @@ def time_steps(step, n: int, proposals: np.ndarray, draws: np.ndarray, repeat: i
     return float(np.median(walls)), float(np.median(cpus))
 
 
-def numba_costs() -> dict[str, float]:
-    """Seconds, each in a fresh process: import numba; compile into an empty cache; load it."""
-    code = ("import time; t = time.perf_counter(); import {mod}; "
-            "print(time.perf_counter() - t)")
+def numba_costs() -> dict[str, tuple[float, float]]:
+    """(wall, CPU) seconds, each in a fresh process: import numba; compile into an empty cache;
+    load from that cache."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = {}
 
-    def run(mod: str, extra: dict) -> float:
-        r = subprocess.run([sys.executable, "-c", "import numpy, numba; " + code.format(mod=mod)],
-                           env={**env, **extra}, capture_output=True, text=True, check=True)
-        return float(r.stdout)
+    def run(before: str, mod: str, extra: dict) -> tuple[float, float]:
+        code = (f"{before}; import time; t, c = time.perf_counter(), time.process_time(); "
+                f"import {mod}; print(time.perf_counter() - t, time.process_time() - c)")
+        r = subprocess.run([sys.executable, "-c", code], env={**env, **extra}, capture_output=True,
+                           text=True, check=True)
+        wall, cpu = r.stdout.split()
+        return float(wall), float(cpu)
 
-    out["import numba"] = float(subprocess.run(
-        [sys.executable, "-c", "import numpy; " + code.format(mod="numba")], env=env,
-        capture_output=True, text=True, check=True).stdout)
+    out = {"import numba": run("import numpy", "numba", {})}
     with tempfile.TemporaryDirectory() as cache:
-        out["first compile (empty cache)"] = run("ewh_sim.tank_kernel", {"NUMBA_CACHE_DIR": cache})
-        out["load from cache"] = run("ewh_sim.tank_kernel", {"NUMBA_CACHE_DIR": cache})
+        out["first compile (empty cache)"] = run("import numpy, numba", "ewh_sim.tank_kernel",
+                                                 {"NUMBA_CACHE_DIR": cache})
+        out["load from cache"] = run("import numpy, numba", "ewh_sim.tank_kernel",
+                                     {"NUMBA_CACHE_DIR": cache})
     return out
 
 
@@ -98,11 +99,11 @@ def env_steps_per_s(n_agents: int, steps: int, old: bool) -> float:
         env.tank.step = lambda on, draw: numpy_step(env.tank, on, draw)
     rng = np.random.default_rng(0)
     proposals = rng.integers(0, 2, (steps, n_agents)).astype(np.int8)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for k in range(steps):
         env.state()
         env.step(proposals[k])
-    return steps * n_agents / (time.perf_counter() - t0)
+    return steps * n_agents / (time.thread_time() - t0)
 
 
 def main() -> None:
@@ -124,10 +125,10 @@ def main() -> None:
         for label, o, w in (("wall", old[0], new[0]), ("CPU", old[1], new[1])):
             print(f"{n:>6} {o * 1e6:>14.1f} {w * 1e6:>17.1f} {n / o / 1e6:>10.2f} {n / w / 1e6:>13.2f} "
                   f"{o / w:>8.1f}x   {label}")
-    for name, seconds in numba_costs().items():
-        print(f"numba {name}: {seconds:.2f} s")
+    for name, (wall, cpu) in numba_costs().items():
+        print(f"numba {name}: {wall:.2f} s wall, {cpu:.2f} s CPU")
     if args.agents:
-        print("EWHVecEnv env-steps/s (state + step, random proposals), numpy step | compiled step")
+        print("EWHVecEnv env-steps/s per CPU second (state + step, random proposals), numpy step | compiled step")
         for a in (int(s) for s in args.agents.split(",")):
             steps = max(96, min(2000, 200_000 // a))
             print(f"  {a:>4} agents: {env_steps_per_s(a, steps, True):>12,.0f} | "
