@@ -128,7 +128,8 @@ def main() -> None:
     for name, (wall, cpu) in numba_costs().items():
         print(f"numba {name}: {wall:.2f} s wall, {cpu:.2f} s CPU")
     if args.agents:
-        print("EWHVecEnv env-steps/s per CPU second (state + step, random proposals), numpy step | compiled step")
+        print("EWHVecEnv env-steps/s per CPU second (state + step, random proposals), "
+              "numpy step | compiled step")
         for a in (int(s) for s in args.agents.split(",")):
             steps = max(96, min(2000, 200_000 // a))
             print(f"  {a:>4} agents: {env_steps_per_s(a, steps, True):>12,.0f} | "

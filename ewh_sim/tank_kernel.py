@@ -1,12 +1,13 @@
-"""Compiled step of the two-layer tank (numba): the arithmetic of ewh_sim.tank, one pass per substep.
+"""Compiled step of the two-layer tank (numba): the arithmetic of ewh_sim.tank, fused per substep.
 
 The operations and their order are those of the numpy formulation the model was written in
 (bench/numpy_tank.py keeps it as the reference), so results are equal bit for bit: no fast-math,
 no reciprocals in place of divisions. Speed comes from one call instead of ~480 numpy calls, from
 fusing each substep's element, loss and mixing into one loop over the tanks (vectorised by LLVM),
 from running the tanks in blocks whose arrays stay in the L1 cache over all substeps, and from
-doing the draw's arithmetic (three divisions) only for the tanks that draw in this step. Compiled once and cached next to this file
-(numba cache=True); NUMBA_DISABLE_JIT=1 runs the same code as plain Python.
+doing the draw's arithmetic (three divisions) only for the tanks that draw in this step.
+Compiled once and cached next to this file (numba cache=True); NUMBA_DISABLE_JIT=1 runs the same
+code as plain Python.
 """
 
 from __future__ import annotations

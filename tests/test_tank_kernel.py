@@ -29,7 +29,8 @@ def _run_both(params, draws, t_init_c, seed):
         # a random policy under the backup (Eq. 10); the last tank is always asked to heat
         u = backup_action(ref.t_backup_c, rng.integers(0, 2, ref.n), band)
         u[-1] = 1
-        for tank, result, out in ((fast, fast.step(u, draws[k]), got), (ref, numpy_step(ref, u, draws[k]), want)):
+        steps = ((fast, fast.step(u, draws[k]), got), (ref, numpy_step(ref, u, draws[k]), want))
+        for tank, result, out in steps:
             for name in FIELDS:
                 out[name][k] = getattr(result, name)
             out["t_top_c"][k], out["t_bottom_c"][k] = tank.t_top_c, tank.t_bottom_c
