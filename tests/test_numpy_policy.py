@@ -113,7 +113,7 @@ if module == "ewh_control.agent_node":
     from ewh_control.control.decision import Observation, decide
     obs = Observation(stamp_s=1656676800.0, t_backup_c=50.0, t_mean_c=50.0, pv_w=500.0,
                       load_w=300.0, u_prev=0, f_e=0.5, f_p_w=2000.0)
-    print("decision", decide(node.controller, obs, node.band), file=sys.stderr)
+    print("decision", decide(node.controller, obs, node.core.band), file=sys.stderr)
 node.destroy_node()
 rclpy.try_shutdown()
 print(json.dumps(sorted(m for m in %r if m in sys.modules)))

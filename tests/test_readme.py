@@ -25,8 +25,11 @@ def test_every_example_heater_configuration_parses(tmp_path):
     assert blocks
     secret = tmp_path / "mqtt_password"
     secret.write_text("s3cret\n")
+    shelly = yaml.safe_load((ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml").read_text())
     for text in blocks:
         config = yaml.safe_load(text)
+        if "broker" not in config:  # a section shown alone: it must fit into a whole configuration
+            config = {**shelly, **config}
         config["broker"]["password_file"] = str(secret)
         parsed = parse_config(config)
         assert parsed.relay.command_topic == "shellyplus1pm-ewh/command/switch:0"
