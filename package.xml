@@ -23,7 +23,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- pip only (no rosdep key), pinned in requirements.txt: torch, safetensors, mcap,
-       mcap-ros2-support, pvlib, demandlib, pyarrow, gymnasium, dsmr-parser, tzdata;
+       mcap-ros2-support, pvlib, demandlib, pyarrow, gymnasium, dsmr-parser, tzdata, numba
+       (the compiled tank step), foxglove-sdk (the optional live view);
        pillow comes with matplotlib; stable-baselines3 only for bench/ppo_vs_sb3.py. -->
 
   <test_depend>python3-pytest</test_depend>
