@@ -60,11 +60,13 @@ class AgentNode(Node):
     def __init__(self, **kwargs):
         super().__init__("ewh_agent", **kwargs)
         self.band = dataclass_from_params(self, ComfortBand)
-        self.controller = dataclass_from_params(self, controller_class(declare(self, "controller", "hc")))
+        self.controller = dataclass_from_params(self, controller_class(declare(self, "controller", "hc", "hc, rbc or ppo")))
         self.learns = bool(getattr(self.controller, "learn_online", False))
-        clock_mode = declare(self, "clock_mode", "sim")
-        self.state_file = declare(self, "state_file", "")
-        self.state_every_steps = declare(self, "state_every_steps", 1)
+        clock_mode = declare(self, "clock_mode", "sim", "sim: lockstep on /clock; wall: real time "
+                             "(a real heater), decide each local period")
+        self.state_file = declare(self, "state_file", "", "file keeping the agent's state across restarts "
+                                  "(empty: none)")
+        self.state_every_steps = declare(self, "state_every_steps", 1, "save the state every N-th decision")
         if self.state_every_steps < 1:
             raise ValueError(f"parameter state_every_steps must be >= 1, got {self.state_every_steps}")
         self.u_prev = 0
@@ -84,11 +86,11 @@ class AgentNode(Node):
             if self.learns:
                 self.power_sub = record_subscription(self, EWH_POWER, self.on_power)
         elif clock_mode == "wall":
-            self.period_s = declare(self, "period_s", 900.0)
-            self.stale_s = declare(self, "stale_s", 300.0)
+            self.period_s = declare(self, "period_s", 900.0, "wall mode: decision period (s)")
+            self.stale_s = declare(self, "stale_s", 300.0, "wall mode: a state older than this (s) is missing")
             # the ppo controller declares `timezone` too: one local clock for both
             timezone = (self.get_parameter("timezone").value if self.has_parameter("timezone")
-                        else declare(self, "timezone", "Europe/Brussels"))
+                        else declare(self, "timezone", "Europe/Brussels", "local clock of the periods"))
             self.tz = check_period(self.period_s, timezone)
             if not self.stale_s > 0:
                 raise ValueError(f"parameter stale_s must be > 0, got {self.stale_s}")

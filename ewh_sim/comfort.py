@@ -19,10 +19,10 @@ class ComfortBand:
     Readings outside [plausible_min_c, plausible_max_c] are treated as sensor faults.
     """
 
-    t_min_c: float = 45.0
-    t_max_c: float = 55.0
-    plausible_min_c: float = 0.0
-    plausible_max_c: float = 100.0
+    t_min_c: float = 45.0  # T_min (C): below it the backup H heats (Eq. 10)
+    t_max_c: float = 55.0  # T_max (C): at or above it the backup H stops heating (Eq. 10)
+    plausible_min_c: float = 0.0  # a reading below this (C) is a sensor fault
+    plausible_max_c: float = 100.0  # a reading above this (C) is a sensor fault
 
     def __post_init__(self) -> None:
         for name in ("t_min_c", "t_max_c", "plausible_min_c", "plausible_max_c"):

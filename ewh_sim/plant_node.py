@@ -38,12 +38,16 @@ class PlantNode(Node):
         super().__init__("ewh_plant", **kwargs)
         tank = dataclass_from_params(self, TankParams)
         self.band = dataclass_from_params(self, ComfortBand)
-        self.plant = Plant(tank, t_init_c=declare(self, "t_init_c", 50.0))
-        self.start_s = declare(self, "start_s", default_house(days=1).start_s)
-        self.n_steps = declare(self, "n_steps", 96)
-        self.timeout_s = declare(self, "timeout_s", 2.0)
-        self.max_retries = declare(self, "max_retries", 3)
-        self.min_power_subscribers = declare(self, "min_power_subscribers", 1)
+        self.plant = Plant(tank, t_init_c=declare(self, "t_init_c", 50.0, "tank temperature at the start (C)"))
+        self.start_s = declare(self, "start_s", default_house(days=1).start_s,
+                                   "UTC epoch seconds of the first step")
+        self.n_steps = declare(self, "n_steps", 96, "steps to simulate, then stop")
+        self.timeout_s = declare(self, "timeout_s", 2.0,
+                                 "wall seconds to wait for a step's inputs before asking again")
+        self.max_retries = declare(self, "max_retries", 3,
+                                   "times to ask again before the backup H decides the step")
+        self.min_power_subscribers = declare(
+            self, "min_power_subscribers", 1, "subscribers of /ewh/power to wait for before the first step")
         if self.n_steps < 1:
             raise ValueError(f"parameter n_steps must be >= 1, got {self.n_steps}")
         if self.timeout_s <= 0:

@@ -14,17 +14,20 @@ from ewh_sim.forecast import house_forecast_features
 from ewh_sim.importer import load_house
 from msg_schemas.contract import HOUSEHOLD
 from msg_schemas.convert import clock_seconds, to_msg
-from msg_schemas.rosnode import clock_subscription, declare, record_publisher, run
+from msg_schemas.rosnode import clock_subscription, declare, parameters_declared, record_publisher, run
 
 
 class PlaybackNode(Node):
     def __init__(self, **kwargs):
         super().__init__("household_playback", **kwargs)
-        # days: for a file, its first `days` days (0 = all); seed: built-in houses only.
-        self.data = load_house(
-            declare(self, "house", "default"), days=declare(self, "days", 365),
-            seed=declare(self, "seed", 0), gap_policy=declare(self, "gap_policy", "refuse"),
-            timezone=declare(self, "timezone", "Europe/Brussels"))
+        house = declare(self, "house", "default", "built-in house name or a CSV/Parquet file")
+        days = declare(self, "days", 0, "play the first DAYS days of the data (0: all of it)")
+        seed = declare(self, "seed", 0, "seed of the generated default house")
+        gap_policy = declare(self, "gap_policy", "refuse", "missing intervals in a file: refuse, "
+                             "zero (no PV, mean load, no draw) or interpolate")
+        timezone = declare(self, "timezone", "Europe/Brussels", "zone of a file's naive timestamps")
+        parameters_declared(self)
+        self.data = load_house(house, days=days, seed=seed, gap_policy=gap_policy, timezone=timezone)
         self.get_logger().info(f"household {self.data.name}: {len(self.data)} steps of "
                                f"{self.data.step_s:g} s from {self.data.start_s:.0f} s")
         self.f_e, self.f_p_w = house_forecast_features(self.data)  # perfect day-ahead (paper)

@@ -3,12 +3,26 @@
 Nodes stay thin: they declare their parameters from the core's own dataclasses (so the defaults
 and validation live once, in the core), create their endpoints from the contract, and hand
 each message to one core call.
+
+`run` is every node executable's main loop: `--help` lists the node's parameters (name, type,
+value, description) and exits; otherwise the node logs one start-up line with its effective
+parameters, and SIGINT/SIGTERM stop it cleanly (a flag the loop checks, never a
+KeyboardInterrupt raised inside rclpy's C++ code, which aborts the process).
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import io
+import os
+import re
+import signal
 import sys
+import textwrap
+import threading
+import tokenize
 from collections.abc import Callable
 
 import rclpy
@@ -16,11 +30,24 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from msg_schemas.contract import CLOCK, Record
 from msg_schemas.convert import SchemaError, from_msg, qos_profile
+
+HELP_FLAGS = ("-h", "--help")
+_ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
+_listing = False  # true while `--help` constructs a node only to list its parameters
+
+
+class _ParametersListed(Exception):
+    """Raised by `parameters_declared` under --help: the node stops before acting on them."""
+
+    def __init__(self, node: Node):
+        super().__init__(node.get_name())
+        self.node = node
 
 
 def record_publisher(node: Node, record: Record):
@@ -49,12 +76,14 @@ def clock_subscription(node: Node, callback: Callable[[Clock], None]):
     return node.create_subscription(Clock, CLOCK.topic, callback, qos_profile(CLOCK.qos))
 
 
-def declare(node: Node, name: str, default):
+def declare(node: Node, name: str, default, description: str = ""):
     """Declare one parameter and return its value, converted to the type of `default`.
 
-    Dynamic typing lets a user write `-p volume_l:=200` for a float parameter.
+    Dynamic typing lets a user write `-p volume_l:=200` for a float parameter. `description`
+    is what `--help` (and any ROS parameter tool) shows for it.
     """
-    value = node.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True)).value
+    descriptor = ParameterDescriptor(dynamic_typing=True, description=description)
+    value = node.declare_parameter(name, default, descriptor).value
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
@@ -66,34 +95,160 @@ def declare(node: Node, name: str, default):
 def dataclass_from_params(node: Node, cls, prefix: str = "", **fixed):
     """Build the core dataclass `cls` from ROS parameters named `prefix + field`, defaults from cls.
 
-    Validation is the dataclass's own; its ValueError names the parameter.
+    Validation is the dataclass's own; its ValueError names the parameter. Each parameter's
+    description is the field's comment in the dataclass source (see `field_descriptions`).
     """
     values = dict(fixed)
+    descriptions = field_descriptions(cls)
     for f in dataclasses.fields(cls):
         if f.name in fixed or f.default is dataclasses.MISSING:
             continue
-        values[f.name] = declare(node, prefix + f.name, f.default)
+        values[f.name] = declare(node, prefix + f.name, f.default, descriptions[f.name])
     return cls(**values)
+
+
+def field_descriptions(cls) -> dict[str, str]:
+    """Each dataclass field's description: its comment (on its line or the lines above), else
+    the first docstring sentence naming it in backticks, else where the class is defined."""
+    where = f"see {cls.__module__}.{cls.__qualname__}"
+    out = {f.name: where for f in dataclasses.fields(cls)}
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return out
+    comments: dict[int, str] = {}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            comments[tok.start[0]] = tok.string.lstrip("#").strip()
+    lines = source.splitlines()
+    doc = " ".join((cls.__doc__ or "").split())
+    sentences = re.split(r"(?<=[.;])\s+(?=[A-Z])", doc)
+    for item in ast.parse(source).body[0].body:
+        if not (isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name)):
+            continue
+        name, line = item.target.id, item.lineno
+        if name not in out:
+            continue
+        above = []
+        k = line - 1
+        while k >= 1 and lines[k - 1].strip().startswith("#"):
+            above.insert(0, comments.get(k, ""))
+            k -= 1
+        text = comments.get(line) or " ".join(above)
+        if not text:
+            text = next((s for s in sentences if f"`{name}`" in s), "")
+        if text:
+            out[name] = text
+    return out
+
+
+def parameters_declared(node: Node) -> None:
+    """Mark the end of a node's parameter declarations, before it opens files or devices.
+
+    Under --help the node stops here (its parameters are listed instead); otherwise a no-op.
+    A node whose constructor has no side effects beyond creating endpoints needs no mark.
+    """
+    if _listing:
+        raise _ParametersListed(node)
+
+
+def wants_help(args: list[str] | None) -> bool:
+    """`-h`/`--help` anywhere among the arguments (before or after `--ros-args`)."""
+    return any(a in HELP_FLAGS for a in (sys.argv[1:] if args is None else args))
+
+
+def parameter_lines(node: Node) -> list[str]:
+    """One line per declared parameter: name, type, effective value and description."""
+    names = sorted(set(node.list_parameters([], 0).names) - _ROS_OWN)
+    out = []
+    for name, param, descriptor in zip(names, node.get_parameters(names), node.describe_parameters(names)):
+        value = param.value
+        kind = type(value).__name__ if value is not None else "unset"
+        text = descriptor.description or ("use /clock (simulated time)" if name == "use_sim_time" else "")
+        out.append(f"  {name} ({kind}, {value!r}){': ' + text if text else ''}")
+    return out
+
+
+def startup_line(node: Node) -> str:
+    """The node's effective parameters in one line, logged once at start-up."""
+    names = sorted(set(node.list_parameters([], 0).names) - _ROS_OWN)
+    values = ", ".join(f"{n}={p.value!r}" for n, p in zip(names, node.get_parameters(names)))
+    return f"started with {values}"
+
+
+def print_help(node_factory: Callable[[], Node], args: list[str] | None) -> int:
+    """List the node's parameters (with any `-p` overrides applied) without running it; status."""
+    global _listing
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # build the node unseen by any other
+    argv = [a for a in (sys.argv if args is None else args) if a not in HELP_FLAGS]
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    module = sys.modules.get(getattr(node_factory, "__module__", ""), None)
+    exe = os.path.basename(sys.argv[0]) or "node"
+    summary = ((module.__doc__ or "").strip().splitlines() or [""])[0] if module else ""
+    _listing = True
+    node, problem, destroy = None, None, None
+    try:
+        node = node_factory()
+        destroy = node.destroy_node
+    except _ParametersListed as listed:  # half built: only the base class knows how to go
+        node = listed.node
+        destroy = lambda: Node.destroy_node(node)  # noqa: E731
+    except (ValueError, OSError) as err:
+        problem = str(err)
+    finally:
+        _listing = False
+    print(f"usage: {exe} [-h] [--ros-args [--log-level LEVEL] [-p NAME:=VALUE ...]]")
+    if summary:
+        print(f"\n{summary}")
+    if node is None:
+        print(f"\nerror: with these parameters the node does not start: {problem}")
+        rclpy.try_shutdown()
+        return 2
+    print("\nparameters (name (type, value), description); set with -p NAME:=VALUE:")
+    print("\n".join(parameter_lines(node)))
+    switches = [n for n in ("controller", "clock_mode") if node.has_parameter(n)]
+    if switches:
+        print(f"\nOther values of {' and '.join(switches)} declare other parameters; list them "
+              f"with e.g.\n  {exe} --help --ros-args -p {switches[-1]}:=VALUE")
+    destroy()
+    rclpy.try_shutdown()
+    return 0
+
+
+def stop_on_signals() -> threading.Event:
+    """An event SIGINT and SIGTERM set instead of raising, so a stop never interrupts C++ code."""
+    stop = threading.Event()
+
+    def handler(signum, frame) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return stop
 
 
 def run(node_factory: Callable[[], Node], args=None,
         done: Callable[[Node], bool] = lambda node: False) -> None:
     """Spin one node until SIGINT/SIGTERM (or until `done(node)`); a bad parameter or an
-    unusable file exits with status 2 and its message."""
-    rclpy.init(args=args)
+    unusable file exits with status 2 and its message; `--help` lists the parameters."""
+    if wants_help(args):
+        sys.exit(print_help(node_factory, args))
+    stop = stop_on_signals()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = node_factory()
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
+    node.get_logger().info(startup_line(node))
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        # EventsExecutor.spin() neither yields to SIGINT nor sleeps; spin_once does both.
-        while rclpy.ok() and not done(node):
+        # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
+        while not stop.is_set() and rclpy.ok() and not done(node):
             executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
         executor.shutdown()

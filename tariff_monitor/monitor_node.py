@@ -27,18 +27,19 @@ from tariff_monitor.tariff import TariffMeter, TariffParams
 class TariffMonitorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("tariff_monitor", **kwargs)
-        self.step_s = declare(self, "step_s", 900.0)
+        self.step_s = declare(self, "step_s", 900.0, "metering step (s)")
         params = dataclass_from_params(self, TariffParams)
         self.meter = TariffMeter(params, step_s=self.step_s)
         self.tariff_pub = record_publisher(self, TARIFF)
-        clock_mode = declare(self, "clock_mode", "sim")
+        clock_mode = declare(self, "clock_mode", "sim", "sim: meter each simulated step; wall: "
+                             "each local quarter hour of real time, from /grid and /ewh/heater")
         if clock_mode == "sim":
             self.join = StepJoin("household", "power")
             self.household_sub = record_subscription(self, HOUSEHOLD, self.on_household)
             self.power_sub = record_subscription(self, EWH_POWER, self.on_power)
         elif clock_mode == "wall":
             check_period(self.step_s, params.timezone)
-            stale_s = declare(self, "stale_s", 60.0)
+            stale_s = declare(self, "stale_s", 60.0, "wall mode: a reading older than this (s) is missing")
             if not stale_s > 0:
                 raise ValueError(f"parameter stale_s must be > 0, got {stale_s}")
             self.tz = ZoneInfo(params.timezone)

@@ -31,7 +31,14 @@ from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import FALLBACK, HEATER, live
-from msg_schemas.rosnode import dataclass_from_params, declare, record_publisher, record_subscription, run
+from msg_schemas.rosnode import (
+    dataclass_from_params,
+    declare,
+    parameters_declared,
+    record_publisher,
+    record_subscription,
+    run,
+)
 
 
 def mqtt_client(config: BridgeConfig, on_event) -> mqtt.Client:
@@ -57,7 +64,11 @@ MISMATCH_RESEND_S = 1.0
 class MqttBridgeNode(Node):
     def __init__(self, **kwargs):
         super().__init__("ewh_mqtt_bridge", **kwargs)
-        path = declare(self, "config", "")
+        path = declare(self, "config", "", "bridge YAML file: broker, MQTT topics, payloads, units")
+        self.band = dataclass_from_params(self, ComfortBand)
+        self.failsafe = Failsafe(self.band, dataclass_from_params(self, FailsafeParams))
+        tick_s = declare(self, "tick_s", 0.5, "fail-safe check period (s)")
+        parameters_declared(self)
         if not path:
             raise ValueError("parameter config: name the bridge YAML file "
                              "(e.g. ewh_control/hardware/config/shelly_plus_1pm.yaml)")
@@ -65,9 +76,6 @@ class MqttBridgeNode(Node):
             self.config = load_config(path)
         except BridgeConfigError as err:
             raise ValueError(f"parameter config: {err}") from None
-        self.band = dataclass_from_params(self, ComfortBand)
-        self.failsafe = Failsafe(self.band, dataclass_from_params(self, FailsafeParams))
-        tick_s = declare(self, "tick_s", 0.5)
         if not tick_s > 0:
             raise ValueError(f"parameter tick_s must be > 0, got {tick_s}")
 

@@ -17,7 +17,7 @@ from rclpy.node import Node
 from ewh_control.hardware.p1 import Backoff, Source, TelegramStream
 from msg_schemas.convert import to_msg
 from msg_schemas.hardware import GRID
-from msg_schemas.rosnode import declare, record_publisher, run
+from msg_schemas.rosnode import declare, parameters_declared, record_publisher, run
 
 READ_TIMEOUT_S = 1.0
 
@@ -25,8 +25,12 @@ READ_TIMEOUT_S = 1.0
 class P1ReaderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("p1_reader", **kwargs)
-        self.source = Source(declare(self, "source", "/dev/ttyUSB0"))
-        self.backoff = Backoff(declare(self, "reconnect_min_s", 1.0), declare(self, "reconnect_max_s", 60.0))
+        source = declare(self, "source", "/dev/ttyUSB0", "serial device or tcp://HOST:PORT of the P1 dongle")
+        backoff = (declare(self, "reconnect_min_s", 1.0, "first wait (s) before reconnecting"),
+                   declare(self, "reconnect_max_s", 60.0, "longest wait (s) between reconnects"))
+        parameters_declared(self)
+        self.source = Source(source)
+        self.backoff = Backoff(*backoff)
         self.grid_pub = record_publisher(self, GRID)
         self.items: queue.SimpleQueue = queue.SimpleQueue()
         self.stopping = threading.Event()

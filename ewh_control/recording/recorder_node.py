@@ -30,7 +30,7 @@ from ewh_control.recording.bag import (
 )
 from msg_schemas.contract import CLOCK, EWH_POWER, LOCKSTEP_QOS, QosSpec
 from msg_schemas.convert import qos_profile
-from msg_schemas.rosnode import declare, run
+from msg_schemas.rosnode import declare, parameters_declared, run
 
 MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
 # /clock's publisher keeps one sample: subscribe volatile (compatible) but deep, like the records.
@@ -51,10 +51,12 @@ def offered_qos(node: Node, topic: str) -> list[dict]:
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        output = declare(self, "output", "recording_0.mcap")
-        names = [t.strip() for t in declare(self, "topics", "").split(",") if t.strip()]
-        self.stop_after_steps = declare(self, "stop_after_steps", 0)
-        chunk_size = declare(self, "chunk_size", CHUNK_SIZE)
+        output = declare(self, "output", "recording_0.mcap", "MCAP file to write")
+        names = [t.strip() for t in declare(self, "topics", "", "comma-separated contract topics (empty: all)").split(",") if t.strip()]
+        self.stop_after_steps = declare(self, "stop_after_steps", 0,
+                                        "stop once every record topic has this many steps (0: never)")
+        chunk_size = declare(self, "chunk_size", CHUNK_SIZE, "MCAP chunk size (bytes)")
+        parameters_declared(self)
         if chunk_size < 1024:
             raise ValueError(f"parameter chunk_size must be >= 1024 bytes, got {chunk_size}")
         try:

@@ -45,7 +45,7 @@ from ewh_control.recording.bag import (
 )
 from msg_schemas.contract import CLOCK, HOUSEHOLD
 from msg_schemas.convert import clock_msg, clock_seconds, qos_profile, to_msg
-from msg_schemas.rosnode import clock_subscription, declare, record_publisher, run
+from msg_schemas.rosnode import clock_subscription, declare, parameters_declared, record_publisher, run
 
 BATCH = 200  # messages per timer tick with --fast, so other nodes on the executor get turns
 TICK_S = 0.002
@@ -140,7 +140,8 @@ class LogPlaybackNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("household_playback", **kwargs)
-        path = declare(self, "recording", "")
+        path = declare(self, "recording", "", "recorded run (.mcap) whose household inputs to play")
+        parameters_declared(self)
         if not path:
             raise ValueError("parameter recording must name a recorded run (.mcap)")
         try:
@@ -221,7 +222,10 @@ def inputs_only(path: Path, simulate_argv: list[str]) -> int:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0],
                                 epilog="With --inputs-only, further options go to simulate "
-                                       "(see python -m ewh_control.launch --help).")
+                                       "(see python -m ewh_control.launch --help). As a node, "
+                                       "`replay --ros-args -p recording:=RUN.mcap` plays a run's "
+                                       "household inputs; `replay --ros-args --help` lists its "
+                                       "parameters.")
     p.add_argument("mcap", type=Path, help="a recording (.mcap) of a run")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--rate", type=float, default=1.0, help="speed factor on the recorded timing")
