@@ -9,6 +9,11 @@ Every run is recorded (unless `--no-record`) by the recorder node, as its own pr
 one, into `runs/<UTC time>_<house>_<controller>_<days>d/`: the MCAP, rosbag2's metadata.yaml and
 summary.json. The plant starts only once the recorder is subscribed, and the launcher compares
 what was recorded per topic with the steps that ran.
+
+While it runs a progress bar (stderr) shows the steps done, the simulated date, steps/s and the
+time left. Ctrl-C (SIGINT) or SIGTERM ends the run cleanly: the nodes stop (the recorder last,
+so the file is closed with everything published), and the summary of the steps that ran is
+printed and written; the exit status is then 130.
 """
 
 from __future__ import annotations
@@ -21,12 +26,22 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import nullcontext
 from datetime import datetime, timezone
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 from ewh_control.atomic import write_json_atomically
 from ewh_control.controllers import controller_class
-from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
+from ewh_control.simulation import (
+    Scenario,
+    Trace,
+    format_summary,
+    make_scenario,
+    meter_trace,
+    summarize,
+)
+from ewh_sim.importer import GAP_POLICIES, is_household_file
 
 NODES = {  # node name -> (module whose main() runs it, its Node class)
     "plant": ("ewh_sim.plant_node", "PlantNode"),
@@ -37,6 +52,16 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 RECORDER_GRACE_S = 10.0  # wall seconds the recorder may take to catch up once the run is done
+INTERRUPTED = 130  # exit status of a run stopped by SIGINT/SIGTERM (128 + SIGINT, as shells report)
+LOCAL_TZ = ZoneInfo("Europe/Brussels")  # the progress bar's simulated date
+
+
+class RunInterrupted(Exception):
+    """SIGINT/SIGTERM stopped the run: `trace` holds its leading steps that every topic had."""
+
+    def __init__(self, trace: Trace, wall_s: float):
+        super().__init__(f"interrupted after {len(trace)} steps")
+        self.trace, self.wall_s = trace, wall_s
 
 
 def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> dict[str, dict]:
@@ -53,7 +78,10 @@ def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> 
         "plant": {**common, "start_s": house.start_s, "n_steps": len(house),
                   "t_init_c": scenario.t_init_c, "min_power_subscribers": power_subscribers,
                   "timeout_s": args.step_timeout},
-        "playback": {**common, "house": args.house, "days": math.ceil(args.first_day + args.days), "seed": args.seed},
+        # the days the scenario loaded (0: all of the data), so both see the same forecast days
+        "playback": {**common, "house": args.house, "seed": args.seed,
+                     "days": math.ceil(args.first_day + args.days) if args.days else 0,
+                     "gap_policy": getattr(args, "gap_policy", "refuse")},
         "agent": {**common, "controller": scenario.controller, **scenario.controller_params},
         "tariff_monitor": {**common},
     }
@@ -65,7 +93,7 @@ def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> 
 def run_folder(runs_dir: Path, house: str, controller: str, days: float) -> Path:
     """A new run folder `<UTC time>_<house>_<controller>_<days>d` under `runs_dir`."""
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    base = runs_dir / f"{stamp}_{house}_{controller}_{days:g}d"
+    base = runs_dir / f"{stamp}_{house}_{controller}_{days:.4g}d"
     folder, n = base, 1
     while folder.exists():
         n += 1
@@ -115,11 +143,21 @@ def typed_controller_params(controller: str, pairs: list[tuple[str, str]]) -> di
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0])
-    p.add_argument("--days", type=float, default=365, help="simulated period (default 365 days)")
+    p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0],
+                                epilog="Ctrl-C stops the run cleanly and summarizes the part that ran. "
+                                       "Details: docs/running.md.")
+    p.add_argument("--days", type=float, default=0,
+                   help="simulated days (default 0: all of the house data from --first-day on, "
+                        "365 for a built-in house, the whole file for --house FILE)")
     p.add_argument("--first-day", type=float, default=0, help="days into the house data to start")
-    p.add_argument("--house", default="default", help="built-in house name")
-    p.add_argument("--seed", type=int, default=0, help="seed of the built-in house data")
+    p.add_argument("--house", default="default", metavar="NAME|FILE",
+                   help="built-in house (default, training, house1..house5) or a CSV/Parquet file "
+                        "of measured data (docs/data-format.md); a relative path is taken from "
+                        "the current directory")
+    p.add_argument("--gap-policy", choices=GAP_POLICIES, default="refuse",
+                   help="missing intervals in a --house FILE: refuse (default), zero (no PV, mean "
+                        "load, no draw) or interpolate")
+    p.add_argument("--seed", type=int, default=0, help="seed of the generated default house")
     p.add_argument("--controller", default="ppo",
                    help="agent controller: hc, rbc or ppo (default ppo: the shipped expert actor)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=controller_param,
@@ -135,7 +173,19 @@ def parse_args(argv=None):
                    help="do not record the run (default: record it to MCAP under --runs-dir)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"),
                    help="folder of the run folders (default ./runs)")
-    return p.parse_args(argv)
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar on stderr")
+    args = p.parse_args(argv)
+    if args.days < 0 or args.first_day < 0:
+        p.error("--days and --first-day must be >= 0")
+    if is_household_file(args.house):  # the nodes may run elsewhere: give them the whole path
+        args.house = str(Path(args.house).expanduser().resolve())
+    return args
+
+
+def house_label(house: str) -> str:
+    """The house as run folders name it: a file by its stem, not its path."""
+    return Path(house).stem if is_household_file(house) else house
 
 
 def setup_environment(args) -> None:
@@ -151,11 +201,15 @@ def main(argv=None) -> int:
     try:
         params = typed_controller_params(args.controller, args.param)
         scenario = make_scenario(args.house, days=args.days, first_day=args.first_day, seed=args.seed,
-                                 controller=args.controller, controller_params=params)
+                                 gap_policy=args.gap_policy, controller=args.controller,
+                                 controller_params=params)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    return simulate(scenario, args, args.house)
+    except KeyboardInterrupt:  # before any node started: nothing to stop or summarize
+        print("interrupted before the run started", file=sys.stderr)
+        return INTERRUPTED
+    return simulate(scenario, args, house_label(args.house))
 
 
 def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
@@ -165,42 +219,69 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
     `nodes` and `playback_params` let a caller swap the household playback for another node.
     """
     timeout = args.timeout or 60.0 + 0.1 * scenario.n_steps
-    folder = (run_folder(args.runs_dir, house_label, scenario.controller, args.days)
+    days = scenario.n_steps * scenario.house.step_s / 86400.0
+    folder = (run_folder(args.runs_dir, house_label, scenario.controller, days)
               if args.record else None)
     mcap = folder / f"{folder.name}_0.mcap" if folder else None
+    if folder:
+        print(f"recording to {folder}/", flush=True)
     params = node_parameters(scenario, args, mcap)
     if playback_params is not None:
         params["playback"] = playback_params
-    result = run_ros(scenario, params, args.one_process, timeout, args.log_level, nodes)
+    from msg_schemas.rosnode import stop_on_signals
+
+    interrupted = False
+    with stop_on_signals() as stop:
+        try:
+            result = run_ros(scenario, params, args.one_process, timeout, args.log_level, nodes,
+                             stop=stop, progress=getattr(args, "progress", False))
+        except RunInterrupted as partial:
+            result, interrupted = (partial.trace, None, partial.wall_s), True
     if result is None:
         return 1
     trace, tariff_last, wall_s = result
+    if interrupted:
+        print(f"interrupted after {len(trace)} of {scenario.n_steps} steps"
+              + ("; the summary covers those steps" if len(trace) else ""))
+        if not len(trace):
+            if folder:
+                print(f"recorded to {folder}/")
+            return INTERRUPTED
     meter = meter_trace(trace, scenario.tariff, scenario.house.step_s)
     summary = summarize(trace, meter, scenario.band, scenario.house.step_s)
-    summary.update(steps_per_s=len(trace) / wall_s, wall_s=wall_s,
+    summary.update(steps_per_s=len(trace) / wall_s if wall_s > 0 else 0.0, wall_s=wall_s,
                    mode="one process" if args.one_process else "separate processes",
-                   tariff_monitor={"bill_eur": tariff_last["bill_eur"], "mmp_kw": tariff_last["mmp_kw"]})
+                   interrupted=interrupted, steps_planned=scenario.n_steps)
+    if tariff_last is not None:
+        summary["tariff_monitor"] = {"bill_eur": tariff_last["bill_eur"], "mmp_kw": tariff_last["mmp_kw"]}
     print(format_summary(summary))
-    agrees = (tariff_last["bill_eur"] == summary["bill_eur"]["total_eur"]
-              and tariff_last["mmp_kw"] == summary["mmp_kw"])
-    print("tariff monitor agrees with the recorded trace" if agrees else
-          f"WARNING: tariff monitor says bill {tariff_last['bill_eur']}, MMP {tariff_last['mmp_kw']}")
+    agrees = True
+    if tariff_last is None:
+        print("tariff monitor check skipped: the run was interrupted before its last step")
+    else:
+        agrees = (tariff_last["bill_eur"] == summary["bill_eur"]["total_eur"]
+                  and tariff_last["mmp_kw"] == summary["mmp_kw"])
+        print("tariff monitor agrees with the recorded trace" if agrees else
+              f"WARNING: tariff monitor says bill {tariff_last['bill_eur']}, MMP {tariff_last['mmp_kw']}")
     complete = True
     if folder:
-        complete = check_recording(folder, scenario.n_steps)
+        complete = check_recording(folder, len(trace), interrupted)
         summary["recording"] = str(mcap)
         write_json_atomically(folder / "summary.json", summary)
         print(f"recorded to {folder}/")
     if args.json:
         write_json_atomically(args.json, summary)
+    if interrupted:
+        return INTERRUPTED
     return 0 if agrees and complete else 1
 
 
-def check_recording(folder: Path, n_steps: int) -> bool:
+def check_recording(folder: Path, n_steps: int, interrupted: bool = False) -> bool:
     """Compare the recorded messages per topic with the steps that ran; print any difference.
 
     Every record topic carries one message per step (more when the plant asked again), /clock at
-    least one per step; fewer means the recording lost messages.
+    least one per step; fewer means the recording lost messages. An interrupted run may have
+    recorded part of the step after its last complete one, so only fewer counts there.
     """
     from ewh_control.recording.bag import RecordingError, read_metadata
 
@@ -215,7 +296,7 @@ def check_recording(folder: Path, n_steps: int) -> bool:
         if count < n_steps:
             print(f"WARNING: recording has {count} messages on {topic}, the run had {n_steps} steps")
             ok = False
-        elif count > n_steps:
+        elif count > n_steps and not interrupted:
             print(f"recording: {topic} has {count - n_steps} message(s) more than the {n_steps} "
                   "steps (steps asked again)")
     if ok:
@@ -225,18 +306,22 @@ def check_recording(folder: Path, n_steps: int) -> bool:
 
 
 def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str,
-            nodes: dict = NODES):
+            nodes: dict = NODES, stop=None, progress: bool = False):
     """Run the nodes until the collector has every step; (trace, last tariff record, wall s).
 
     `nodes` maps node names to (module, class); a recorder runs too when `params` has one, and
-    the run ends only once it has recorded every step (or RECORDER_GRACE_S passed).
+    the run ends only once it has recorded every step (or RECORDER_GRACE_S passed). Once `stop`
+    (a threading.Event) is set the nodes are stopped and RunInterrupted carries the steps that
+    ran. `progress` shows a progress bar on stderr.
     """
     import rclpy
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from ewh_control.collector import Collector
 
-    rclpy.init()
+    # signals are the caller's (`stop`): rclpy's own handler would raise inside its C++ code
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     executor = EventsExecutor()
     collector = Collector(scenario.house.start_s, scenario.house.step_s, scenario.n_steps)
     executor.add_node(collector)
@@ -251,18 +336,26 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
         else:
             children = start_processes(params, log_level, nodes)
         deadline = time.monotonic() + timeout
-        while not collector.done:
-            executor.spin_once(timeout_sec=0.1)
-            failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
-                      and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
-            if failed:
-                print(f"error: node(s) exited early: {failed}", file=sys.stderr)
-                return None
-            if time.monotonic() > deadline:
-                print(f"error: run did not finish within {timeout:.0f} s: "
-                      f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
-                      f"({collector.counts()})", file=sys.stderr)
-                return None
+        bar = progress_bar(scenario) if progress else nullcontext()
+        with bar:
+            while not collector.done:
+                if stop is not None and stop.is_set():
+                    k = leading_complete_steps(collector)
+                    wall_s = time.monotonic() - collector.first_wall if collector.first_wall else 0.0
+                    raise RunInterrupted(trace_head(collector.trace, k), wall_s)
+                executor.spin_once(timeout_sec=0.1)
+                if progress:
+                    show_progress(bar, scenario, collector.complete_steps)
+                failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
+                          and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
+                if failed:
+                    print(f"error: node(s) exited early: {failed}", file=sys.stderr)
+                    return None
+                if time.monotonic() > deadline:
+                    print(f"error: run did not finish within {timeout:.0f} s: "
+                          f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
+                          f"({collector.counts()})", file=sys.stderr)
+                    return None
         # the monitor's last publish() may still be returning when its record has arrived here
         time.sleep(SETTLE_S)
         wait_for_recorder(executor, started.get("recorder"), children.get("recorder"))
@@ -277,6 +370,44 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
+
+
+def progress_bar(scenario: Scenario):
+    """A tqdm bar over the run's steps on stderr (redrawn in place on a terminal)."""
+    from tqdm import tqdm
+
+    tty = sys.stderr.isatty()
+    return tqdm(total=scenario.n_steps, unit="step", desc="starting the nodes", file=sys.stderr,
+                mininterval=0.2 if tty else 1.0, dynamic_ncols=tty, smoothing=0.1,
+                bar_format="{desc}: {percentage:3.0f}%|{bar:20}| {n_fmt}/{total_fmt} steps"
+                           "{postfix} [{elapsed}<{remaining}, {rate_fmt}]")
+
+
+def show_progress(bar, scenario: Scenario, done: int) -> None:
+    """Advance the bar to `done` steps; its postfix is the simulated local time reached.
+
+    The clock (steps/s, time left) starts at the first step, not while the nodes start up.
+    """
+    if done > 0 and bar.desc == "starting the nodes":
+        bar.reset()
+        bar.set_description_str("simulating", refresh=False)
+    if done > bar.n:
+        when = datetime.fromtimestamp(scenario.house.stamp_s(done), LOCAL_TZ)
+        bar.set_postfix_str(f"at {when:%Y-%m-%d %H:%M}", refresh=False)
+        bar.update(done - bar.n)
+
+
+def leading_complete_steps(collector) -> int:
+    """How many steps from the first one every record topic holds (the part of a run that ran)."""
+    k, seen = 0, list(collector.seen.values())
+    while k < collector.n_steps and all(k in s for s in seen):
+        k += 1
+    return k
+
+
+def trace_head(trace: Trace, n: int) -> Trace:
+    """The first n steps of a trace."""
+    return Trace(**{name: getattr(trace, name)[:n] for name in Trace.__dataclass_fields__})
 
 
 def wait_for_recorder(executor, node, child: subprocess.Popen | None) -> None:
@@ -312,8 +443,10 @@ def start_processes(params: dict, log_level: str, nodes: dict = NODES) -> dict[s
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    # Own process group: a Ctrl-C at the terminal reaches only the launcher, which stops the
+    # nodes in order (the recorder last, so it has everything the others published).
     return {name: subprocess.Popen([sys.executable, "-m", module, *ros_args(params[name], log_level)],
-                                   env=env, stdin=subprocess.DEVNULL)
+                                   env=env, stdin=subprocess.DEVNULL, process_group=0)
             for name, (module, _) in nodes.items()}
 
 

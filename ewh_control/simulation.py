@@ -9,6 +9,7 @@ equivalence test compares the two step for step.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -49,15 +50,29 @@ class Scenario:
 
 
 def make_scenario(house: str = "default", days: float = 365, first_day: float = 0,
-                  seed: int = 0, **kwargs) -> Scenario:
-    """A scenario on `days` days of a house (built-in name or data file), from `first_day` on."""
-    data = load_house(house, days=int(np.ceil(first_day + days)), seed=seed)
+                  seed: int = 0, gap_policy: str = "refuse", **kwargs) -> Scenario:
+    """A scenario on `days` days of a house (built-in name or data file) from `first_day` on;
+    days=0 takes all the data from there. More days than the data hold is a ValueError that
+    says how many there are."""
+    if not (math.isfinite(days) and days >= 0 and math.isfinite(first_day) and first_day >= 0):
+        raise ValueError(f"days and first_day must be >= 0, got {days!r} and {first_day!r}")
+    data = load_house(house, days=0, seed=seed, gap_policy=gap_policy)
     steps_per_day = round(86400 / data.step_s)
-    n = int(round(days * steps_per_day))
+    first = int(round(first_day * steps_per_day))
+    n = len(data) - first if days == 0 else int(round(days * steps_per_day))
+    if first >= len(data):
+        raise ValueError(f"{house}: first_day {first_day:g} is beyond the data, which have "
+                         f"{len(data) / steps_per_day:.2f} days")
     if n < 1:
         raise ValueError(f"days must cover at least one step, got {days}")
-    first = int(round(first_day * steps_per_day))
-    # forecast on whole days of the loaded data, as the playback node computes it
+    if first + n > len(data):
+        have = (len(data) - first) / steps_per_day
+        whole = math.floor(have + 1e-9)
+        where = f" from day {first_day:g} on" if first else ""
+        use = f"use --days {whole}, or 0 for all of it" if whole >= 1 else "use --days 0 (all of it)"
+        raise ValueError(f"{house}: the data have {have:.2f} days{where}; {use}")
+    if days:  # whole days, as the playback node loads them, so both compute the same forecast
+        data = data.window(0, min(len(data), math.ceil((first + n) / steps_per_day) * steps_per_day))
     f_e, f_p_w = house_forecast_features(data)
     return Scenario(house=data.window(first, n), forecast=(f_e[first:first + n], f_p_w[first:first + n]),
                     **kwargs)

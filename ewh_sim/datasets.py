@@ -213,7 +213,8 @@ def summary_row(name: str) -> dict:
 
 
 def _format_summary(row: dict) -> str:
-    lines = [f"{row['name']}: {row['days']:.0f} days, PV {row['pv_kwh']:.2f} kWh, "
+    where = "shipped" if row["name"] in SPECS else "generated: one fixed year per seed, seed 0"
+    lines = [f"{row['name']} ({where}): {row['days']:.0f} days, PV {row['pv_kwh']:.2f} kWh, "
              f"load {row['load_kwh']:.2f} kWh, DHW {row['draw_l_per_day']:.2f} l/day, "
              f"P_inv {row['inverter_w']:.0f} W"]
     if "table1" in row:
@@ -262,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     gen.add_argument("--check", action="store_true", help="compare with the shipped files, write nothing")
     sub.add_parser("list", help="names of the built-in houses")
     summ = sub.add_parser("summary", help="annual totals and monthly net peaks")
-    summ.add_argument("names", nargs="*", default=list(SPECS))
+    summ.add_argument("names", nargs="*", default=list(BUILTIN_HOUSES),
+                      help="built-in houses (default: all, the generated default house first)")
     plot = sub.add_parser("plot", help="PNG of one week of a house")
     plot.add_argument("name")
     plot.add_argument("--out", type=Path, required=True)
@@ -290,7 +292,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "summary":
         for name in args.names:
-            print(_format_summary(summary_row(name)))
+            try:
+                print(_format_summary(summary_row(name)))
+            except ValueError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
         return 0
     plot_week(args.name, args.out, args.first_day)
     print(f"wrote {args.out}")

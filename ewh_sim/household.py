@@ -1,7 +1,8 @@
 """Uncontrollable household inputs (PV, inflexible load, hot-water draws) per 15-min step.
 
 ``HouseholdData`` is the record every consumer (simulation, playback node) reads, and
-``builtin_house`` the registry of named houses. The ``default`` house is generated on the fly:
+``builtin_house`` the registry of named houses. The ``default`` house is generated on the fly,
+one fixed year per seed (shorter runs take its first days):
 a synthetic stand-in for the paper's training data (Peirelinck et al., Table 1: ~3,780 kWh
 load, ~3,770 kWh PV, ~189 l/day hot water) with a simple clear-sky-times-cloud PV model and its
 own draw model, seeded and vectorised so a simulated year is cheap and repeatable. The load
@@ -16,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from datetime import datetime
+from functools import lru_cache
 
 import numpy as np
 
@@ -222,18 +224,29 @@ def _draw_l(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
 # --- Built-in houses -------------------------------------------------------------------
 
 DEFAULT_START = datetime(2021, 10, 1, tzinfo=LOCAL_TZ)  # the paper's test phase starts 1 October
+DEFAULT_DAYS = 365  # the default house is one generated year; shorter runs take its first days
 
 
-def default_house(start: datetime | None = None, days: int = 365, seed: int = 0) -> HouseholdData:
-    """Synthetic Flemish household resembling the paper's training data; deterministic per seed."""
+def default_house(start: datetime | None = None, days: int = DEFAULT_DAYS, seed: int = 0) -> HouseholdData:
+    """Synthetic Flemish household resembling the paper's training data; deterministic per seed.
+
+    One fixed year per (start, seed): `days` cuts its first days, so a 7-day run sees exactly the
+    first week of the year run (the generators draw per year, not per requested length).
+    """
     if start is None:
         start = DEFAULT_START
     if start.tzinfo is None or start.utcoffset() is None:
         raise ValueError(f"start must be timezone-aware, got {start!r}")
-    if isinstance(days, bool) or not isinstance(days, int) or days < 1:
-        raise ValueError(f"days must be an integer >= 1, got {days!r}")
-    start_s = start.timestamp()
-    local = local_time(start_s, days * _STEPS_PER_DAY)
+    if isinstance(days, bool) or not isinstance(days, int) or not 1 <= days <= DEFAULT_DAYS:
+        raise ValueError(f"days must be an integer in 1..{DEFAULT_DAYS} (the default house is one "
+                         f"year), got {days!r}")
+    year = _default_year(start.timestamp(), seed)
+    return year if days == DEFAULT_DAYS else year.window(0, days * _STEPS_PER_DAY)
+
+
+@lru_cache(maxsize=4)
+def _default_year(start_s: float, seed: int) -> HouseholdData:
+    local = local_time(start_s, DEFAULT_DAYS * _STEPS_PER_DAY)
     # Independent streams, so changing one model does not reshuffle the others.
     pv_rng, load_rng, draw_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)

@@ -25,6 +25,9 @@ from ewh_sim.datasets import builtin_house
 from ewh_sim.household import STEP_S, HouseholdData
 
 GAP_POLICIES = ("refuse", "zero", "interpolate")
+# where a user sets the gap policy, for the error messages that ask for it
+SET_GAP_POLICY = ("launcher: --gap-policy zero|interpolate; playback node: -p gap_policy:=zero|interpolate; "
+                  "docs/data-format.md")
 FILE_SUFFIXES = (".csv", ".parquet")
 
 # Plausibility limits for one household, after conversion to W and L.
@@ -243,8 +246,8 @@ class _Table:
     def check_nan(self, quantity: str, values: np.ndarray) -> None:
         bad = np.flatnonzero(np.isnan(values))
         if bad.size:
-            raise self.error(quantity, bad, f"{bad.size} empty or NaN value(s); fix them, or delete "
-                                            "those rows and choose gap_policy 'zero' or 'interpolate'")
+            raise self.error(quantity, bad, f"{bad.size} empty or NaN value(s); fix them, or fill "
+                                            f"them on purpose with a gap policy ({SET_GAP_POLICY})")
 
     def check_order(self, t_s: np.ndarray) -> None:
         if t_s.size < 2:
@@ -385,8 +388,8 @@ def _resample(table: _Table, tz: ZoneInfo, gap_policy: str, step_s: int, name: s
         raise ValueError(
             f"{table.path}: column {table.names['timestamp']}: {starts.size} missing {interval_s} s "
             f"interval(s): {listed}{', ...' if starts.size > _LISTED else ''}; the first gap follows "
-            f"row {table.rows[row_of_cell[gap_cells[0] - 1]]}; fill them on purpose with gap_policy "
-            "'zero' or 'interpolate' (docs/data-format.md)")
+            f"row {table.rows[row_of_cell[gap_cells[0] - 1]]}; fill them on purpose with a gap policy "
+            f"({SET_GAP_POLICY})")
     if gap_policy == "zero":
         pv_c[~measured], load_c[~measured] = 0.0, load_w.mean()
     elif gap_policy == "interpolate":

@@ -14,7 +14,13 @@ from ewh_sim.forecast import house_forecast_features
 from ewh_sim.importer import load_house
 from msg_schemas.contract import HOUSEHOLD
 from msg_schemas.convert import clock_seconds, to_msg
-from msg_schemas.rosnode import clock_subscription, declare, parameters_declared, record_publisher, run
+from msg_schemas.rosnode import (
+    clock_subscription,
+    declare,
+    parameters_declared,
+    record_publisher,
+    run,
+)
 
 
 class PlaybackNode(Node):

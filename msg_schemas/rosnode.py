@@ -24,6 +24,7 @@ import textwrap
 import threading
 import tokenize
 from collections.abc import Callable
+from contextlib import contextmanager
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -192,7 +193,7 @@ def print_help(node_factory: Callable[[], Node], args: list[str] | None) -> int:
         destroy = node.destroy_node
     except _ParametersListed as listed:  # half built: only the base class knows how to go
         node = listed.node
-        destroy = lambda: Node.destroy_node(node)  # noqa: E731
+        destroy = lambda: Node.destroy_node(node)
     except (ValueError, OSError) as err:
         problem = str(err)
     finally:
@@ -215,16 +216,18 @@ def print_help(node_factory: Callable[[], Node], args: list[str] | None) -> int:
     return 0
 
 
-def stop_on_signals() -> threading.Event:
-    """An event SIGINT and SIGTERM set instead of raising, so a stop never interrupts C++ code."""
+@contextmanager
+def stop_on_signals():
+    """An event that SIGINT and SIGTERM set instead of raising, so a stop never lands inside C++
+    code; the previous handlers come back on exit."""
     stop = threading.Event()
-
-    def handler(signum, frame) -> None:
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-    return stop
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run(node_factory: Callable[[], Node], args=None,
@@ -233,24 +236,24 @@ def run(node_factory: Callable[[], Node], args=None,
     unusable file exits with status 2 and its message; `--help` lists the parameters."""
     if wants_help(args):
         sys.exit(print_help(node_factory, args))
-    stop = stop_on_signals()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = node_factory()
-    except (ValueError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    node.get_logger().info(startup_line(node))
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
-        while not stop.is_set() and rclpy.ok() and not done(node):
-            executor.spin_once(timeout_sec=0.2)
-    except ExternalShutdownException:
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    with stop_on_signals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = node_factory()
+        except (ValueError, OSError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            rclpy.try_shutdown()
+            sys.exit(2)
+        node.get_logger().info(startup_line(node))
+        executor = EventsExecutor()
+        executor.add_node(node)
+        try:
+            # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
+            while not stop.is_set() and rclpy.ok() and not done(node):
+                executor.spin_once(timeout_sec=0.2)
+        except ExternalShutdownException:
+            pass
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown()

@@ -25,7 +25,11 @@ import paho.mqtt.client as mqtt
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.hardware.bridge_config import BridgeConfig, BridgeConfigError, load_config
+from ewh_control.hardware.bridge_config import (
+    BridgeConfig,
+    BridgeConfigError,
+    load_config,
+)
 from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE

@@ -45,7 +45,13 @@ from ewh_control.recording.bag import (
 )
 from msg_schemas.contract import CLOCK, HOUSEHOLD
 from msg_schemas.convert import clock_msg, clock_seconds, qos_profile, to_msg
-from msg_schemas.rosnode import clock_subscription, declare, parameters_declared, record_publisher, run
+from msg_schemas.rosnode import (
+    clock_subscription,
+    declare,
+    parameters_declared,
+    record_publisher,
+    run,
+)
 
 BATCH = 200  # messages per timer tick with --fast, so other nodes on the executor get turns
 TICK_S = 0.002
