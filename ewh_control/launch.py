@@ -440,11 +440,15 @@ def start_in_process(params: dict, log_level: str, nodes: dict = NODES) -> dict:
 
 def start_processes(params: dict, log_level: str, nodes: dict = NODES) -> dict[str, subprocess.Popen]:
     """Start each node with this interpreter and environment (the ROS wheels need both)."""
+    from msg_schemas.rosnode import LAUNCHER_PID_ENV
+
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    env[LAUNCHER_PID_ENV] = str(os.getpid())  # a node outliving this process stops by itself
     # Own process group: a Ctrl-C at the terminal reaches only the launcher, which stops the
-    # nodes in order (the recorder last, so it has everything the others published).
+    # nodes in order (the recorder last, so it has everything the others published). Should the
+    # launcher die without stopping them, they see it (LAUNCHER_PID_ENV) and stop.
     return {name: subprocess.Popen([sys.executable, "-m", module, *ros_args(params[name], log_level)],
                                    env=env, stdin=subprocess.DEVNULL, process_group=0)
             for name, (module, _) in nodes.items()}

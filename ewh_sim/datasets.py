@@ -213,10 +213,10 @@ def summary_row(name: str) -> dict:
 
 
 def _format_summary(row: dict) -> str:
-    where = "shipped" if row["name"] in SPECS else "generated: one fixed year per seed, seed 0"
-    lines = [f"{row['name']} ({where}): {row['days']:.0f} days, PV {row['pv_kwh']:.2f} kWh, "
+    generated = "" if row["name"] in SPECS else " (generated: one fixed year per seed; seed 0)"
+    lines = [f"{row['name']}: {row['days']:.0f} days, PV {row['pv_kwh']:.2f} kWh, "
              f"load {row['load_kwh']:.2f} kWh, DHW {row['draw_l_per_day']:.2f} l/day, "
-             f"P_inv {row['inverter_w']:.0f} W"]
+             f"P_inv {row['inverter_w']:.0f} W{generated}"]
     if "table1" in row:
         t = row["table1"]
         lines.append(f"  Table 1: PV {t['pv_kwh']:.2f} kWh, load {t['load_kwh']:.2f} kWh, "

@@ -39,6 +39,9 @@ from msg_schemas.contract import CLOCK, Record
 from msg_schemas.convert import SchemaError, from_msg, qos_profile
 
 HELP_FLAGS = ("-h", "--help")
+# Set by the launcher for the nodes it starts: a node whose launcher is gone (killed, its terminal
+# closed) stops by itself instead of waiting for a loop that will never run again.
+LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
 _ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
 _listing = False  # true while `--help` constructs a node only to list its parameters
 
@@ -245,12 +248,16 @@ def run(node_factory: Callable[[], Node], args=None,
             rclpy.try_shutdown()
             sys.exit(2)
         node.get_logger().info(startup_line(node))
+        launcher = int(os.environ.get(LAUNCHER_PID_ENV, "0"))
         executor = EventsExecutor()
         executor.add_node(node)
         try:
             # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
             while not stop.is_set() and rclpy.ok() and not done(node):
                 executor.spin_once(timeout_sec=0.2)
+                if launcher and os.getppid() != launcher:
+                    node.get_logger().warning(f"the launcher (pid {launcher}) is gone; stopping")
+                    break
         except ExternalShutdownException:
             pass
         finally:

@@ -1,0 +1,353 @@
+"""The first run as a new user meets it: progress, Ctrl-C, --house FILE, --help, the bootstrap.
+
+Nothing here sleeps and hopes: each test waits for what the program prints (a progress line, a
+start-up line), with generous limits only as a guard against hangs.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.reader import make_reader
+
+from ewh_control import launch
+from ewh_control.recording.bag import read_log
+from ewh_control.simulation import make_scenario, run_in_process
+from ewh_sim.household import default_house
+from msg_schemas.contract import EWH_POWER
+
+ROOT = Path(__file__).resolve().parents[1]
+ABORTS = ("Traceback", "terminate called", "Fatal Python error", "KeyboardInterrupt", "Aborted")
+PROGRESS = re.compile(r"simulating: +\d+%\|[^|]*\| (\d+)/(\d+) steps, at (\d{4}-\d\d-\d\d \d\d:\d\d) "
+                      r"\[[\d:]+<[\d:?]+, +[\d.?]+ ?(step/s|s/step)\]")
+
+
+class Output:
+    """Collects a stream of a child process in a thread, so a test can wait for a pattern."""
+
+    def __init__(self, stream):
+        self.text, self.lock = "", threading.Lock()
+        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream) -> None:
+        for chunk in iter(lambda: stream.read1(4096) if hasattr(stream, "read1") else stream.read(1), b""):
+            with self.lock:
+                self.text += chunk.decode(errors="replace")
+
+    def wait_for(self, predicate, timeout_s: float, what: str):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                found = predicate(self.text)
+            if found:
+                return found
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}; output so far:\n{self.text[-3000:]}")
+
+
+def _measured_csv(path: Path, quarters: int, drop: range = range(0)) -> Path:
+    """A plausible measured file: `quarters` 15-min rows from 1 October 2021, local time."""
+    t = pd.date_range("2021-10-01 00:00", periods=quarters, freq="15min", tz="Europe/Brussels")
+    k = np.arange(quarters)
+    frame = pd.DataFrame({"timestamp": [x.isoformat() for x in t],
+                          "pv_w": np.clip(3000 * np.sin(2 * np.pi * (k % 96 - 24) / 96 / 1.5), 0, None).round(1),
+                          "load_w": 350.0 + 400.0 * (k % 96 > 70), "draw_l": 6.0 * (k % 8 == 0)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frame.drop(index=list(drop)).to_csv(path, index=False)
+    return path
+
+
+# --- Ctrl-C -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("one_process", [False, True])
+def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(ros_domain, dds_shm_cleanup,
+                                                                       tmp_path, one_process):
+    """SIGINT once steps ran: exit 130, no traceback or abort anywhere, a closed MCAP, and a
+    summary of exactly the steps that ran (its element energy equals the recording's)."""
+    runs = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "ewh_control.launch", "--controller", "hc", "--runs-dir", str(runs),
+           "--domain-id", str(ros_domain)] + (["--one-process"] if one_process else [])
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)  # its own group, as a shell job
+    out, err = Output(proc.stdout), Output(proc.stderr)
+    try:
+        def progressed(text):
+            lines = [m for m in PROGRESS.finditer(text) if int(m.group(1)) >= 100]
+            return lines[-1] if lines else None
+
+        seen = err.wait_for(progressed, 180, "100 steps on the progress bar")
+        assert int(seen.group(2)) == 365 * 96 and seen.group(3).startswith("2021-10-0")
+        assert "recording to " in out.text
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C at a terminal sends
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    out.thread.join(10)
+    err.thread.join(10)
+    text = out.text + err.text
+    assert proc.returncode == launch.INTERRUPTED, text
+    for word in ABORTS:
+        assert word not in text, text
+    (folder,) = runs.iterdir()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["steps_planned"] == 365 * 96
+    steps = summary["steps"]
+    assert int(seen.group(1)) <= steps < 365 * 96
+    assert f"interrupted after {steps} of {365 * 96} steps" in out.text
+    assert f"recorded to {folder}/" in out.text and "bill " in out.text
+    (mcap,) = folder.glob("*.mcap")
+    with mcap.open("rb") as f:  # closed: summary section and footer present
+        stats = make_reader(f).get_summary().statistics
+    assert stats.message_count >= 6 * steps
+    start_s = default_house(days=1).start_s
+    power = {m.value["stamp_s"]: m.value["p_ewh_w"] for m in read_log(mcap, [EWH_POWER.topic])}
+    ran = [power[start_s + 900.0 * k] for k in range(steps)]
+    assert summary["ewh_kwh"] == pytest.approx(sum(ran) * 0.25 / 1000, rel=1e-12)
+
+
+# --- --house FILE ---------------------------------------------------------------------------
+
+
+def test_house_file_runs_whole_from_the_callers_directory_into_a_folder_named_by_its_stem(
+        ros_domain, dds_shm_cleanup, tmp_path):
+    """`scripts/run --house data/my_house.csv` from elsewhere: the whole file (2.5 days), the
+    path taken from the caller's directory, the run folder named `..._my_house_hc_2.5d`."""
+    _measured_csv(tmp_path / "data" / "my_house.csv", 240)
+    out = subprocess.run([str(ROOT / "scripts" / "run"), "--house", "data/my_house.csv", "--controller", "hc",
+                          "--one-process", "--runs-dir", "runs", "--domain-id", str(ros_domain),
+                          "--no-progress"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert re.fullmatch(r"\d{8}T\d{6}Z_my_house_hc_2\.5d", folder.name), folder.name
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["steps"] == 240
+    expected = run_in_process(make_scenario(str(tmp_path / "data" / "my_house.csv"), days=0, controller="hc"))
+    assert summary["bill_eur"]["total_eur"] == expected.meter.bill().total_eur
+
+
+def test_days_beyond_a_file_are_refused_saying_how_many_there_are(tmp_path, capsys):
+    path = _measured_csv(tmp_path / "short.csv", 292)  # 3.04 days
+    assert launch.main(["--house", str(path), "--days", "4", "--no-record"]) == 2
+    assert "the data have 3.04 days; use --days 3, or 0 for all of it" in capsys.readouterr().err
+    assert launch.main(["--house", str(path), "--days", "2", "--first-day", "2", "--no-record"]) == 2
+    assert "1.04 days from day 2 on; use --days 1" in capsys.readouterr().err
+    assert make_scenario(str(path), days=0).n_steps == 292
+    assert make_scenario(str(path), days=0, first_day=1).n_steps == 292 - 96
+    assert make_scenario("house1", days=0, first_day=360).n_steps == 5 * 96
+
+
+def test_gap_policy_is_a_launcher_option_and_the_gap_error_names_it(tmp_path, capsys):
+    path = _measured_csv(tmp_path / "gappy.csv", 192, drop=range(50, 54))
+    assert launch.main(["--house", str(path), "--no-record"]) == 2
+    err = capsys.readouterr().err
+    assert "4 missing 900 s interval(s)" in err and "--gap-policy zero|interpolate" in err
+    args = launch.parse_args(["--house", str(path), "--gap-policy", "interpolate"])
+    scenario = make_scenario(args.house, days=args.days, gap_policy=args.gap_policy)
+    assert scenario.n_steps == 192
+    assert launch.node_parameters(scenario, args)["playback"]["gap_policy"] == "interpolate"
+    node = subprocess.run([sys.executable, "-m", "ewh_sim.playback_node", "--ros-args", "-p",
+                           f"house:={path}"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert node.returncode == 2 and "-p gap_policy:=zero|interpolate" in node.stderr, node.stderr
+
+
+def test_launcher_help_names_house_name_or_file_and_the_gap_policy(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        launch.parse_args(["--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert "--house NAME|FILE" in text and "--gap-policy {refuse,zero,interpolate}" in text
+    assert "--no-progress" in text
+
+
+# --- the default house ------------------------------------------------------------------------
+
+
+def test_default_house_is_one_fixed_year_whose_first_week_a_7_day_run_sees():
+    year, week = default_house(), default_house(days=7)
+    for field in ("pv_w", "load_w", "draw_l"):
+        np.testing.assert_array_equal(getattr(week, field), getattr(year, field)[:7 * 96], err_msg=field)
+    a, b = make_scenario(days=7, controller="hc"), make_scenario(days=0, controller="hc")
+    assert b.n_steps == 365 * 96
+    for got, want in zip(a.forecast, b.forecast):
+        np.testing.assert_array_equal(got, want[:7 * 96])
+    short = run_in_process(a).trace
+    longer = run_in_process(make_scenario(days=14, controller="hc")).trace
+    np.testing.assert_array_equal(short.u, longer.u[:7 * 96])
+    np.testing.assert_array_equal(short.t_top_c, longer.t_top_c[:7 * 96])
+    with pytest.raises(ValueError, match="default house is one year"):
+        default_house(days=366)
+
+
+def test_datasets_summary_lists_the_default_house():
+    out = subprocess.run([sys.executable, "-m", "ewh_sim.datasets", "summary"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"^default: 365 days, PV [\d.]+ kWh", out.stdout, re.M), out.stdout
+    assert "house5: 365 days" in out.stdout
+
+
+# --- node executables -------------------------------------------------------------------------
+
+
+def entry_points() -> dict[str, str]:
+    """setup.py's console scripts: executable name -> module."""
+    text = (ROOT / "setup.py").read_text()
+    return dict(re.findall(r'"(\w+) = ([\w.]+):main"', text))
+
+
+NODES = ("agent", "plant", "playback", "tariff_monitor", "recorder", "mqtt_bridge", "p1_reader")
+PARAM_LINE = re.compile(r"^  (\w+) \((\w+), (.*?)\)(?:: (.*))?$")
+
+
+@pytest.mark.parametrize("exe", NODES)
+def test_node_executables_list_their_parameters_on_help_and_exit(tmp_path, exe):
+    """--help prints every parameter with a description and exits 0 at once, starting nothing
+    (no file written, nothing opened), also with parameters that would stop the node."""
+    module = entry_points()[exe]
+    out = subprocess.run([sys.executable, "-m", module, "--help"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "Traceback" not in out.stderr and list(tmp_path.iterdir()) == []
+    lines = [PARAM_LINE.match(line) for line in out.stdout.splitlines() if line.startswith("  ")]
+    params = {m.group(1): m for m in lines if m}
+    assert len(params) >= 3 and "use_sim_time" in params, out.stdout
+    undescribed = [name for name, m in params.items() if not m.group(4)]
+    assert not undescribed, f"{exe}: parameters without a description: {undescribed}"
+
+
+def test_help_applies_the_given_parameters(tmp_path):
+    """The parameters listed are those the given values declare (rbc on the wall clock)."""
+    out = subprocess.run([sys.executable, "-m", "ewh_control.agent_node", "--help", "--ros-args", "-p",
+                          "controller:=rbc", "-p", "clock_mode:=wall"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "  t_rbc_h (float, 11.0): " in out.stdout and "  period_s (float, 900.0): " in out.stdout
+    assert "  controller (str, 'rbc'): " in out.stdout
+    replay = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", "--ros-args", "--help"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert replay.returncode == 0 and "  recording (str, ''): " in replay.stdout, replay.stderr
+
+
+@pytest.mark.parametrize("exe, params, shown", [
+    ("agent", ["controller:=rbc", "t_rbc_h:=12.0"], "t_rbc_h=12.0"),
+    ("plant", ["n_steps:=4"], "n_steps=4"),
+    ("playback", ["days:=1"], "days=1"),
+    ("tariff_monitor", ["peak_floor_kw:=3.0"], "peak_floor_kw=3.0"),
+    ("recorder", ["output:=OUT/r_0.mcap"], "output='OUT/r_0.mcap'"),
+    ("p1_reader", ["source:=tcp://127.0.0.1:9"], "source='tcp://127.0.0.1:9'"),
+])
+def test_nodes_log_their_effective_parameters_once_and_stop_cleanly_on_sigint(
+        ros_domain, dds_shm_cleanup, tmp_path, exe, params, shown):
+    params = [p.replace("OUT", str(tmp_path)) for p in params]
+    shown = shown.replace("OUT", str(tmp_path))
+    cmd = [sys.executable, "-m", entry_points()[exe], "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = Output(proc.stdout), Output(proc.stderr)
+    try:
+        line = err.wait_for(lambda t: re.search(r"started with (.*)", t), 60, "the start-up line")
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err.thread.join(10)
+    assert shown in line.group(1) and "use_sim_time=" in line.group(1)
+    assert err.text.count("started with") == 1
+    assert proc.returncode == 0, err.text
+    for word in ABORTS:
+        assert word not in err.text + out.text, err.text
+
+
+# --- bootstrap --------------------------------------------------------------------------------
+
+
+def test_bootstrap_says_each_stage_and_nothing_once_done(tmp_path):
+    """A first bootstrap prints one line per stage (with its duration); an up-to-date one is
+    silent. The interpreter is a logging stand-in: the stages, not pip, are under test."""
+    (tmp_path / "scripts").mkdir()
+    script = tmp_path / "scripts" / "bootstrap"
+    script.write_text((ROOT / "scripts" / "bootstrap").read_text())
+    script.chmod(0o755)
+    (tmp_path / "requirements.lock").write_text("numpy==2.4.0\n# comment\ntqdm==4.70.1\n")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    python = bin_dir / "python3.11"
+    python.write_text('#!/bin/sh\necho "$0 $*" >> "$LOG"\n'
+                      'if [ "$1 $2" = "-m venv" ]; then mkdir -p "$3/bin"; cp "$0" "$3/bin/python"; fi\n')
+    python.chmod(0o755)
+    (bin_dir / "mosquitto").write_text("#!/bin/sh\n")
+    (bin_dir / "mosquitto").chmod(0o755)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "PYTHON": str(python),
+           "LOG": str(tmp_path / "calls.log")}
+    first = subprocess.run([str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert first.returncode == 0, first.stderr
+    lines = first.stderr.splitlines()
+    assert [line.split(" ...")[0].split(" (")[0] for line in lines] == [
+        "bootstrap: creating .venv with " + str(python), "bootstrap: .venv created",
+        "bootstrap: installing pip 26.3",
+        "bootstrap: installing the 2 pinned packages of requirements.lock into .venv",
+        "bootstrap: packages installed"], lines
+    assert "-r requirements.lock" in (tmp_path / "calls.log").read_text()
+    again = subprocess.run([str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and again.stderr == ""
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is `pid` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return False
+    return fields[0] != "Z"
+
+
+def test_nodes_stop_by_themselves_when_the_launcher_is_killed(ros_domain, dds_shm_cleanup, tmp_path):
+    """SIGKILL leaves the launcher no chance to stop its nodes (in their own process groups):
+    each sees its launcher gone and stops, rather than waiting forever."""
+    cmd = [sys.executable, "-m", "ewh_control.launch", "--controller", "hc", "--no-record",
+           "--domain-id", str(ros_domain)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    err = Output(proc.stderr)
+    try:
+        err.wait_for(lambda t: [m for m in PROGRESS.finditer(t) if int(m.group(1)) >= 50], 180,
+                     "50 steps on the progress bar")
+        nodes = _children(proc.pid)
+        assert len(nodes) == 4, nodes
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 60
+        while any(_alive(n) for n in nodes) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [n for n in nodes if _alive(n)]
+    finally:
+        for n in _children(proc.pid) + [n for n in locals().get("nodes", []) if _alive(n)]:
+            os.kill(n, signal.SIGKILL)
+    assert not left, f"nodes still running after their launcher was killed: {left}"
