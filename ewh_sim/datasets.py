@@ -287,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if differ else 0
     if args.command == "list":
         for name in BUILTIN_HOUSES:
-            where = f"shipped, starts {SPECS[name].start}" if name in SPECS else "generated on the fly"
+            where = (f"shipped, starts {SPECS[name].start}" if name in SPECS
+                     else "generated on the fly: one fixed year per seed, starts 2021-10-01")
             print(f"{name}: {where}")
         return 0
     if args.command == "summary":
