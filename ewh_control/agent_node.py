@@ -29,10 +29,14 @@ class AgentNode(Node):
     def __init__(self, **kwargs):
         super().__init__("ewh_agent", **kwargs)
         band = dataclass_from_params(self, ComfortBand)
-        self.controller = dataclass_from_params(self, controller_class(declare(self, "controller", "hc")))
-        clock_mode = declare(self, "clock_mode", "sim")
-        self.core = AgentCore(self.controller, band, self.get_logger(), declare(self, "state_file", ""),
-                              declare(self, "state_every_steps", 1))
+        self.controller = dataclass_from_params(self, controller_class(
+            declare(self, "controller", "hc", "hc, rbc, ppo or mpc")))
+        clock_mode = declare(self, "clock_mode", "sim", "sim: lockstep on /clock; wall: real time "
+                             "(a real heater), decide each local period")
+        state_file = declare(self, "state_file", "", "file keeping the agent's state across restarts "
+                             "(empty: none)")
+        every = declare(self, "state_every_steps", 1, "save the state every N-th decision")
+        self.core = AgentCore(self.controller, band, self.get_logger(), state_file, every)
         if clock_mode == "sim":
             self._wire_lockstep()
         elif clock_mode == "wall":
@@ -50,11 +54,11 @@ class AgentNode(Node):
             self.power_sub = record_subscription(self, EWH_POWER, lambda v: self.publish(agent.on_power(v)))
 
     def _wire_wall_clock(self) -> None:
-        period_s = declare(self, "period_s", 900.0)
-        stale_s = declare(self, "stale_s", 300.0)
+        period_s = declare(self, "period_s", 900.0, "wall mode: decision period (s)")
+        stale_s = declare(self, "stale_s", 300.0, "wall mode: a state older than this (s) is missing")
         # the ppo controller declares `timezone` too: one local clock for both
         timezone = (self.get_parameter("timezone").value if self.has_parameter("timezone")
-                    else declare(self, "timezone", "Europe/Brussels"))
+                    else declare(self, "timezone", "Europe/Brussels", "local clock of the periods"))
         self.agent = agent = PeriodAgent(self.core, period_s, stale_s, check_period(period_s, timezone),
                                          time.time())
         self.command_pub = record_publisher(self, live(EWH_COMMAND))
