@@ -31,7 +31,15 @@ FILE_SUFFIXES = (".csv", ".parquet")
 MIN_PEAK_W = 20.0  # a power column peaking below this (but above 0) holds kW, not W
 MAX_PV_W = 100_000.0  # above any household PV installation: the values are 1000x too large
 MAX_MEAN_LOAD_W = 20_000.0  # a mean inflexible load above this is W * 1000 (mW, or W in a kW column)
+MAX_LOAD_W = 50_000.0  # one interval's load above any household connection (3 x 63 A at 400 V: 43.6 kVA)
 MAX_DRAW_L_PER_900_S = 500.0  # 33 L/min for a whole quarter: beyond any household's taps
+
+# Size limits, checked before the memory is taken, so a huge or sparse file is refused, not a
+# MemoryError: 2 million rows is 3.8 years of 1-min data; 10 million intervals on the file's
+# grid is 19 years of 1-min data (a sparse file with a stray year in a timestamp spans far more).
+MAX_FILE_BYTES = 200 * 2**20
+MAX_ROWS = 2_000_000
+MAX_INTERVALS = 10_000_000
 
 # Column alternatives per quantity and their factor to SI (W, L).
 _COLUMNS = {
@@ -114,6 +122,11 @@ class _Table:
         if not path.is_file():
             raise ValueError(f"{path}: no such file")
         try:
+            size = path.stat().st_size
+            if size > MAX_FILE_BYTES:
+                raise ValueError(f"{path}: {size} bytes, more than the {MAX_FILE_BYTES // 2**20} MiB "
+                                 "this reader takes; keep only the columns timestamp, pv, load and "
+                                 "draw, or split the file by year")
             raw = path.read_bytes()
         except OSError as err:
             raise ValueError(f"{path}: cannot read: {err.strerror}") from None
@@ -290,6 +303,13 @@ class _Table:
         if mean > MAX_MEAN_LOAD_W:
             raise self.error("load", np.arange(self.rows.size), f"mean {mean / 1000:g} kW is beyond a "
                                                                 f"household; {self._too_large_fix('load')}")
+        bad = np.flatnonzero(load_w > MAX_LOAD_W)
+        if bad.size:  # one absurd sample (a meter glitch) moves no mean but sets a capacity peak
+            raise self.error("load", bad, f"{load_w[bad[0]] / 1000:g} kW at {self.label(bad[0])} is "
+                                          f"beyond any household connection ({MAX_LOAD_W / 1000:g} kW); "
+                                          "correct the row, or delete it and choose gap_policy "
+                                          f"'interpolate'; if many rows are this large, "
+                                          f"{self._too_large_fix('load')}")
 
     def _too_large_fix(self, quantity: str) -> str:
         if self.names[quantity].endswith("_kw"):
@@ -313,6 +333,9 @@ def _read_csv(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]
             if header is None:
                 header, header_line = [f.strip() for f in fields], reader.line_num
             else:
+                if len(records) == MAX_ROWS:
+                    raise ValueError(f"{path}: row {reader.line_num}: more than {MAX_ROWS} data rows; "
+                                     "split the file by year, or resample it to a coarser interval")
                 records.append(fields)
                 lines.append(reader.line_num)
     except csv.Error as err:
@@ -339,7 +362,11 @@ def _read_csv(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]
 
 def _read_parquet(path: Path, raw: bytes) -> tuple[dict[str, pd.Series], np.ndarray]:
     try:
-        table = pq.read_table(pa.BufferReader(raw))
+        file = pq.ParquetFile(pa.BufferReader(raw))
+        if file.metadata.num_rows > MAX_ROWS:
+            raise ValueError(f"{path}: {file.metadata.num_rows} data rows, more than {MAX_ROWS}; split "
+                             "the file by year, or resample it to a coarser interval")
+        table = file.read()
     except (OSError, pa.ArrowException) as err:
         raise ValueError(f"{path}: not a readable Parquet file (truncated or damaged?): {err}") from None
     if table.num_rows == 0:
@@ -367,6 +394,14 @@ def _resample(table: _Table, tz: ZoneInfo, gap_policy: str, step_s: int, name: s
     per_row, per_step = interval_s // cell_s, step_s // cell_s
     first_cell = (t_s - t_s[0]) // cell_s
     n_cells = int(first_cell[-1]) + per_row
+    if n_cells > MAX_INTERVALS:  # a sparse file: few rows, but a span too long to hold on its grid
+        i = int(np.argmax(np.diff(t_s))) + 1
+        raise table.error("timestamp", [0, t_s.size - 1],
+                          f"the rows span {(t_s[-1] - t_s[0]) / 86400:.0f} days, {n_cells} intervals of "
+                          f"{cell_s} s, more than the {MAX_INTERVALS} this reader takes; the longest gap "
+                          f"is from {table.label(i - 1)!r} (row {table.rows[i - 1]}) to "
+                          f"{table.label(i)!r} (row {table.rows[i]}): check those timestamps, or split "
+                          "the file")
     row_of_cell = np.full(n_cells, -1)
     row_of_cell[(first_cell[:, None] + np.arange(per_row)).ravel()] = np.repeat(np.arange(t_s.size), per_row)
     measured = row_of_cell >= 0

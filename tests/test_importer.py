@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ewh_sim import importer
 from ewh_sim.importer import GAP_POLICIES, load_house, read_household
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -265,6 +266,52 @@ def test_unknown_gap_policy_lists_the_valid_names(tmp_path):
 def test_unit_mistakes_are_caught(tmp_path, header, values, fragments):
     rows = regular_rows("2021-06-01T00:00", 6, **{"pv": 1000.0, "load": 500.0, **values})
     raises(csv_file(tmp_path, rows, header=header), *fragments)
+
+
+def test_one_absurd_load_sample_in_a_plausible_file_is_refused(tmp_path):
+    """A meter glitch of 2 MW in one quarter moves no mean, but it would set the capacity peak."""
+    frame = example_frame()
+    frame.loc[100, "load_w"] = 2_000_000.0
+    path = tmp_path / "glitch.csv"
+    frame.to_csv(path, index=False)
+    raises(path, "row 102, column load_w", "2000 kW", frame.timestamp[100], "interpolate")
+    frame.loc[100, "load_w"] = 45_000.0  # a big 3 x 63 A connection at its limit: still a household
+    frame.to_csv(path, index=False)
+    assert read_household(path).load_w.max() > 10_000
+    load_kw = np.full(120, 0.4)
+    load_kw[2] = 2000.0
+    path = csv_file(tmp_path, regular_rows("2021-06-01T00:00", 120, load=load_kw),
+                    header="timestamp,pv_w,load_kw,draw_l")
+    raises(path, "row 4, column load_kw", "2000 kW")
+
+
+# --- size limits -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_huge_file_is_refused_before_it_is_read(tmp_path, suffix):
+    path = tmp_path / f"huge{suffix}"
+    with path.open("wb") as f:  # a sparse file: 200 MiB to stat(), no disk used
+        f.truncate(importer.MAX_FILE_BYTES + 1)
+    raises(path, f"{importer.MAX_FILE_BYTES + 1} bytes", "200 MiB")
+
+
+def test_more_rows_than_the_limit_are_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(importer, "MAX_ROWS", 12)
+    assert len(read_household(csv_file(tmp_path, regular_rows("2021-06-01T00:00", 12)))) == 4
+    raises(csv_file(tmp_path, regular_rows("2021-06-01T00:00", 13)), "row 14", "more than 12 data rows")
+    path = tmp_path / "rows.parquet"
+    pd.read_csv(csv_file(tmp_path, regular_rows("2021-06-01T00:00", 13))).to_parquet(path)
+    raises(path, "13 data rows, more than 12")
+
+
+def test_a_sparse_span_is_refused_naming_the_longest_gap(tmp_path):
+    """Three 1-min rows and a stray year: 200 years on a 60 s grid would not fit in memory."""
+    rows = regular_rows("2021-06-01T00:00", 3, interval_s=60)
+    rows.append("2221-06-01T00:00:00+02:00,0.0,500.0,0.0")
+    for policy in ("refuse", "interpolate"):
+        raises(csv_file(tmp_path, rows), "rows 2, 5, column timestamp", "73048 days", "60 s",
+               "longest gap", "'2221-06-01T00:00:00+02:00' (row 5)", gap_policy=policy)
 
 
 # --- bad input -------------------------------------------------------------------------
