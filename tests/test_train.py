@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint, load_policy
+from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint, load_policy, save_checkpoint
 from ewh_control.learning.ppo import PPOConfig
 from ewh_control.learning.train import CHECKPOINT, FINAL, PRETRAINED, RESULTS, RunSpec, train
 
@@ -118,6 +119,95 @@ def test_another_architecture_or_config_is_refused(reference, tmp_path):
     (tmp_path / "x.safetensors").write_bytes(b"\x00" * 16)
     with pytest.raises(CheckpointError, match="x.safetensors"):
         load_policy(tmp_path / "x.safetensors")
+
+
+def _rewrite(src: Path, dst: Path, edit=lambda meta: None, drop: str | None = None) -> Path:
+    """A copy of a checkpoint with its header edited or a tensor left out, and a valid checksum."""
+    tensors, meta = load_checkpoint(src)
+    meta = json.loads(json.dumps(meta))
+    meta.pop("sha256")
+    edit(meta)
+    tensors.pop(drop, None)
+    save_checkpoint(dst, tensors, meta)
+    return dst
+
+
+def _set(key, value):
+    def edit(meta):
+        target, _, field = key.rpartition(".")
+        (meta[target] if target else meta)[field] = value
+    return edit
+
+
+def _delete(key):
+    def edit(meta):
+        target, _, field = key.rpartition(".")
+        del (meta[target] if target else meta)[field]
+    return edit
+
+
+@pytest.mark.parametrize("edit, message", [
+    *[(_delete(k), f"incomplete header: no {k}")
+      for k in ("phase", "update", "steps_done", "config", "architecture", "band", "run", "agents")],
+    (_set("agents", []), "header agents"), (_set("agents", [{"seed": 0}]), "header agents"),
+    (_set("update", "3"), "header field update is '3', expected a int"),
+    (_set("config", None), "header field config is None"),
+    (_set("phase", "middle"), "header phase 'middle'"),
+    (_delete("config.actor"), r"config lacks the architecture fields \['actor'\]"),
+    (_delete("band.t_min_c"), r"band lacks \['t_min_c'\]"),
+    (_set("band.t_min_c", "warm"), "config or band unusable"),
+    (_set("config.critic_hidden", 0), "config or band unusable"),
+    (_set("architecture.critic_hidden", 27), "disagrees with its config"),
+])
+def test_an_incomplete_header_with_a_valid_checksum_is_refused_by_every_reader(reference, tmp_path,
+                                                                               edit, message):
+    from ewh_control.learning.online import OnlineLearner
+    path = _rewrite(reference[0] / FINAL, tmp_path / "edited.safetensors", edit)
+    for read in (load_policy, OnlineLearner.from_checkpoint):
+        with pytest.raises(CheckpointError, match=message) as err:
+            read(path)
+        assert str(path) in str(err.value)
+    if "config" in message or "band" in message or "architecture" in message:
+        return  # the trainer compares config and architecture with its own, tested above
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    _rewrite(reference[0] / CHECKPOINT, run_dir / CHECKPOINT, edit)
+    with pytest.raises(CheckpointError, match=message) as err:
+        train(CFG, _run(run_dir), progress=False)
+    assert str(run_dir / CHECKPOINT) in str(err.value)
+
+
+@pytest.mark.parametrize("phase, tensor", [("pretrain", "reward_history"), ("pretrain", "ppo.rng.agent1"),
+                                           ("pretrain", "env.k"), ("pretrain", "ppo.model.critic.layers.0.bias"),
+                                           ("test", "trace.p_ewh_w")])
+def test_a_checkpoint_without_a_tensor_it_needs_is_refused(reference, tmp_path, phase, tensor):
+    source = tmp_path / "source"
+    if phase == "pretrain":
+        train(CFG, _run(source), progress=False, stop_after_updates=2)
+    else:
+        shutil.copytree(reference[0], source)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    if phase == "test":
+        shutil.copy(source / PRETRAINED, run_dir / PRETRAINED)
+    assert load_checkpoint(source / CHECKPOINT)[1]["phase"] == phase
+    _rewrite(source / CHECKPOINT, run_dir / CHECKPOINT, drop=tensor)
+    with pytest.raises(CheckpointError, match=f"no tensor {tensor} for the {phase} phase") as err:
+        train(CFG, _run(run_dir), progress=False)
+    assert str(run_dir / CHECKPOINT) in str(err.value)
+
+
+def test_the_grid_refuses_a_final_file_without_its_traces(reference, tmp_path):
+    from ewh_control.experiment.grid import Preset, _ppo_runs
+    preset = Preset(seeds=(0, 1), houses=("house1", "house4"), pretrain_years=2, days=2)
+    shutil.copytree(reference[0], tmp_path / "run")
+    assert len(list(_ppo_runs(tmp_path / "run", preset))) == 4
+    _rewrite(reference[0] / FINAL, tmp_path / "run" / FINAL, drop="trace.p_ewh_w")
+    with pytest.raises(CheckpointError, match="not the final file of a finished run .*no trace.p_ewh_w"):
+        list(_ppo_runs(tmp_path / "run", preset))
+    shutil.copy(reference[0] / PRETRAINED, tmp_path / "run" / FINAL)
+    with pytest.raises(CheckpointError, match=f"{tmp_path / 'run' / FINAL}: .*phase 'pretrain'"):
+        list(_ppo_runs(tmp_path / "run", preset))
 
 
 def test_the_cli_reports_a_bad_checkpoint(tmp_path):

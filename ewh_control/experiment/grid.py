@@ -37,7 +37,7 @@ import numpy as np
 
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController, RuleBasedController
-from ewh_control.learning.checkpoint import load_checkpoint
+from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
@@ -157,6 +157,11 @@ def _ppo_runs(run_dir: Path, preset: Preset):
     """(house, run, seed, trace, pretrain final-year reward) of every test-phase agent."""
     results = json.loads((run_dir / "results.json").read_text())
     tensors, meta = load_checkpoint(run_dir / FINAL)
+    missing = [f"trace.{f}" for f in TRACE_FIELDS if f"trace.{f}" not in tensors]
+    missing += ["agents[].pretrained_agent"] * any("pretrained_agent" not in a for a in meta["agents"])
+    if meta["phase"] != "test" or missing:
+        raise CheckpointError(f"{run_dir / FINAL}: not the final file of a finished run (phase "
+                              f"{meta['phase']!r}{', no ' + ', '.join(missing) if missing else ''})")
     pretrain_last = results["pretrain_mean_reward_kw_last_year"]
     envs_per_agent = len(tensors["trace.p_ewh_w"]) // len(meta["agents"])
     for j, agent in enumerate(meta["agents"]):
@@ -277,7 +282,11 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or ("docs/experiment" if args.preset == "full"
                             else f"runs/experiment-{args.preset}-report"))
     work = Path(args.work or f"runs/experiment-{args.preset}")
-    timings = run_grid(args.preset, out, work, args.jobs)
+    try:
+        timings = run_grid(args.preset, out, work, args.jobs)
+    except CheckpointError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     print(f"grid done in {timings['grid_wall_s']:.0f} s; report in {out / 'report.md'}")
     return 0
 

@@ -27,6 +27,10 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file."""
 
 
+# What every reader takes from the JSON header, checked at load so no reader meets a KeyError.
+_HEADER = {"format": str, "sha256": str, "phase": str, "update": int, "steps_done": int,
+           "config": dict, "architecture": dict, "band": dict, "run": dict, "agents": list}
+PHASES = ("pretrain", "test")
 
 def _digest(tensors: dict[str, torch.Tensor]) -> str:
     h = hashlib.sha256()
@@ -56,11 +60,33 @@ def load_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
         meta = json.loads(header["ewh_control"])
     except (KeyError, json.JSONDecodeError):
         raise CheckpointError(f"{path}: no ewh_control metadata; not a checkpoint of this trainer") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: ewh_control metadata is a {type(meta).__name__}, not an object")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("sha256") != _digest(tensors):
         raise CheckpointError(f"{path}: corrupted (SHA-256 of the tensors does not match its header)")
+    _check_header(path, meta)
     return tensors, meta
+
+
+def _check_header(path: Path, meta: dict) -> None:
+    """Every header field a reader uses is there with its type (the checksum covers tensors only)."""
+    missing = [k for k in _HEADER if k not in meta]
+    if missing:
+        raise CheckpointError(f"{path}: incomplete header: no {', '.join(missing)}")
+    for key, kind in _HEADER.items():
+        if not isinstance(meta[key], kind) or (kind is int and isinstance(meta[key], bool)):
+            raise CheckpointError(f"{path}: header field {key} is {meta[key]!r}, expected a "
+                                  f"{kind.__name__}")
+    if meta["phase"] not in PHASES:
+        raise CheckpointError(f"{path}: header phase {meta['phase']!r}, expected one of {PHASES}")
+    if meta["update"] < 0:
+        raise CheckpointError(f"{path}: header update {meta['update']} is negative")
+    if not meta["agents"] or not all(isinstance(a, dict) and isinstance(a.get("seed"), int)
+                                     and isinstance(a.get("house"), str) for a in meta["agents"]):
+        raise CheckpointError(f"{path}: header agents {meta['agents']!r}, expected a list of "
+                              "{seed, house} objects")
 
 
 # --- Using a trained policy -------------------------------------------------------------------
@@ -88,13 +114,37 @@ def checkpoint_agents(path: str | Path, agent: int) -> tuple[PPOConfig, ComfortB
     """Config, comfort band, `model.*` weights (all agents) and agent count of a trainer file;
     CheckpointError naming the file if it is unusable or holds no agent `agent`."""
     tensors, meta = load_checkpoint(Path(path))
-    fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
+    cfg, band = header_config(path, meta)
     n_agents = len(meta["agents"])
     if not 0 <= agent < n_agents:
         raise CheckpointError(f"{path}: holds agents 0..{n_agents - 1}, not {agent}")
     weights = {k[len("ppo."):]: v for k, v in tensors.items() if k.startswith("ppo.model.")}
-    return cfg, ComfortBand(**meta["band"]), weights, n_agents
+    if not weights:
+        raise CheckpointError(f"{path}: no ppo.model.* tensors; not a trainer file with agents")
+    return cfg, band, weights, n_agents
+
+
+def header_config(path: str | Path, meta: dict) -> tuple[PPOConfig, ComfortBand]:
+    """The PPOConfig and ComfortBand of a loaded header; the config must state the architecture
+    its header names and the band all its limits (a field left out would silently take today's
+    default)."""
+    fields = {f.name for f in dataclasses.fields(PPOConfig)}
+    stated = meta["architecture"]
+    absent = sorted(k for k in stated if k not in meta["config"])
+    if absent:
+        raise CheckpointError(f"{path}: header config lacks the architecture fields {absent}")
+    absent = sorted(f.name for f in dataclasses.fields(ComfortBand) if f.name not in meta["band"])
+    if absent:
+        raise CheckpointError(f"{path}: header band lacks {absent}")
+    try:
+        cfg = PPOConfig(**{k: v for k, v in meta["config"].items() if k in fields})
+        band = ComfortBand(**meta["band"])
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{path}: header config or band unusable: {err}") from None
+    if cfg.architecture() != stated:
+        raise CheckpointError(f"{path}: header architecture {stated} disagrees with its config "
+                              f"{cfg.architecture()}")
+    return cfg, band
 
 
 def load_policy(path: str | Path, agent: int = 0, greedy: bool = True) -> PolicyController:

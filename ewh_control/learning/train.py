@@ -134,7 +134,18 @@ class Phase:
             out[f"trace.{name}"] = torch.from_numpy(values)
         return out
 
-    def restore(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    def restore(self, path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        """This phase's state from a loaded checkpoint; CheckpointError naming `path` if a tensor
+        is missing or does not fit (the header and checksum were checked on loading)."""
+        missing = sorted(set(self.tensors()) - set(tensors))  # what this phase writes, bar Adam's
+        if missing:
+            raise CheckpointError(f"{path}: no tensor {', '.join(missing)} for the {self.name} phase")
+        try:
+            self._restore(tensors, meta)
+        except (KeyError, ValueError, RuntimeError, IndexError) as err:
+            raise CheckpointError(f"{path}: {self.name} state does not fit this run ({err})") from None
+
+    def _restore(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         self.ppo.load_state_tensors({k[4:]: v for k, v in tensors.items() if k.startswith("ppo.")})
         self.env.set_state({k[4:]: v.numpy() for k, v in tensors.items() if k.startswith("env.")})
         self.reward_history = [row for row in tensors["reward_history"].numpy()]
@@ -270,10 +281,10 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
     if (run_dir / PRETRAINED).exists():
         pre_tensors, pre_meta = load_checkpoint(run_dir / PRETRAINED)
         _check_compatible(run_dir / PRETRAINED, pre_meta, cfg, run)
-        pretrain.restore(pre_tensors, pre_meta)
+        pretrain.restore(run_dir / PRETRAINED, pre_tensors, pre_meta)
     else:
         if stored is not None and stored[1]["phase"] == "pretrain":
-            pretrain.restore(*stored)
+            pretrain.restore(ckpt, *stored)
         if not _run_phase(pretrain, cfg, run, band, agents, progress, budget):
             return None
         save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
@@ -282,7 +293,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
 
     test, test_agents = _test_phase(cfg, run, band, pre_weights)
     if stored is not None and stored[1]["phase"] == "test":
-        test.restore(*stored)
+        test.restore(ckpt, *stored)
     if not _run_phase(test, cfg, run, band, test_agents, progress, budget):
         return None
     save_checkpoint(run_dir / FINAL, test.tensors(), _meta(test, cfg, run, band, test_agents))
