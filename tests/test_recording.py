@@ -229,6 +229,63 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         "rosbag2_bagfile_information"]["message_count"] == len(got)
 
 
+def _killed_recording(path: Path, n: int = 400) -> bytes:
+    """The bytes a SIGKILLed recorder leaves: complete chunks, the open one cut, no summary."""
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+
+    rec = McapRecorder(path, chunk_size=4096)
+    rec.declare(HOUSEHOLD.topic, HOUSEHOLD.msg_type, [contract_qos_dict(HOUSEHOLD.qos)])
+    for k in range(n):
+        rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
+            "stamp_s": 1.6e9 + 900.0 * k, "pv_w": 0.0, "load_w": 300.0 + k, "draw_l": 0.0,
+            "f_e": 0.5, "f_p_w": 0.0})), k)
+    rec._file.flush()
+    data = path.read_bytes()
+    rec._file.close()
+    path.write_bytes(data[:-100])
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("alias", ["hard link", "symlink", "other path"])
+def test_recover_refuses_an_output_that_is_the_input_under_another_name(tmp_path, alias):
+    broken = tmp_path / "run" / "broken_0.mcap"
+    broken.parent.mkdir()
+    data = _killed_recording(broken)
+    out = tmp_path / "out_0.mcap"
+    if alias == "hard link":
+        os.link(broken, out)
+    elif alias == "symlink":
+        out.symlink_to(broken)
+    else:
+        out = tmp_path / "run" / ".." / "run" / "." / "broken_0.mcap"
+    got = subprocess.run([sys.executable, "-m", "ewh_control.recording.bag", "recover", str(broken), str(out)],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert got.returncode == 1 and "Traceback" not in got.stderr, got.stderr
+    assert f"{out}: is the same file as {broken}" in got.stderr
+    assert broken.read_bytes() == data
+    assert sorted(p.name for p in broken.parent.iterdir()) == ["broken_0.mcap"]
+
+
+def test_recover_writes_the_output_whole_or_not_at_all(tmp_path):
+    from ewh_control.recording.bag import recover
+
+    broken = tmp_path / "broken_0.mcap"
+    data = _killed_recording(broken)
+    out = tmp_path / "saved" / "saved_0.mcap"
+    out.parent.mkdir()
+    out.write_bytes(b"an older file of the same name")
+    counts, stopped = recover(broken, out)
+    assert stopped and 0 < counts[HOUSEHOLD.topic] < 400
+    assert [m.value["load_w"] for m in read_log(out)] == [300.0 + k for k in range(counts[HOUSEHOLD.topic])]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["metadata.yaml", "saved_0.mcap"]
+    assert broken.read_bytes() == data
+    with pytest.raises(RecordingError, match=f"{tmp_path / 'file' / 'x_0.mcap'}: cannot write"):
+        (tmp_path / "file").write_text("a file where a folder should be")
+        recover(broken, tmp_path / "file" / "x_0.mcap")
+
+
 def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):
     out = subprocess.run([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                           "-p", "topics:=/ewh/nope", "-p", "output:=/nonexistent/never.mcap"],
