@@ -286,6 +286,52 @@ def test_recover_writes_the_output_whole_or_not_at_all(tmp_path):
         recover(broken, tmp_path / "file" / "x_0.mcap")
 
 
+def test_a_valid_mcap_of_another_schema_names_what_it_holds_and_what_was_expected(tmp_path, capsys):
+    from mcap.writer import Writer
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("acme.Telemetry", "jsonschema", b"{}")
+        channel = w.register_channel("/telemetry", "json", schema)
+        for k in range(3):
+            w.add_message(channel, log_time=k, publish_time=k, data=b"{}")
+        w.finish()
+    assert analyze_cli.main([str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"{path}: nothing to meter" in err
+    assert "found: /telemetry (acme.Telemetry, 3 messages)" in err
+    assert (f"expected: {HOUSEHOLD.topic} ({HOUSEHOLD.msg_type} with fields '{HOUSEHOLD.label}'); "
+            f"{EWH_POWER.topic} ({EWH_POWER.msg_type} with fields '{EWH_POWER.label}')") in err
+    from ewh_control.recording.replay import household_inputs
+    with pytest.raises(RecordingError, match=f"no usable {HOUSEHOLD.topic}.*found: /telemetry"):
+        household_inputs(path)
+
+
+def test_a_foreign_type_on_a_contract_topic_is_named(tmp_path, capsys):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from msg_schemas.convert import to_msg
+
+    path = tmp_path / "foreign_0.mcap"
+    rec = McapRecorder(path)
+    rec.declare(HOUSEHOLD.topic, "std_msgs/msg/String", [], schema_text="string data\n")
+    rec.declare(EWH_POWER.topic, EWH_POWER.msg_type, [contract_qos_dict(EWH_POWER.qos)])
+    for k in range(4):
+        rec.add(HOUSEHOLD.topic, serialize_message(String(data=f"inputs {k}")), 2 * k)
+        rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
+            "stamp_s": 1.6e9 + 900.0 * k, "p_ewh_w": 0.0, "t_outlet_c": 50.0, "cutout": 0.0})), 2 * k + 1)
+    rec.close()
+    assert analyze_cli.main([str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"found: {EWH_POWER.topic} ({EWH_POWER.msg_type}, 4 messages); " \
+           f"{HOUSEHOLD.topic} (std_msgs/msg/String, 4 messages)" in err, err
+    assert (f"{HOUSEHOLD.topic}: 4 message(s) skipped, first {HOUSEHOLD.topic} at log time 0 ns: schema "
+            f"std_msgs/msg/String (cdr), expected {HOUSEHOLD.msg_type}") in err, err
+
+
 def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):
     out = subprocess.run([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                           "-p", "topics:=/ewh/nope", "-p", "output:=/nonexistent/never.mcap"],

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ewh_control.atomic import write_atomically, write_json_atomically
-from ewh_control.recording.bag import RecordingError, describe_gaps, read_log, step_gaps
+from ewh_control.recording.bag import RecordingError, describe_contents, describe_gaps, read_log, step_gaps
 from ewh_control.simulation import Trace, format_summary, summarize
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
@@ -87,8 +87,11 @@ def analyze(path: Path, tariff: TariffParams = TariffParams(), band: ComfortBand
     step_s = log.step_s()
     stamps, warnings = metered_stamps(log, step_s)
     if not stamps:
-        raise RecordingError(f"{path}: no step has both {HOUSEHOLD.topic} and {EWH_POWER.topic}; "
-                             "nothing to meter")
+        skipped = [w for w in log.warnings if w.startswith((f"{HOUSEHOLD.topic}: ", f"{EWH_POWER.topic}: "))
+                   and "skipped" in w]
+        raise RecordingError(f"{path}: nothing to meter: no step has both {HOUSEHOLD.topic} and "
+                             f"{EWH_POWER.topic}; {describe_contents(path, (HOUSEHOLD, EWH_POWER))}"
+                             + "".join(f"; {w}" for w in skipped))
     meter = TariffMeter(tariff, step_s=step_s)
     for stamp in stamps:  # the tariff monitor's own call sequence
         inputs, power = log.steps[HOUSEHOLD.topic][stamp], log.steps[EWH_POWER.topic][stamp]

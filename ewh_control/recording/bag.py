@@ -367,6 +367,41 @@ def _logged(schema, channel, message, factory, decoders) -> Logged:
     return Logged(channel.topic, message.log_time, message.publish_time, value)
 
 
+def channels_found(path: Path) -> dict[str, tuple[str, int]]:
+    """topic -> (schema name, message count) of a finished recording, to say what a file holds
+    when it holds nothing usable."""
+    found: dict[str, list] = {}
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            if summary is not None:
+                counts = summary.statistics.channel_message_counts if summary.statistics else {}
+                for cid, channel in summary.channels.items():
+                    schema = summary.schemas.get(channel.schema_id)
+                    entry = found.setdefault(channel.topic, [schema.name if schema else "<no schema>", 0])
+                    entry[1] += counts.get(cid, 0)
+                return {t: (name, n) for t, (name, n) in found.items()}
+            f.seek(0)
+            messages = make_reader(f).iter_messages()
+            for schema, channel, _ in _library_errors_named(path, messages):
+                found.setdefault(channel.topic, [schema.name if schema else "<no schema>", 0])[1] += 1
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot read ({err.strerror})") from None
+    except RecordingError:
+        raise
+    except Exception as err:  # McapError and friends from a damaged summary section
+        raise RecordingError(f"{path}: corrupted MCAP file ({type(err).__name__}: {err})") from None
+    return {t: (name, n) for t, (name, n) in found.items()}
+
+
+def describe_contents(path: Path, wanted: Iterable) -> str:
+    """'found: TOPIC (TYPE, N messages), ...; expected: TOPIC (TYPE with fields ...), ...'."""
+    found = channels_found(path)
+    have = "; ".join(f"{t} ({name}, {n} message{'s' * (n != 1)})" for t, (name, n) in sorted(found.items()))
+    want = "; ".join(f"{r.topic} ({r.msg_type} with fields '{r.label}')" for r in wanted)
+    return f"found: {have or 'no channels at all'}; expected: {want}"
+
+
 def step_gaps(stamps: Iterable[float], step_s: float) -> list[tuple[float, int]]:
     """(stamp after which steps are missing, how many) for a sorted stamp sequence."""
     gaps, previous = [], None

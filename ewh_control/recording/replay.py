@@ -39,6 +39,7 @@ from ewh_control.recording.bag import (
     RECORD_BY_TOPIC,
     RecordingError,
     contract_topics,
+    describe_contents,
     describe_gaps,
     read_log,
     step_gaps,
@@ -169,7 +170,8 @@ def household_inputs(path: Path, warn=print) -> dict[float, dict]:
         else:
             inputs.setdefault(m.value["stamp_s"], m.value)
     if not inputs:
-        raise RecordingError(f"{path}: no usable {HOUSEHOLD.topic} messages")
+        raise RecordingError(f"{path}: no usable {HOUSEHOLD.topic} messages; "
+                             f"{describe_contents(path, (HOUSEHOLD,))}")
     return inputs
 
 
