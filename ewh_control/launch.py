@@ -165,8 +165,12 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
     `nodes` and `playback_params` let a caller swap the household playback for another node.
     """
     timeout = args.timeout or 60.0 + 0.1 * scenario.n_steps
-    folder = (run_folder(args.runs_dir, house_label, scenario.controller, args.days)
-              if args.record else None)
+    try:
+        folder = (run_folder(args.runs_dir, house_label, scenario.controller, args.days)
+                  if args.record else None)
+    except OSError as err:
+        print(f"error: cannot create a run folder in {args.runs_dir}: {err.strerror}", file=sys.stderr)
+        return 1
     mcap = folder / f"{folder.name}_0.mcap" if folder else None
     params = node_parameters(scenario, args, mcap)
     if playback_params is not None:
@@ -189,10 +193,14 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
     if folder:
         complete = check_recording(folder, scenario.n_steps)
         summary["recording"] = str(mcap)
-        write_json_atomically(folder / "summary.json", summary)
+    for path in ([folder / "summary.json"] if folder else []) + ([args.json] if args.json else []):
+        try:
+            write_json_atomically(path, summary)
+        except OSError as err:  # a full disk: no half file is left (atomic write)
+            print(f"error: cannot write {path}: {err.strerror}", file=sys.stderr)
+            return 1
+    if folder:
         print(f"recorded to {folder}/")
-    if args.json:
-        write_json_atomically(args.json, summary)
     return 0 if agrees and complete else 1
 
 
@@ -245,7 +253,11 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
     started, children = {}, {}
     try:
         if one_process:
-            started = start_in_process(params, log_level, nodes)
+            try:
+                started = start_in_process(params, log_level, nodes)
+            except (ValueError, OSError) as err:  # as a node process reports it, and exits 2
+                print(f"error: {err}", file=sys.stderr)
+                return None
             for node in started.values():
                 executor.add_node(node)
         else:
@@ -255,6 +267,12 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
             executor.spin_once(timeout_sec=0.1)
             failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
                       and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
+            recorder = started.get("recorder")
+            if "recorder" in failed or (recorder is not None and recorder.failure):
+                print("error: the recorder stopped: "
+                      + (recorder.failure if recorder is not None else "see its error above")
+                      + "; the run is stopped", file=sys.stderr)
+                return None
             if failed:
                 print(f"error: node(s) exited early: {failed}", file=sys.stderr)
                 return None
@@ -283,7 +301,7 @@ def wait_for_recorder(executor, node, child: subprocess.Popen | None) -> None:
     """Let the recorder (in-process `node` or process `child`) finish recording every step."""
     deadline = time.monotonic() + RECORDER_GRACE_S
     if node is not None:
-        while not node.complete and time.monotonic() < deadline:
+        while not node.complete and not node.failure and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
     elif child is not None:
         try:

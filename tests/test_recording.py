@@ -241,10 +241,8 @@ def _killed_recording(path: Path, n: int = 400) -> bytes:
         rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
             "stamp_s": 1.6e9 + 900.0 * k, "pv_w": 0.0, "load_w": 300.0 + k, "draw_l": 0.0,
             "f_e": 0.5, "f_p_w": 0.0})), k)
-    rec._file.flush()
-    data = path.read_bytes()
-    rec._file.close()
-    path.write_bytes(data[:-100])
+    os.close(rec._stream.fd)  # as SIGKILL leaves it: the chunks written out, no end
+    path.with_name(f".{path.name}.reserve").unlink()
     return path.read_bytes()
 
 
@@ -330,6 +328,110 @@ def test_a_foreign_type_on_a_contract_topic_is_named(tmp_path, capsys):
            f"{HOUSEHOLD.topic} (std_msgs/msg/String, 4 messages)" in err, err
     assert (f"{HOUSEHOLD.topic}: 4 message(s) skipped, first {HOUSEHOLD.topic} at log time 0 ns: schema "
             f"std_msgs/msg/String (cdr), expected {HOUSEHOLD.msg_type}") in err, err
+
+
+def small_disk(path: Path, size: str):
+    """A tmpfs of `size` mounted at `path` (root only), unmounted on exit."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def mounted():
+        if os.geteuid() != 0:
+            pytest.skip("mounting a small tmpfs needs root")
+        path.mkdir()
+        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], check=True)
+        try:
+            yield path
+        finally:
+            subprocess.run(["umount", "-l", str(path)], check=True)
+    return mounted()
+
+
+def _inputs(k: int, rng) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+
+    return serialize_message(to_msg(HOUSEHOLD, {"stamp_s": 1.6e9 + 900.0 * k, "pv_w": rng.random(),
+                                                "load_w": rng.random(), "draw_l": rng.random(),
+                                                "f_e": rng.random(), "f_p_w": rng.random()}))
+
+
+@pytest.mark.parametrize("filled_by", ["the recording", "another file"])
+def test_a_full_disk_closes_the_recording_at_its_last_complete_chunk(tmp_path, filled_by):
+    import random
+
+    from ewh_control.recording.bag import RecordingWriteError
+
+    rng = random.Random(1)
+    with small_disk(tmp_path / "disk", "200k") as disk:
+        path = disk / "run" / "run_0.mcap"
+        rec = McapRecorder(path, chunk_size=4096)
+        rec.declare(HOUSEHOLD.topic, HOUSEHOLD.msg_type, [contract_qos_dict(HOUSEHOLD.qos)])
+        sent = []
+        if filled_by == "another file":
+            for k in range(100):
+                sent.append(_inputs(k, rng))
+                rec.add(HOUSEHOLD.topic, sent[-1], k)
+            with pytest.raises(OSError):  # the disk fills up beside the recording
+                (disk / "filler").write_bytes(bytes(400_000))
+        with pytest.raises(RecordingWriteError) as err:
+            for k in range(len(sent), 100_000):  # the bound only guards against a hang
+                sent.append(_inputs(k, rng))
+                rec.add(HOUSEHOLD.topic, sent[-1], k)
+        message = str(err.value)
+        assert f"{path}: cannot write (No space left on device); the recording is closed at its last " \
+               f"complete chunk with " in message and f"of the {len(sent)} messages received" in message
+        kept = [m for m in read_log(path)]
+        assert all(m.problem is None for m in kept)
+        assert f"with {len(kept)} of" in message and 0 < len(kept) < len(sent)
+        assert [m.log_time_ns for m in kept] == list(range(len(kept)))
+        info = yaml.safe_load((path.parent / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) == rec.counts()[HOUSEHOLD.topic]
+        assert sorted(p.name for p in path.parent.iterdir()) == ["metadata.yaml", "run_0.mcap"]
+        rec.close()  # already closed: nothing more happens
+        with pytest.raises(RecordingError, match="closed"):
+            rec.add(HOUSEHOLD.topic, sent[0], 0)
+
+
+def test_a_recording_that_cannot_start_says_so(tmp_path):
+    from ewh_control.recording.bag import RecordingWriteError
+
+    with small_disk(tmp_path / "disk", "16k") as disk:
+        with pytest.raises(RecordingWriteError, match=f"{disk / 'x_0.mcap'}: cannot start the recording "
+                                                      r"\(No space left on device\)"):
+            McapRecorder(disk / "x_0.mcap")
+        assert list(disk.iterdir()) == []
+
+
+@pytest.mark.parametrize("one_process", [False, True])
+def test_a_full_disk_during_a_run_stops_it_with_a_clear_error(ros_domain, dds_shm_cleanup, tmp_path,
+                                                              one_process):
+    """A week records ~180 kB: on a 160 kB disk the recorder meets a full disk mid-run."""
+    with small_disk(tmp_path / "disk", "160k") as disk:
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--controller",
+                              "hc", "--runs-dir", str(disk), "--domain-id", str(ros_domain),
+                              *(["--one-process"] if one_process else [])],
+                             capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert out.returncode == 1
+        for module in ("recorder_node.py", "bag.py", "launch.py"):  # no traceback of the recording
+            assert f"{module}\"" not in out.stderr, out.stderr
+        assert "cannot write (No space left on device); the recording is closed at its last " \
+               "complete chunk" in out.stderr, out.stderr
+        assert "error: the recorder stopped: " in out.stderr and "the run is stopped" in out.stderr
+        (folder,) = disk.iterdir()
+        mcap = mcap_of(folder)
+        assert {p.name for p in folder.iterdir()} == {"metadata.yaml", mcap.name}  # no summary.json
+        kept = list(read_log(mcap))
+        assert kept and all(m.problem is None for m in kept)
+        info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) < 6 * WEEK_STEPS
+        again = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--runs-dir",
+                                str(disk), "--domain-id", str(ros_domain), "--one-process"],
+                               capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert again.returncode == 1 and "Traceback" not in again.stderr, again.stderr
+        assert "cannot start the recording (No space left on device)" in again.stderr
+        assert sorted(len(list(f.iterdir())) for f in disk.iterdir()) == [0, 2]  # no empty file
 
 
 def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):

@@ -47,6 +47,15 @@ class RecordingError(Exception):
     """A recording that cannot be read or written as asked; the message names file and cause."""
 
 
+class RecordingWriteError(RecordingError):
+    """A recording that could not be written on (a full disk); it was closed at its last
+    complete chunk. `strerror` is the operating system's reason."""
+
+    def __init__(self, message: str, strerror: str):
+        super().__init__(message)
+        self.strerror = strerror
+
+
 def contract_topics(names: Iterable[str] | None = None) -> dict:
     """The contract entries to record: all of them, or the named subset (unknown names refused)."""
     if names is None:
@@ -142,24 +151,85 @@ class TopicLog:
     count: int = 0
 
 
+class _RecordStream:
+    """What the MCAP writer writes into: held in memory until `commit` writes it out. The writer
+    only emits whole records (a finished chunk and its indexes) between commits, so the file
+    on disk always ends at a record boundary, `on_disk` bytes long, whatever a write error cuts."""
+
+    def __init__(self, path: Path):
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.pending = bytearray()
+        self.on_disk = 0
+
+    def write(self, data) -> int:
+        self.pending += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self.on_disk + len(self.pending)
+
+    def flush(self) -> None:
+        pass
+
+    def commit(self) -> bool:
+        """Write what is pending; True if anything was. An OSError leaves `on_disk` as it was."""
+        if not self.pending:
+            return False
+        data = bytes(self.pending)
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.fd, view):]
+        self.on_disk += len(data)
+        self.pending.clear()
+        return True
+
+
+# A data section end and a footer without summary: a valid MCAP, read by a linear scan.
+def _plain_end() -> bytes:
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import DataEnd, Footer
+
+    builder = RecordBuilder()
+    DataEnd(data_section_crc=0).write(builder)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + b"\x89MCAP0\r\n"
+
+
+RESERVE_BYTES = 64 * 1024  # kept free beside a recording, so a full disk still lets it close
+
+
 class McapRecorder:
     """Write raw CDR messages of contract topics into an MCAP file; `close` writes metadata.yaml.
 
-    The stream is flushed after every message, so each finished chunk is on disk at once and a
-    killed recorder loses only the chunk it was filling.
+    Each finished chunk is written out at once, so a killed recorder loses only the chunk it was
+    filling. A write error (a full disk) closes the file at its last complete chunk, using the
+    space a reserve file beside it held, writes metadata.yaml for what it keeps, and raises a
+    RecordingError saying so; nothing is left half-written.
     """
 
     def __init__(self, path: Path, chunk_size: int = CHUNK_SIZE):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._reserve = self.path.with_name(f".{self.path.name}.reserve")
         self._schemas: dict[tuple[str, str], int] = {}
         self.topics: dict[str, TopicLog] = {}
         self.start_ns: int | None = None
         self.end_ns: int | None = None
         self.closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = _RecordStream(self.path)
+            _reserve_space(self._reserve)
+            self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            self._stream.commit()
+        except OSError as err:  # leave nothing behind: not the reserve, not an empty file
+            self._reserve.unlink(missing_ok=True)
+            if hasattr(self, "_stream"):
+                os.close(self._stream.fd)
+                self.path.unlink(missing_ok=True)
+            raise RecordingWriteError(f"{self.path}: cannot start the recording ({err.strerror})",
+                                      err.strerror) from None
+        self._kept = self._snapshot()  # what the file on disk holds, for closing after an error
 
     def declare(self, topic: str, msg_type: str, offered_qos: list[dict],
                 schema_text: str | None = None) -> None:
@@ -172,6 +242,8 @@ class McapRecorder:
     def add(self, topic: str, data: bytes, log_time_ns: int,
             offered_qos: list[dict] | None = None) -> int | None:
         """Append one message, return its stamp [ns]; its channel is created at the topic's first."""
+        if self.closed:
+            raise RecordingError(f"{self.path}: the recording is closed")
         log = self.topics[topic]
         if log.channel_id is None:
             if offered_qos:
@@ -183,11 +255,18 @@ class McapRecorder:
         self._writer.add_message(channel_id=log.channel_id, log_time=log_time_ns, data=data,
                                  publish_time=log_time_ns if stamp is None else stamp,
                                  sequence=log.count)
-        self._file.flush()
         log.count += 1
         self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
         self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+        try:
+            if self._stream.commit():  # a chunk went out, this message the last in it
+                self._kept = self._snapshot()
+        except OSError as err:
+            self._close_at_last_chunk(err)
         return stamp
+
+    def _snapshot(self) -> tuple[dict[str, int], int | None, int | None]:
+        return {t: log.count for t, log in self.topics.items()}, self.start_ns, self.end_ns
 
     def _schema_id(self, log: TopicLog) -> int:
         key = (log.msg_type, log.definition)
@@ -203,13 +282,67 @@ class McapRecorder:
         """Finish the file (summary, footer), then write metadata.yaml beside it. Idempotent."""
         if self.closed:
             return
+        self._reserve.unlink(missing_ok=True)  # its space is for the summary now
+        try:
+            self._writer.flush()  # the open chunk first: kept even if the summary does not fit
+            if self._stream.commit():
+                self._kept = self._snapshot()
+            self._writer.finish()
+            self._stream.commit()
+            os.fsync(self._stream.fd)
+        except OSError as err:
+            self._close_at_last_chunk(err, metadata)
         self.closed = True
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        os.close(self._stream.fd)
         if metadata:
-            write_metadata(self.path, list(self.topics.values()), self.start_ns, self.end_ns)
+            self._write_metadata()
+
+    def _close_at_last_chunk(self, err: OSError, metadata: bool = True) -> None:
+        """Cut the file back to its last whole record, end it there, write metadata.yaml for what
+        it holds, and raise a RecordingError naming the file, the cause and what was kept."""
+        self.closed = True
+        received = sum(self.counts().values())
+        counts, self.start_ns, self.end_ns = self._kept
+        for topic, log in self.topics.items():
+            log.count = counts.get(topic, 0)
+        self._reserve.unlink(missing_ok=True)
+        fd, end = self._stream.fd, self._stream.on_disk
+        problems = []
+        try:
+            os.ftruncate(fd, end)
+            os.pwrite(fd, _plain_end(), end)
+            os.fsync(fd)
+        except OSError as again:
+            problems.append(f"its end could not be written ({again.strerror}): recover it with "
+                            f"python -m ewh_control.recording.bag recover {self.path} OUT.mcap")
+        finally:
+            os.close(fd)
+        if metadata:
+            try:
+                self._write_metadata()
+            except OSError as again:
+                problems.append(f"{METADATA_FILE} could not be written ({again.strerror})")
+        kept = sum(counts.values())
+        raise RecordingWriteError(
+            f"{self.path}: cannot write ({err.strerror}); the recording is closed at its last complete "
+            f"chunk with {kept} of the {received} messages received"
+            + "".join(f"; {p}" for p in problems), err.strerror) from None
+
+    def _write_metadata(self) -> None:
+        write_metadata(self.path, list(self.topics.values()), self.start_ns, self.end_ns)
+
+
+def _reserve_space(path: Path) -> None:
+    """A file holding RESERVE_BYTES of disk, freed when the recording closes."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.write(fd, bytes(RESERVE_BYTES))  # written, not sparse: the blocks are taken now
+        os.fsync(fd)
+    except OSError:
+        os.close(fd)
+        path.unlink(missing_ok=True)
+        raise
+    os.close(fd)
 
 
 def bag_metadata(mcap_name: str, topics: list[TopicLog], start_ns: int | None,
@@ -449,7 +582,7 @@ def recover(broken: Path, out: Path) -> tuple[Counter, str | None]:
             counts, stopped, recorder = _copy_complete_chunks(f, broken, Path(tmp))
             os.chmod(tmp, 0o644)
             os.replace(tmp, out)
-        except OSError as err:
+        except (OSError, RecordingWriteError) as err:
             raise RecordingError(f"{out}: cannot write ({err.strerror}); nothing was written") from None
         finally:
             Path(tmp).unlink(missing_ok=True)
@@ -489,6 +622,8 @@ def _copy_complete_chunks(f, broken: Path, tmp: Path) -> tuple[Counter, str | No
                     recorder.declare(channel.topic, schema.name, qos, schema.data.decode())
                 recorder.add(channel.topic, message.data, message.log_time)
                 counts[channel.topic] += 1
+        except RecordingWriteError:
+            raise
         except RecordingError as err:
             stopped = str(err)
     finally:

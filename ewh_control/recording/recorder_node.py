@@ -12,6 +12,7 @@ file is finished (summary, footer), metadata.yaml is written, and the counts are
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -61,7 +62,11 @@ class RecorderNode(Node):
             topics = contract_topics(names or None)
         except RecordingError as err:
             raise ValueError(f"parameter topics: {err}") from None
-        self.recording = McapRecorder(Path(output), chunk_size=chunk_size)
+        try:
+            self.recording = McapRecorder(Path(output), chunk_size=chunk_size)
+        except RecordingError as err:
+            raise ValueError(f"parameter output: {err}") from None
+        self.failure: str | None = None  # why the recording stopped early (a full disk)
         self.steps = {t: set() for t in topics if t in RECORD_BY_TOPIC}
         self.complete = False
         self.subs = []
@@ -74,9 +79,15 @@ class RecorderNode(Node):
                 qos_profile(CLOCK_RECORD_QOS if topic == CLOCK.topic else spec.qos), raw=True))
 
     def on_message(self, topic: str, data: bytes) -> None:
+        if self.failure:
+            return
         log = self.recording.topics[topic]
-        stamp = self.recording.add(topic, data, time.time_ns(),
-                                   offered_qos(self, topic) if log.count == 0 else None)
+        try:
+            stamp = self.recording.add(topic, data, time.time_ns(),
+                                       offered_qos(self, topic) if log.count == 0 else None)
+        except RecordingError as err:  # closed at its last complete chunk; the node stops
+            self._fail(err)
+            return
         if topic in self.steps and stamp is not None:
             self.steps[topic].add(stamp)
             if (self.stop_after_steps > 0 and not self.complete
@@ -86,16 +97,29 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         """Finish the recording before the node goes, and say what it holds (once)."""
         if not self.recording.closed:
-            self.recording.close()
+            try:
+                self.recording.close()
+            except RecordingError as err:
+                self._fail(err)
             counts = self.recording.counts()
             print(f"recorder: {sum(counts.values())} messages received into {self.recording.path}: "
                   + ", ".join(f"{t} {n}" for t, n in counts.items()), flush=True)
         super().destroy_node()
 
 
+    def _fail(self, err: RecordingError) -> None:
+        self.failure = str(err)
+        self.get_logger().error(self.failure)
+
+
 def main(args=None) -> None:
-    """Spin until SIGINT/SIGTERM or, with stop_after_steps, until the run is all recorded."""
-    run(RecorderNode, args, done=lambda node: node.complete)
+    """Spin until SIGINT/SIGTERM or, with stop_after_steps, until the run is all recorded; exit
+    status 1 if the recording could not be written to the end."""
+    nodes = []
+    run(lambda: nodes.append(RecorderNode()) or nodes[-1], args,
+        done=lambda node: node.complete or node.failure is not None)
+    if nodes and nodes[0].failure:
+        sys.exit(1)
 
 
 if __name__ == "__main__":
