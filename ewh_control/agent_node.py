@@ -70,7 +70,12 @@ class AgentNode(Node):
         self.u_prev = 0
         self.last_command = None
         self.decisions = 0
+        self.state_lock = None
         if self.state_file:
+            try:
+                self.state_lock = state_store.lock(self.state_file)
+            except state_store.StateFileError as err:
+                raise ValueError(f"parameter state_file: {err}") from None
             self.restore()
         if clock_mode == "sim":
             self.command_pub = record_publisher(self, EWH_COMMAND)
@@ -240,6 +245,12 @@ class AgentNode(Node):
                                    "learning starts from the checkpoint")
         self.get_logger().info(f"restored u_prev={self.u_prev} from {self.state_file} "
                                f"(saved at stamp {meta.get('stamp_s')})")
+
+
+    def destroy_node(self) -> None:
+        if self.state_lock is not None:
+            self.state_lock.release()
+        super().destroy_node()
 
 
 def main(args=None) -> None:

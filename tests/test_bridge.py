@@ -321,6 +321,42 @@ def test_agent_refuses_bad_wall_clock_parameters(ros_domain, tmp_path, params, n
     assert out.returncode == 2 and named.format(bad=bad) in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.parametrize("clock_mode", ["wall", "sim"])
+def test_a_second_agent_on_the_same_state_file_is_refused(ros_domain, tmp_path, clock_mode):
+    """The first agent holds the state file's lock; the second, given it by another name, exits 2
+    naming the file and the first; once the first has exited, an agent gets the file again."""
+    path = tmp_path / "agent.state"
+    (tmp_path / "alias.state").symlink_to(path)
+    lock = tmp_path / "agent.state.lock"
+
+    def agent(name):
+        return [sys.executable, "-m", "ewh_control.agent_node", "--ros-args", "-p", f"clock_mode:={clock_mode}",
+                "-p", f"state_file:={name}"]
+
+    def start_holding(name):
+        proc = subprocess.Popen(agent(name), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True)
+        deadline = time.monotonic() + 60  # only a guard against a hang: we wait for the lock's pid
+        while not (lock.exists() and lock.read_text().strip() == str(proc.pid)):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.05)
+        return proc
+
+    first = start_holding(path)
+    try:
+        second = subprocess.run(agent(tmp_path / "alias.state"), capture_output=True, text=True, timeout=60,
+                                cwd=ROOT)
+        assert second.returncode == 2 and "Traceback" not in second.stderr, second.stderr
+        assert (f"parameter state_file: {path}: in use by another agent (process {first.pid}, "
+                f"lock {lock})") in second.stderr
+    finally:  # however it ends (SIGINT may come before it spins), the kernel drops its lock
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)
+    third = start_holding(path)
+    third.send_signal(signal.SIGINT)
+    third.communicate(timeout=60)
+
+
 @pytest.mark.parametrize("module, params, named", [
     ("ewh_control.hardware.mqtt_bridge", [], "parameter config"),
     ("ewh_control.hardware.mqtt_bridge", ["config:=/nonexistent.yaml"], "/nonexistent.yaml: cannot read"),

@@ -1,6 +1,7 @@
 """Pure rules of the hardware layer: fail-safe, bridge YAML, state file, wall-clock periods."""
 
 import math
+import os
 import subprocess
 import sys
 from datetime import datetime
@@ -213,6 +214,36 @@ def test_state_round_trip_and_atomic_replace(tmp_path):
     assert int(arrays["u_prev"]) == 0 and arrays["w"].tolist() == [1.0, 1.0, 1.0]
     assert meta == {"controller": "hc", "step": 2}
     assert [p.name for p in tmp_path.iterdir()] == ["agent.state"]   # no temporary files left
+
+
+def _holder(path: Path) -> subprocess.Popen:
+    """Another process holding the lock of state file `path` until its stdin closes."""
+    code = ("import sys; from ewh_control.hardware import state_store; state_store.lock(sys.argv[1]); "
+            "print('locked', flush=True); sys.stdin.read()")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "locked\n"  # blocks until it holds the lock
+    return proc
+
+
+def test_a_state_file_is_used_by_one_process_at_a_time(tmp_path):
+    path = tmp_path / "agent.state"
+    holder = _holder(path)
+    try:
+        (tmp_path / "link.state").symlink_to(path)
+        for name in (path, tmp_path / "link.state", tmp_path / ".." / tmp_path.name / "agent.state"):
+            with pytest.raises(state_store.StateFileError) as err:
+                state_store.lock(name)
+            assert str(err.value).startswith(f"{path}: in use by another agent (process {holder.pid}, "
+                                             f"lock {path}.lock)"), err.value
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    mine = state_store.lock(path)  # free once its holder has exited
+    with pytest.raises(state_store.StateFileError, match=f"process {os.getpid()}"):
+        state_store.lock(path)  # a second user in this process too
+    mine.release()
+    state_store.lock(path).release()
 
 
 def test_damaged_state_files_are_refused_by_name(tmp_path):
