@@ -87,6 +87,46 @@ def test_bill_and_mmp_follow_from_the_csv_columns(grid):
         assert float(r["bill_eur"]) == pytest.approx(sum(parts.values()), rel=1e-9)
 
 
+def test_comfort_violations_in_runs_csv_are_each_traces_cold_draws(grid):
+    """Recounted from the work folder's raw per-step outlet temperatures and the houses' draws."""
+    from ewh_control.learning.checkpoint import load_checkpoint
+    from ewh_sim.comfort import ComfortBand
+
+    _, work, rows = grid
+    t_min = ComfortBand().t_min_c
+    draws = {h: builtin_house(h, days=PRESET.days).draw_l for h in PRESET.houses}
+    expected = {}
+    with np.load(work / "baselines.npz") as z:
+        for h in PRESET.houses:
+            for c in ["hc"] + [f"rbc{t:g}" for t in PRESET.t_rbc_h]:
+                expected[(h, c, "0")] = int(np.sum((draws[h] > 0) & (z[f"{h}.{c}.t_outlet_c"] < t_min)))
+    for controller, actor in experiment.ACTORS.items():
+        tensors, meta = load_checkpoint(work / "train" / actor / "final.safetensors")
+        outlet = tensors["trace.t_outlet_c"].numpy()
+        per_agent = len(outlet) // len(meta["agents"])
+        for j, agent in enumerate(meta["agents"]):
+            run = PRESET.seeds.index(agent["seed"])
+            cold = (draws[agent["house"]] > 0) & (outlet[j * per_agent] < t_min)
+            expected[(agent["house"], controller, str(run))] = int(cold.sum())
+    got = {(r["house"], r["controller"], r["run"]): int(r["comfort_violations"]) for r in rows}
+    assert got == expected
+    assert any(expected.values()), "no cold draw anywhere: this test could not fail"
+
+
+def test_a_constructed_run_gives_its_comfort_violations_to_runs_csv():
+    """Draws at steps 1, 2, 4, 5; outlet below 45 C at 1 and 4 only (45.0 itself is no violation)."""
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.household import HouseholdData
+    from ewh_sim.tank import TankParams
+
+    house = HouseholdData("h", 1_600_000_200.0 - 1_600_000_200.0 % 900, np.zeros(6), np.full(6, 300.0),
+                          [0.0, 10.0, 10.0, 0.0, 5.0, 5.0])
+    trace = {"t_backup_c": np.array([30.0, 50.0, 50.0, 30.0, 50.0, 50.0]), "u": np.zeros(6),
+             "p_ewh_w": np.zeros(6), "t_outlet_c": np.array([np.nan, 40.0, 50.0, np.nan, 44.99, 45.0])}
+    summary = experiment.run_metrics(house, trace, ComfortBand(), TariffParams(), TankParams())
+    assert experiment.csv_row("h", "hc", 0, "", summary)["comfort_violations"] == 2
+
+
 def _table_cell(report: str, house: str, controller: str, column: int) -> float:
     """The mean (before any ±) in `column` of the metrics table row of (house, controller)."""
     line = next(l for l in report.splitlines() if l.startswith(f"| {house} | {controller} |"))

@@ -52,6 +52,47 @@ def test_the_hour_selects_the_sub_network(blend, touched):
     assert changed == list(touched)
 
 
+@pytest.mark.parametrize("actor", ["expert", "fc"])
+def test_the_entropy_statistic_is_the_entropy_of_the_policy(actor):
+    """The output layer zeroed and its bias set per agent: the policy is P(u=1) = sigmoid(b) wherever
+    it is free, so update()'s entropy statistic must be -(p ln p + (1 - p) ln(1 - p)) per agent, and 0
+    for an agent whose every state the expert's backup neuron forces (T_b below T_min). A zero
+    learning rate keeps the policy fixed through the update."""
+    import math
+
+    from ewh_control.learning.ppo import Rollout
+
+    biases = [-2.0, 0.0, 1.5]
+    cfg = PPOConfig(actor=actor, rollout_steps=48, update_epochs=2, minibatches=4, learning_rate=0.0)
+    ppo = PPO(cfg, BAND, seeds=[0, 1, 2])
+    with torch.no_grad():
+        ppo.model.actor.layers[2].weight.zero_()
+        for a, b in enumerate(biases):
+            ppo.model.actor.layers[2].bias[a] = b
+    g = torch.Generator().manual_seed(4)
+    n_steps, n_agents = 48, len(biases)
+    t_b = 46.0 + 8.0 * torch.rand(n_steps, n_agents, 1, generator=g)  # inside the band: free
+    t_b[:, 2] = 40.0                                                   # agent 2: below T_min
+    x_actor = torch.stack([t_b, torch.full_like(t_b, 50.0), torch.full_like(t_b, 0.5),
+                           torch.full_like(t_b, 0.3),
+                           torch.arange(n_steps, dtype=torch.float32).view(-1, 1, 1).expand_as(t_b)], dim=-1)
+    u = (torch.rand(n_steps, n_agents, 1, generator=g) < 0.5).float()
+    u[:, 2] = 1.0  # what the backup forces
+    rollout = Rollout(x_actor, torch.randn(n_steps, n_agents, 1, 9, generator=g), u,
+                      torch.randn(n_steps, n_agents, 1, generator=g))
+    stats = ppo.update(rollout, torch.zeros(n_agents, 1))
+
+    def bernoulli_entropy(b: float) -> float:
+        p = 1.0 / (1.0 + math.exp(-b))
+        return -(p * math.log(p) + (1.0 - p) * math.log(1.0 - p))
+
+    expected = [bernoulli_entropy(b) for b in biases]
+    if actor == "expert":
+        expected[2] = 0.0  # forced: no choice, no entropy
+    np.testing.assert_allclose(stats["entropy"], expected, rtol=1e-5, atol=1e-7)
+    assert expected[1] == pytest.approx(math.log(2))  # p = 0.5: the most uncertain policy
+
+
 def _summer_env(n: int, days: int = 10) -> EWHVecEnv:
     return EWHVecEnv([builtin_house("training").window(96 * 160, 96 * days)] * n)
 

@@ -5,7 +5,18 @@ import sys
 
 import numpy as np
 
-from ewh_control.simulation import format_summary, make_scenario, meter_trace, run_in_process, summarize
+from ewh_control.simulation import (
+    Scenario,
+    Trace,
+    format_summary,
+    make_scenario,
+    meter_trace,
+    run_in_process,
+    summarize,
+)
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.household import HouseholdData
+from tariff_monitor.tariff import TariffParams
 
 CORE = ["ewh_sim.tank", "ewh_sim.plant", "ewh_sim.household", "tariff_monitor.tariff",
         "ewh_sim.comfort", "ewh_control.controllers", "ewh_control.simulation", "ewh_control.learning.mdp", "msg_schemas.contract",
@@ -36,6 +47,50 @@ def test_two_days_of_hysteresis_control():
     summary = summarize(trace, result.meter, scenario.band, 900.0)
     assert summary["ewh_kwh"] == np.sum(trace.p_ewh_w) * 0.25 / 1000
     assert "MMP" in format_summary(summary)
+
+
+def _house(draw_l, start_s=1_600_000_200.0) -> HouseholdData:
+    n = len(draw_l)
+    return HouseholdData("constructed", start_s - start_s % 900, np.zeros(n), np.full(n, 300.0), draw_l)
+
+
+def test_the_summary_counts_exactly_the_cold_draws_and_the_fallback_steps():
+    """Six hand-made steps: only a draw below T_min at the outlet is a comfort violation (not a
+    cold tank top without a draw, not a draw at exactly T_min); only flagged steps are fallbacks."""
+    trace = Trace.empty(6)
+    trace.stamp_s[:] = 1_600_000_200.0 - 1_600_000_200.0 % 900 + 900.0 * np.arange(6)
+    trace.pv_w[:], trace.load_w[:], trace.p_ewh_w[:] = 0.0, 300.0, 0.0
+    trace.draw_l[:] = [0.0, 10.0, 10.0, 0.0, 5.0, 5.0]
+    trace.t_top_c[:] = [30.0, 50.0, 50.0, 30.0, 50.0, 50.0]      # cold at steps 0 and 3: no draw
+    trace.t_outlet_c[:] = [np.nan, 40.0, 50.0, np.nan, 44.99, 45.0]  # cold draws: steps 1 and 4
+    trace.fallback[:] = [0.0, 1.0, 1.0, 0.0, np.nan, 1.0]          # step 4 not recorded
+    summary = summarize(trace, meter_trace(trace, TariffParams(), 900.0), ComfortBand(), 900.0)
+    assert summary["comfort_violations"] == 2
+    assert summary["fallback_steps"] == 3
+    assert "comfort violations 2 steps; fallback steps 3;" in format_summary(summary)
+
+
+def test_a_cold_start_violates_comfort_once_and_readings_out_of_range_fall_back():
+    """Closed loop: a tank started at 30 C makes the first draw (step 0) cold and is hot again by
+    the second (step 15); a tank started at 90 C with readings plausible only up to 60 C is
+    decided by the fallback exactly while a reading is above 60 C, with the element off."""
+    draw = np.zeros(16)
+    draw[[0, 15]] = 10.0
+    result = run_in_process(Scenario(house=_house(draw), t_init_c=30.0))
+    trace = result.trace
+    assert trace.t_outlet_c[0] < 35.0 and trace.t_outlet_c[15] > 50.0  # the physics behind "once"
+    assert summarize(trace, result.meter, ComfortBand(), 900.0)["comfort_violations"] == 1
+
+    band = ComfortBand(plausible_max_c=60.0)
+    result = run_in_process(Scenario(house=_house(np.full(96, 15.0)), t_init_c=90.0, band=band))
+    trace = result.trace
+    out_of_range = (trace.t_backup_c > 60.0) | (trace.t_mean_c > 60.0)
+    assert 0 < out_of_range.sum() < 96
+    np.testing.assert_array_equal(trace.fallback == 1, out_of_range)
+    assert np.all(trace.u[out_of_range] == 0)
+    summary = summarize(trace, result.meter, band, 900.0)
+    assert summary["fallback_steps"] == out_of_range.sum()
+    assert f"fallback steps {out_of_range.sum()};" in format_summary(summary)
 
 
 def test_runs_are_deterministic():
