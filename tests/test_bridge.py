@@ -187,19 +187,20 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     try:
         t0 = time.monotonic()
         wait_for("the agent's commands to rule", lambda: Mode.AGENT in mode_since(t0) and commands, 20)
-        wait_for("a few control periods", lambda: len(commands) >= 3, 10)
+        wait_for("a few control periods", lambda: len(commands) >= 3, 60)
 
         procs["agent"].send_signal(signal.SIGKILL)
         procs["agent"].wait(timeout=10)
         t_kill = time.monotonic()
-        wait_for("local hysteresis", lambda: Mode.LOCAL_HYSTERESIS in mode_since(t_kill), 8)
+        wait_for("local hysteresis", lambda: Mode.LOCAL_HYSTERESIS in mode_since(t_kill), 60)
         t_local = time.monotonic()
-        assert t_local - t_kill > 2.5            # not before the command is older than its limit
+        local = next(e for t, e in events if t >= t_kill and Mode(int(e["mode"])) == Mode.LOCAL_HYSTERESIS)
+        assert local["command_age_s"] >= 5.0     # not before the command is older than its limit
         wait_for("the bridge to switch the relay on its own", lambda: heater.switches_since(t_local) >= 1, 30)
 
         procs["agent"] = node("ewh_control.agent_node", agent_log, *agent_params)
         t_restart = time.monotonic()
-        wait_for("the restarted agent to rule again", lambda: Mode.AGENT in mode_since(t_restart), 15)
+        wait_for("the restarted agent to rule again", lambda: Mode.AGENT in mode_since(t_restart), 60)
 
         # cut the broker just after the relay went off, so the tank has heat for the outage: no
         # command can reach the relay while the broker is down (see docs/connect-your-heater.md)
@@ -207,15 +208,16 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
         broker.stop()
         t_cut = time.monotonic()
         wait_for("the stale-reading fallback", lambda: any(
-            m in (Mode.HOT_HOLD, Mode.APPLIANCE_THERMOSTAT) for m in mode_since(t_cut)), 5)
-        wait_for("a short outage", lambda: time.monotonic() - t_cut > 1.5, 3)
+            m in (Mode.HOT_HOLD, Mode.APPLIANCE_THERMOSTAT) for m in mode_since(t_cut)), 30)
+        wait_for("the agent to see the outage (stale readings)", lambda: any(
+            t > t_cut and c["fallback"] == 1.0 for t, c in commands), 30)
         commands_before = heater.commands
         broker.start()
         t_back = time.monotonic()
-        wait_for("control after the outage", lambda: Mode.AGENT in mode_since(t_back), 10)
-        wait_for("a command to reach the relay again", lambda: heater.commands > commands_before, 5)
+        wait_for("control after the outage", lambda: Mode.AGENT in mode_since(t_back), 60)
+        wait_for("a command to reach the relay again", lambda: heater.commands > commands_before, 60)
         wait_for("the agent to see fresh readings again", lambda: sum(
-            1 for t, c in commands if t > t_back and c["fallback"] == 0.0) >= 2, 10)
+            1 for t, c in commands if t > t_back and c["fallback"] == 0.0) >= 2, 60)
         wait_for("the loop to go on switching", lambda: heater.switches_since(t_back + 1.0) >= 1, 35)
         t_end = time.monotonic()
     finally:
@@ -239,8 +241,10 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
           f"({(t_end - t0) * SPEEDUP / 3600:.1f} simulated hours)")
     assert T_MIN - TOLERANCE <= min(temps) and max(temps) <= T_MAX + TOLERANCE, (min(temps), max(temps))
     assert heater.switches_since(t0) >= 4
-    switch_times = [t for (_, _, a), (t, _, b) in zip(heater.log, heater.log[1:]) if a != b and t0 < t < t_end]
-    assert min(np.diff(switch_times)) > 0.3, "the relay chatters"   # > 135 simulated seconds
+    # counted in the tank's own 30 s steps (its clock slows when the machine stalls, wall time does not)
+    switches = [i for i in range(1, len(heater.log)) if heater.log[i][2] != heater.log[i - 1][2]
+                and t0 < heater.log[i][0] < t_end]
+    assert min(np.diff(switches)) >= 5, "the relay chatters"   # 150 simulated seconds or more apart
     bridge_text, agent_text = bridge_log.read_text(), agent_log.read_text()
     assert "fail-safe mode LOCAL_HYSTERESIS: agent command" in bridge_text
     assert "lost MQTT broker" in bridge_text and "Traceback" not in bridge_text
@@ -274,9 +278,12 @@ def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_read
         executor.add_node(agent)
         executor.add_node(probe)
 
-        def run_for(seconds, t_backup=None, heater_u=None):
-            end, next_publish = time.monotonic() + seconds, 0.0
-            while time.monotonic() < end:
+        def run_until(what, predicate, t_backup=None, heater_u=None, guard_s=60.0):
+            """Spin, publishing readings every 50 ms, until `predicate()`; the limit only guards
+            against a hang."""
+            deadline, next_publish = time.monotonic() + guard_s, 0.0
+            while not predicate():
+                assert time.monotonic() < deadline, f"timed out waiting for {what}"
                 executor.spin_once(timeout_sec=0.01)
                 if time.monotonic() < next_publish:
                     continue
@@ -289,18 +296,25 @@ def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_read
                     heater_pub.publish(to_msg(HEATER, {"stamp_s": now, "relay_on": heater_u,
                                                        "p_ewh_w": 2400.0 * heater_u, "u": heater_u, "mode": 0.0}))
 
-        run_for(1.6, t_backup=44.0)                       # below T_min: Eq. 10 heats
+        def decided_after(t_s):
+            """Commands of period boundaries a whole period after t_s: any reading from before t_s
+            is stale (stale_s 0.4 s < period 0.5 s) when they are decided."""
+            return [c for c in commands if c["stamp_s"] >= t_s + 0.5]
+
+        run_until("two commands on fresh readings", lambda: sum(c["fallback"] == 0.0 for c in commands) >= 2,
+                  t_backup=44.0)                          # below T_min: Eq. 10 heats
         heated = [c for c in commands if c["fallback"] == 0.0]
-        assert heated and all(c["u"] == 1.0 for c in heated)
+        assert all(c["u"] == 1.0 for c in heated)
         assert all(c["stamp_s"] % 0.5 == 0.0 for c in commands)       # local period boundaries
         assert np.diff([c["stamp_s"] for c in commands]).min() == 0.5
         assert int(state_store.load(state_file)[0]["u_prev"]) == 1
-        n = len(commands)
-        run_for(1.6, t_backup=50.0, heater_u=0.0)         # the bridge switched off within the band
-        assert [c["u"] for c in commands[n + 1:]] and all(c["u"] == 0.0 for c in commands[n + 1:])
-        n = len(commands)
-        run_for(1.6)                                      # readings stop: stale -> the safe action
-        assert commands[-1]["fallback"] == 1.0 and commands[-1]["u"] == 0.0 and len(commands) > n
+        t_off = time.time()
+        run_until("two commands after the relay went off", lambda: len(decided_after(t_off)) >= 2,
+                  t_backup=50.0, heater_u=0.0)            # the bridge switched off within the band
+        assert all(c["u"] == 0.0 for c in decided_after(t_off))
+        t_stop = time.time()
+        run_until("a command after the readings stopped", lambda: decided_after(t_stop))
+        assert all(c["fallback"] == 1.0 and c["u"] == 0.0 for c in decided_after(t_stop))  # stale: safe
     finally:
         agent.destroy_node()
         probe.destroy_node()

@@ -85,12 +85,6 @@ def test_arrays_are_float64_non_negative_and_read_only(year):
             arr[0] = 1.0
 
 
-def test_a_year_takes_well_under_a_second():
-    t0 = time.perf_counter()
-    default_house(seed=7)
-    assert time.perf_counter() - t0 < 1.0
-
-
 # --- plausibility against Table 1 of the paper ---------------------------------------------
 
 

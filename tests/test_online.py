@@ -161,10 +161,10 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
         spin_until("120 decisions", lambda: decided() >= 120, 60)
         children["agent"].send_signal(signal.SIGKILL)
         children["agent"].wait(timeout=10)
-        t_kill = time.monotonic()
-        spin_until("the last commands", lambda: time.monotonic() - t_kill > 0.3, 5)
         saved = state_store.load(state_file)[0]
-        assert int(saved["controller/counters"][0]) >= decided() > 96  # nothing sent was lost
+        # each command is saved before it is sent: whatever has arrived by now (and whatever is still
+        # in flight, checked by the whole run below) was on disk
+        assert int(saved["controller/counters"][0]) >= decided() > 96
         assert decided() < scenario.n_steps, "the run ended before the agent was killed"
         children["agent"] = start_processes({"agent": params["agent"]}, "error",
                                             {"agent": NODES["agent"]})["agent"]
@@ -214,11 +214,14 @@ def test_wall_clock_learning_takes_the_measured_element_power(ros_domain, traine
         executor.add_node(agent)
         executor.add_node(probe)
 
-        def run_for(seconds, p_ewh_w):
-            end, next_publish = time.monotonic() + seconds, 0.0
-            while time.monotonic() < end:
+        def run_until(what, predicate, p_ewh_w, guard_s=60.0):
+            """Spin, publishing readings every 50 ms, until `predicate()`; the limit only guards
+            against a hang."""
+            deadline, next_publish = time.monotonic() + guard_s, 0.0
+            while not predicate():
+                assert time.monotonic() < deadline, f"timed out waiting for {what}"
                 executor.spin_once(timeout_sec=0.01)
-                if time.monotonic() < next_publish:
+                if p_ewh_w is None or time.monotonic() < next_publish:
                     continue
                 next_publish, now = time.monotonic() + 0.05, time.time()
                 for pub, record, values in zip(pubs, (live(EWH_STATE), live(HOUSEHOLD), HEATER), (
@@ -228,14 +231,19 @@ def test_wall_clock_learning_takes_the_measured_element_power(ros_domain, traine
                     pub.publish(to_msg(record, {"stamp_s": now, **values}))
 
         learner = agent.controller._learner
-        run_for(1.8, p_ewh_w=1234.0)                  # a bridge with a power reading
-        measured = len(learner.builder.reward_kw)
-        run_for(1.8, p_ewh_w=math.nan)                # relay state only: x rated power (2400 W)
+        rewarded = lambda: len(learner.builder.reward_kw)  # noqa: E731
+        run_until("two rewarded periods", lambda: rewarded() >= 2,
+                  p_ewh_w=1234.0)                     # a bridge with a power reading
+        measured = rewarded()
+        # relay state only: x rated power (2400 W); the period under way at the switch mixes both
+        run_until("two more whole periods", lambda: rewarded() >= measured + 3, p_ewh_w=math.nan)
         rewards = [float(r) for r in learner.builder.reward_kw]
+        decided = lambda: [c for c in commands if c["fallback"] == 0.0]  # noqa: E731
+        run_until("the readings to go stale and every decision to reach the probe", lambda: commands
+                  and commands[-1]["fallback"] == 1.0 and len(decided()) == learner.steps, p_ewh_w=None)
         assert measured >= 2 and learner.estimated_rewards == 0 and learner.updates == 0
         assert rewards[:measured] == [np.float32(reward_kw(1234.0, load_w, pv_w))] * measured
         assert rewards[-1] == np.float32(reward_kw(2400.0, load_w, pv_w)) != rewards[0]
-        assert len([c for c in commands if c["fallback"] == 0.0]) == learner.steps
         agent.destroy_node()
         again = AgentNode(parameter_overrides=overrides)
         assert again.controller._learner.steps == learner.steps

@@ -65,11 +65,29 @@ def test_impossible_parameters_stop_a_node_at_start_up(ros_domain, module, param
 
 
 def test_nodes_start_and_stop_cleanly_on_sigint(ros_domain):
+    """SIGINT once the agent is up: its last subscription (household inputs) is in the graph."""
+    import rclpy
+    from rclpy.node import Node
+
+    from msg_schemas.contract import HOUSEHOLD
+
+    rclpy.init()
+    probe = Node("probe")
     proc = subprocess.Popen([sys.executable, "-m", "ewh_control.agent_node"], cwd=ROOT,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
-    proc.send_signal(2)
-    _, err = proc.communicate(timeout=20)
+    try:
+        deadline = time.monotonic() + 60  # only a guard against a hang
+        while probe.count_subscribers(HOUSEHOLD.topic) < 1:
+            assert proc.poll() is None and time.monotonic() < deadline, "the agent did not come up"
+            time.sleep(0.02)
+        proc.send_signal(2)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        probe.destroy_node()
+        rclpy.try_shutdown()
     assert proc.returncode == 0 and "Traceback" not in err
 
 
