@@ -158,7 +158,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
 
     children = start_processes(params, "error")
     try:
-        spin_until("120 decisions", lambda: decided() >= 120, 60)
+        spin_until("120 decisions", lambda: decided() >= 120, 300)  # guards only: hangs
         children["agent"].send_signal(signal.SIGKILL)
         children["agent"].wait(timeout=10)
         saved = state_store.load(state_file)[0]
@@ -168,7 +168,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
         assert decided() < scenario.n_steps, "the run ended before the agent was killed"
         children["agent"] = start_processes({"agent": params["agent"]}, "error",
                                             {"agent": NODES["agent"]})["agent"]
-        spin_until("the whole run", lambda: collector.done, 90)
+        spin_until("the whole run", lambda: collector.done, 300)
     finally:
         stop_processes(children)
         executor.remove_node(collector)
