@@ -56,8 +56,19 @@ class AgentCore:
         self.u_prev = 0
         self.last_command: dict | None = None
         self.decisions = 0
+        self.state_lock = None
         if state_file:
+            try:  # one agent per state file: a second one would race the first
+                self.state_lock = state_store.lock(state_file)
+            except state_store.StateFileError as err:
+                raise ValueError(f"parameter state_file: {err}") from None
             self._restore()
+
+    def close(self) -> None:
+        """Release the state file for the next agent."""
+        if self.state_lock is not None:
+            self.state_lock.release()
+            self.state_lock = None
 
     def act(self, obs: Observation) -> dict:
         """The command record of one step (saved first when a state file is due)."""

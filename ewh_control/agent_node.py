@@ -74,6 +74,11 @@ class AgentNode(Node):
             self.command_pub.publish(to_msg(EWH_COMMAND, command))
 
 
+    def destroy_node(self) -> None:
+        self.core.close()
+        super().destroy_node()
+
+
 def main(args=None) -> None:
     run(AgentNode, args)
 

@@ -229,6 +229,211 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         "rosbag2_bagfile_information"]["message_count"] == len(got)
 
 
+def _killed_recording(path: Path, n: int = 400) -> bytes:
+    """The bytes a SIGKILLed recorder leaves: complete chunks, the open one cut, no summary."""
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+
+    rec = McapRecorder(path, chunk_size=4096)
+    rec.declare(HOUSEHOLD.topic, HOUSEHOLD.msg_type, [contract_qos_dict(HOUSEHOLD.qos)])
+    for k in range(n):
+        rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
+            "stamp_s": 1.6e9 + 900.0 * k, "pv_w": 0.0, "load_w": 300.0 + k, "draw_l": 0.0,
+            "f_e": 0.5, "f_p_w": 0.0})), k)
+    os.close(rec._stream.fd)  # as SIGKILL leaves it: the chunks written out, no end
+    path.with_name(f".{path.name}.reserve").unlink()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("alias", ["hard link", "symlink", "other path"])
+def test_recover_refuses_an_output_that_is_the_input_under_another_name(tmp_path, alias):
+    broken = tmp_path / "run" / "broken_0.mcap"
+    broken.parent.mkdir()
+    data = _killed_recording(broken)
+    out = tmp_path / "out_0.mcap"
+    if alias == "hard link":
+        os.link(broken, out)
+    elif alias == "symlink":
+        out.symlink_to(broken)
+    else:
+        out = tmp_path / "run" / ".." / "run" / "." / "broken_0.mcap"
+    got = subprocess.run([sys.executable, "-m", "ewh_control.recording.bag", "recover", str(broken), str(out)],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert got.returncode == 1 and "Traceback" not in got.stderr, got.stderr
+    assert f"{out}: is the same file as {broken}" in got.stderr
+    assert broken.read_bytes() == data
+    assert sorted(p.name for p in broken.parent.iterdir()) == ["broken_0.mcap"]
+
+
+def test_recover_writes_the_output_whole_or_not_at_all(tmp_path):
+    from ewh_control.recording.bag import recover
+
+    broken = tmp_path / "broken_0.mcap"
+    data = _killed_recording(broken)
+    out = tmp_path / "saved" / "saved_0.mcap"
+    out.parent.mkdir()
+    out.write_bytes(b"an older file of the same name")
+    counts, stopped = recover(broken, out)
+    assert stopped and 0 < counts[HOUSEHOLD.topic] < 400
+    assert [m.value["load_w"] for m in read_log(out)] == [300.0 + k for k in range(counts[HOUSEHOLD.topic])]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["metadata.yaml", "saved_0.mcap"]
+    assert broken.read_bytes() == data
+    with pytest.raises(RecordingError, match=f"{tmp_path / 'file' / 'x_0.mcap'}: cannot write"):
+        (tmp_path / "file").write_text("a file where a folder should be")
+        recover(broken, tmp_path / "file" / "x_0.mcap")
+
+
+def test_a_valid_mcap_of_another_schema_names_what_it_holds_and_what_was_expected(tmp_path, capsys):
+    from mcap.writer import Writer
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("acme.Telemetry", "jsonschema", b"{}")
+        channel = w.register_channel("/telemetry", "json", schema)
+        for k in range(3):
+            w.add_message(channel, log_time=k, publish_time=k, data=b"{}")
+        w.finish()
+    assert analyze_cli.main([str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"{path}: nothing to meter" in err
+    assert "found: /telemetry (acme.Telemetry, 3 messages)" in err
+    assert (f"expected: {HOUSEHOLD.topic} ({HOUSEHOLD.msg_type} with fields '{HOUSEHOLD.label}'); "
+            f"{EWH_POWER.topic} ({EWH_POWER.msg_type} with fields '{EWH_POWER.label}')") in err
+    from ewh_control.recording.replay import household_inputs
+    with pytest.raises(RecordingError, match=f"no usable {HOUSEHOLD.topic}.*found: /telemetry"):
+        household_inputs(path)
+
+
+def test_a_foreign_type_on_a_contract_topic_is_named(tmp_path, capsys):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from msg_schemas.convert import to_msg
+
+    path = tmp_path / "foreign_0.mcap"
+    rec = McapRecorder(path)
+    rec.declare(HOUSEHOLD.topic, "std_msgs/msg/String", [], schema_text="string data\n")
+    rec.declare(EWH_POWER.topic, EWH_POWER.msg_type, [contract_qos_dict(EWH_POWER.qos)])
+    for k in range(4):
+        rec.add(HOUSEHOLD.topic, serialize_message(String(data=f"inputs {k}")), 2 * k)
+        rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
+            "stamp_s": 1.6e9 + 900.0 * k, "p_ewh_w": 0.0, "t_outlet_c": 50.0, "cutout": 0.0})), 2 * k + 1)
+    rec.close()
+    assert analyze_cli.main([str(path)]) == 1
+    err = capsys.readouterr().err
+    assert f"found: {EWH_POWER.topic} ({EWH_POWER.msg_type}, 4 messages); " \
+           f"{HOUSEHOLD.topic} (std_msgs/msg/String, 4 messages)" in err, err
+    assert (f"{HOUSEHOLD.topic}: 4 message(s) skipped, first {HOUSEHOLD.topic} at log time 0 ns: schema "
+            f"std_msgs/msg/String (cdr), expected {HOUSEHOLD.msg_type}") in err, err
+
+
+def small_disk(path: Path, size: str):
+    """A tmpfs of `size` mounted at `path` (root only), unmounted on exit."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def mounted():
+        if os.geteuid() != 0:
+            pytest.skip("mounting a small tmpfs needs root")
+        path.mkdir()
+        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], check=True)
+        try:
+            yield path
+        finally:
+            subprocess.run(["umount", "-l", str(path)], check=True)
+    return mounted()
+
+
+def _inputs(k: int, rng) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from msg_schemas.convert import to_msg
+
+    return serialize_message(to_msg(HOUSEHOLD, {"stamp_s": 1.6e9 + 900.0 * k, "pv_w": rng.random(),
+                                                "load_w": rng.random(), "draw_l": rng.random(),
+                                                "f_e": rng.random(), "f_p_w": rng.random()}))
+
+
+@pytest.mark.parametrize("filled_by", ["the recording", "another file"])
+def test_a_full_disk_closes_the_recording_at_its_last_complete_chunk(tmp_path, filled_by):
+    import random
+
+    from ewh_control.recording.bag import RecordingWriteError
+
+    rng = random.Random(1)
+    with small_disk(tmp_path / "disk", "200k") as disk:
+        path = disk / "run" / "run_0.mcap"
+        rec = McapRecorder(path, chunk_size=4096)
+        rec.declare(HOUSEHOLD.topic, HOUSEHOLD.msg_type, [contract_qos_dict(HOUSEHOLD.qos)])
+        sent = []
+        if filled_by == "another file":
+            for k in range(100):
+                sent.append(_inputs(k, rng))
+                rec.add(HOUSEHOLD.topic, sent[-1], k)
+            with pytest.raises(OSError):  # the disk fills up beside the recording
+                (disk / "filler").write_bytes(bytes(400_000))
+        with pytest.raises(RecordingWriteError) as err:
+            for k in range(len(sent), 100_000):  # the bound only guards against a hang
+                sent.append(_inputs(k, rng))
+                rec.add(HOUSEHOLD.topic, sent[-1], k)
+        message = str(err.value)
+        assert f"{path}: cannot write (No space left on device); the recording is closed at its last " \
+               f"complete chunk with " in message and f"of the {len(sent)} messages received" in message
+        kept = [m for m in read_log(path)]
+        assert all(m.problem is None for m in kept)
+        assert f"with {len(kept)} of" in message and 0 < len(kept) < len(sent)
+        assert [m.log_time_ns for m in kept] == list(range(len(kept)))
+        info = yaml.safe_load((path.parent / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) == rec.counts()[HOUSEHOLD.topic]
+        assert sorted(p.name for p in path.parent.iterdir()) == ["metadata.yaml", "run_0.mcap"]
+        rec.close()  # already closed: nothing more happens
+        with pytest.raises(RecordingError, match="closed"):
+            rec.add(HOUSEHOLD.topic, sent[0], 0)
+
+
+def test_a_recording_that_cannot_start_says_so(tmp_path):
+    from ewh_control.recording.bag import RecordingWriteError
+
+    with small_disk(tmp_path / "disk", "16k") as disk:
+        with pytest.raises(RecordingWriteError, match=f"{disk / 'x_0.mcap'}: cannot start the recording "
+                                                      r"\(No space left on device\)"):
+            McapRecorder(disk / "x_0.mcap")
+        assert list(disk.iterdir()) == []
+
+
+@pytest.mark.parametrize("one_process", [False, True])
+def test_a_full_disk_during_a_run_stops_it_with_a_clear_error(ros_domain, dds_shm_cleanup, tmp_path,
+                                                              one_process):
+    """A week records ~180 kB: on a 160 kB disk the recorder meets a full disk mid-run."""
+    with small_disk(tmp_path / "disk", "160k") as disk:
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--controller",
+                              "hc", "--runs-dir", str(disk), "--domain-id", str(ros_domain),
+                              *(["--one-process"] if one_process else [])],
+                             capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert out.returncode == 1
+        for module in ("recorder_node.py", "bag.py", "launch.py"):  # no traceback of the recording
+            assert f"{module}\"" not in out.stderr, out.stderr
+        assert "cannot write (No space left on device); the recording is closed at its last " \
+               "complete chunk" in out.stderr, out.stderr
+        assert "error: the recorder stopped: " in out.stderr and "the run is stopped" in out.stderr
+        (folder,) = disk.iterdir()
+        mcap = mcap_of(folder)
+        assert {p.name for p in folder.iterdir()} == {"metadata.yaml", mcap.name}  # no summary.json
+        kept = list(read_log(mcap))
+        assert kept and all(m.problem is None for m in kept)
+        info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert info["message_count"] == len(kept) < 6 * WEEK_STEPS
+        again = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--runs-dir",
+                                str(disk), "--domain-id", str(ros_domain), "--one-process"],
+                               capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert again.returncode == 1 and "Traceback" not in again.stderr, again.stderr
+        assert "cannot start the recording (No space left on device)" in again.stderr
+        assert sorted(len(list(f.iterdir())) for f in disk.iterdir()) == [0, 2]  # no empty file
+
+
 def test_recorder_refuses_a_topic_outside_the_contract(ros_domain):
     out = subprocess.run([sys.executable, "-m", "ewh_control.recording.recorder_node", "--ros-args",
                           "-p", "topics:=/ewh/nope", "-p", "output:=/nonexistent/never.mcap"],

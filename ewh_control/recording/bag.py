@@ -16,6 +16,7 @@ import math
 import os
 import struct
 import sys
+import tempfile
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -44,6 +45,15 @@ CONTRACT_TOPICS = {CLOCK.topic: CLOCK, **RECORD_BY_TOPIC}
 
 class RecordingError(Exception):
     """A recording that cannot be read or written as asked; the message names file and cause."""
+
+
+class RecordingWriteError(RecordingError):
+    """A recording that could not be written on (a full disk); it was closed at its last
+    complete chunk. `strerror` is the operating system's reason."""
+
+    def __init__(self, message: str, strerror: str):
+        super().__init__(message)
+        self.strerror = strerror
 
 
 def contract_topics(names: Iterable[str] | None = None) -> dict:
@@ -141,24 +151,85 @@ class TopicLog:
     count: int = 0
 
 
+class _RecordStream:
+    """What the MCAP writer writes into: held in memory until `commit` writes it out. The writer
+    only emits whole records (a finished chunk and its indexes) between commits, so the file
+    on disk always ends at a record boundary, `on_disk` bytes long, whatever a write error cuts."""
+
+    def __init__(self, path: Path):
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.pending = bytearray()
+        self.on_disk = 0
+
+    def write(self, data) -> int:
+        self.pending += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self.on_disk + len(self.pending)
+
+    def flush(self) -> None:
+        pass
+
+    def commit(self) -> bool:
+        """Write what is pending; True if anything was. An OSError leaves `on_disk` as it was."""
+        if not self.pending:
+            return False
+        data = bytes(self.pending)
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.fd, view):]
+        self.on_disk += len(data)
+        self.pending.clear()
+        return True
+
+
+# A data section end and a footer without summary: a valid MCAP, read by a linear scan.
+def _plain_end() -> bytes:
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import DataEnd, Footer
+
+    builder = RecordBuilder()
+    DataEnd(data_section_crc=0).write(builder)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + b"\x89MCAP0\r\n"
+
+
+RESERVE_BYTES = 64 * 1024  # kept free beside a recording, so a full disk still lets it close
+
+
 class McapRecorder:
     """Write raw CDR messages of contract topics into an MCAP file; `close` writes metadata.yaml.
 
-    The stream is flushed after every message, so each finished chunk is on disk at once and a
-    killed recorder loses only the chunk it was filling.
+    Each finished chunk is written out at once, so a killed recorder loses only the chunk it was
+    filling. A write error (a full disk) closes the file at its last complete chunk, using the
+    space a reserve file beside it held, writes metadata.yaml for what it keeps, and raises a
+    RecordingError saying so; nothing is left half-written.
     """
 
     def __init__(self, path: Path, chunk_size: int = CHUNK_SIZE):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._reserve = self.path.with_name(f".{self.path.name}.reserve")
         self._schemas: dict[tuple[str, str], int] = {}
         self.topics: dict[str, TopicLog] = {}
         self.start_ns: int | None = None
         self.end_ns: int | None = None
         self.closed = False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = _RecordStream(self.path)
+            _reserve_space(self._reserve)
+            self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            self._stream.commit()
+        except OSError as err:  # leave nothing behind: not the reserve, not an empty file
+            self._reserve.unlink(missing_ok=True)
+            if hasattr(self, "_stream"):
+                os.close(self._stream.fd)
+                self.path.unlink(missing_ok=True)
+            raise RecordingWriteError(f"{self.path}: cannot start the recording ({err.strerror})",
+                                      err.strerror) from None
+        self._kept = self._snapshot()  # what the file on disk holds, for closing after an error
 
     def declare(self, topic: str, msg_type: str, offered_qos: list[dict],
                 schema_text: str | None = None) -> None:
@@ -171,6 +242,8 @@ class McapRecorder:
     def add(self, topic: str, data: bytes, log_time_ns: int,
             offered_qos: list[dict] | None = None) -> int | None:
         """Append one message, return its stamp [ns]; its channel is created at the topic's first."""
+        if self.closed:
+            raise RecordingError(f"{self.path}: the recording is closed")
         log = self.topics[topic]
         if log.channel_id is None:
             if offered_qos:
@@ -182,11 +255,18 @@ class McapRecorder:
         self._writer.add_message(channel_id=log.channel_id, log_time=log_time_ns, data=data,
                                  publish_time=log_time_ns if stamp is None else stamp,
                                  sequence=log.count)
-        self._file.flush()
         log.count += 1
         self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
         self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+        try:
+            if self._stream.commit():  # a chunk went out, this message the last in it
+                self._kept = self._snapshot()
+        except OSError as err:
+            self._close_at_last_chunk(err)
         return stamp
+
+    def _snapshot(self) -> tuple[dict[str, int], int | None, int | None]:
+        return {t: log.count for t, log in self.topics.items()}, self.start_ns, self.end_ns
 
     def _schema_id(self, log: TopicLog) -> int:
         key = (log.msg_type, log.definition)
@@ -202,13 +282,67 @@ class McapRecorder:
         """Finish the file (summary, footer), then write metadata.yaml beside it. Idempotent."""
         if self.closed:
             return
+        self._reserve.unlink(missing_ok=True)  # its space is for the summary now
+        try:
+            self._writer.flush()  # the open chunk first: kept even if the summary does not fit
+            if self._stream.commit():
+                self._kept = self._snapshot()
+            self._writer.finish()
+            self._stream.commit()
+            os.fsync(self._stream.fd)
+        except OSError as err:
+            self._close_at_last_chunk(err, metadata)
         self.closed = True
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        os.close(self._stream.fd)
         if metadata:
-            write_metadata(self.path, list(self.topics.values()), self.start_ns, self.end_ns)
+            self._write_metadata()
+
+    def _close_at_last_chunk(self, err: OSError, metadata: bool = True) -> None:
+        """Cut the file back to its last whole record, end it there, write metadata.yaml for what
+        it holds, and raise a RecordingError naming the file, the cause and what was kept."""
+        self.closed = True
+        received = sum(self.counts().values())
+        counts, self.start_ns, self.end_ns = self._kept
+        for topic, log in self.topics.items():
+            log.count = counts.get(topic, 0)
+        self._reserve.unlink(missing_ok=True)
+        fd, end = self._stream.fd, self._stream.on_disk
+        problems = []
+        try:
+            os.ftruncate(fd, end)
+            os.pwrite(fd, _plain_end(), end)
+            os.fsync(fd)
+        except OSError as again:
+            problems.append(f"its end could not be written ({again.strerror}): recover it with "
+                            f"python -m ewh_control.recording.bag recover {self.path} OUT.mcap")
+        finally:
+            os.close(fd)
+        if metadata:
+            try:
+                self._write_metadata()
+            except OSError as again:
+                problems.append(f"{METADATA_FILE} could not be written ({again.strerror})")
+        kept = sum(counts.values())
+        raise RecordingWriteError(
+            f"{self.path}: cannot write ({err.strerror}); the recording is closed at its last complete "
+            f"chunk with {kept} of the {received} messages received"
+            + "".join(f"; {p}" for p in problems), err.strerror) from None
+
+    def _write_metadata(self) -> None:
+        write_metadata(self.path, list(self.topics.values()), self.start_ns, self.end_ns)
+
+
+def _reserve_space(path: Path) -> None:
+    """A file holding RESERVE_BYTES of disk, freed when the recording closes."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.write(fd, bytes(RESERVE_BYTES))  # written, not sparse: the blocks are taken now
+        os.fsync(fd)
+    except OSError:
+        os.close(fd)
+        path.unlink(missing_ok=True)
+        raise
+    os.close(fd)
 
 
 def bag_metadata(mcap_name: str, topics: list[TopicLog], start_ns: int | None,
@@ -366,6 +500,41 @@ def _logged(schema, channel, message, factory, decoders) -> Logged:
     return Logged(channel.topic, message.log_time, message.publish_time, value)
 
 
+def channels_found(path: Path) -> dict[str, tuple[str, int]]:
+    """topic -> (schema name, message count) of a finished recording, to say what a file holds
+    when it holds nothing usable."""
+    found: dict[str, list] = {}
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            if summary is not None:
+                counts = summary.statistics.channel_message_counts if summary.statistics else {}
+                for cid, channel in summary.channels.items():
+                    schema = summary.schemas.get(channel.schema_id)
+                    entry = found.setdefault(channel.topic, [schema.name if schema else "<no schema>", 0])
+                    entry[1] += counts.get(cid, 0)
+                return {t: (name, n) for t, (name, n) in found.items()}
+            f.seek(0)
+            messages = make_reader(f).iter_messages()
+            for schema, channel, _ in _library_errors_named(path, messages):
+                found.setdefault(channel.topic, [schema.name if schema else "<no schema>", 0])[1] += 1
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot read ({err.strerror})") from None
+    except RecordingError:
+        raise
+    except Exception as err:  # McapError and friends from a damaged summary section
+        raise RecordingError(f"{path}: corrupted MCAP file ({type(err).__name__}: {err})") from None
+    return {t: (name, n) for t, (name, n) in found.items()}
+
+
+def describe_contents(path: Path, wanted: Iterable) -> str:
+    """'found: TOPIC (TYPE, N messages), ...; expected: TOPIC (TYPE with fields ...), ...'."""
+    found = channels_found(path)
+    have = "; ".join(f"{t} ({name}, {n} message{'s' * (n != 1)})" for t, (name, n) in sorted(found.items()))
+    want = "; ".join(f"{r.topic} ({r.msg_type} with fields '{r.label}')" for r in wanted)
+    return f"found: {have or 'no channels at all'}; expected: {want}"
+
+
 def step_gaps(stamps: Iterable[float], step_s: float) -> list[tuple[float, int]]:
     """(stamp after which steps are missing, how many) for a sorted stamp sequence."""
     gaps, previous = [], None
@@ -389,39 +558,77 @@ def recover(broken: Path, out: Path) -> tuple[Counter, str | None]:
     """Copy every message of every complete chunk of `broken` into a valid MCAP `out`.
 
     Returns the messages saved per topic and why reading stopped (None if the file was whole).
-    metadata.yaml is written beside `out` unless one is already there.
+    `out` is written under a temporary name and renamed at the end, so it is not opened before
+    `broken` is read, and a failed recovery leaves no half file. metadata.yaml is written beside
+    `out` unless one is already there.
     """
     broken, out = Path(broken), Path(out)
-    if broken.resolve() == out.resolve():
-        raise RecordingError(f"{out}: recover into another file, not over the broken one")
     try:
-        with open(broken, "rb") as f:
-            if f.read(8) != b"\x89MCAP0\r\n":
-                raise RecordingError(f"{broken}: not an MCAP file (no MCAP magic at the start)")
+        f = open(broken, "rb")
     except OSError as err:
         raise RecordingError(f"{broken}: cannot read ({err.strerror})") from None
+    with f:
+        _refuse_same_file(f, broken, out)
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise RecordingError(f"{broken}: not an MCAP file (no MCAP magic at the start)")
+        f.seek(0)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+            os.close(fd)
+        except OSError as err:
+            raise RecordingError(f"{out}: cannot write ({err.strerror})") from None
+        try:
+            counts, stopped, recorder = _copy_complete_chunks(f, broken, Path(tmp))
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, out)
+        except (OSError, RecordingWriteError) as err:
+            raise RecordingError(f"{out}: cannot write ({err.strerror}); nothing was written") from None
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+    if not (out.parent / METADATA_FILE).exists():
+        write_metadata(out, list(recorder.topics.values()), recorder.start_ns, recorder.end_ns)
+    return counts, stopped
+
+
+def _refuse_same_file(f, broken: Path, out: Path) -> None:
+    """`out` must not be `broken` under any name (symlink, hard link, other path): compare the
+    files (device and inode), not the paths."""
+    try:
+        same = os.path.samestat(os.fstat(f.fileno()), os.stat(out))
+    except (FileNotFoundError, NotADirectoryError):  # no such file: nothing to overwrite
+        return
+    except OSError as err:
+        raise RecordingError(f"{out}: cannot check it ({err.strerror})") from None
+    if same:
+        raise RecordingError(f"{out}: is the same file as {broken} (a link or another path to it); "
+                             "recover into another file, not over the broken one")
+
+
+def _copy_complete_chunks(f, broken: Path, tmp: Path) -> tuple[Counter, str | None, McapRecorder]:
     counts: Counter = Counter()
     stopped = None
-    recorder = McapRecorder(out)
+    recorder = McapRecorder(tmp)
     channels: dict[int, str] = {}
     try:
-        with open(broken, "rb") as f:
-            messages = NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
-            try:
-                for schema, channel, message in _library_errors_named(broken, messages):
-                    if channel.id not in channels:
-                        channels[channel.id] = channel.topic
-                        qos = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "[]")) or []
-                        if schema is None or schema.encoding != SCHEMA_ENCODING:
-                            raise RecordingError(f"{broken}: channel {channel.topic} has no ros2msg schema")
-                        recorder.declare(channel.topic, schema.name, qos, schema.data.decode())
-                    recorder.add(channel.topic, message.data, message.log_time)
-                    counts[channel.topic] += 1
-            except RecordingError as err:
-                stopped = str(err)
+        messages = NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
+        try:
+            for schema, channel, message in _library_errors_named(broken, messages):
+                if channel.id not in channels:
+                    channels[channel.id] = channel.topic
+                    qos = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "[]")) or []
+                    if schema is None or schema.encoding != SCHEMA_ENCODING:
+                        raise RecordingError(f"{broken}: channel {channel.topic} has no ros2msg schema")
+                    recorder.declare(channel.topic, schema.name, qos, schema.data.decode())
+                recorder.add(channel.topic, message.data, message.log_time)
+                counts[channel.topic] += 1
+        except RecordingWriteError:
+            raise
+        except RecordingError as err:
+            stopped = str(err)
     finally:
-        recorder.close(metadata=not (out.parent / METADATA_FILE).exists())
-    return counts, stopped
+        recorder.close(metadata=False)
+    return counts, stopped, recorder
 
 
 def main(argv=None) -> int:
