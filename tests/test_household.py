@@ -1,6 +1,5 @@
 """Tests for the built-in household data: shape, determinism, plausibility, validation."""
 
-import time
 from datetime import datetime, timezone
 from zoneinfo import ZoneInfo
 
