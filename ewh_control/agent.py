@@ -62,7 +62,11 @@ class AgentCore:
                 self.state_lock = state_store.lock(state_file)
             except state_store.StateFileError as err:
                 raise ValueError(f"parameter state_file: {err}") from None
-            self._restore()
+            try:
+                self._restore()
+            except BaseException:
+                self.close()  # a refused file leaves it free for the next try
+                raise
 
     def close(self) -> None:
         """Release the state file for the next agent."""

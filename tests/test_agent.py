@@ -71,6 +71,7 @@ def test_state_file_every_nth_decision_and_a_restart_skips_the_decided_steps(tmp
     arrays, meta = state_store.load(path)                         # saved after decision 2, not 3
     assert int(arrays["u_prev"]) == 1 and meta["stamp_s"] == STEP_S and meta["command"] == commands[1]
 
+    core.close()                                                  # the first agent is gone
     again = LockstepAgent(AgentCore(make_controller("hc"), BAND, LOG, str(path)))
     assert again.core.u_prev == 1
     assert again.on_state(state(STEP_S, 50.0)) == [commands[1]]   # re-sent: the saved command
