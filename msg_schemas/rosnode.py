@@ -84,9 +84,12 @@ def declare(node: Node, name: str, default, description: str = ""):
     """Declare one parameter and return its value, converted to the type of `default`.
 
     Dynamic typing lets a user write `-p volume_l:=200` for a float parameter. `description`
-    is what `--help` (and any ROS parameter tool) shows for it.
+    is what `--help` (and any ROS parameter tool) shows for it. Every parameter is read-only:
+    nodes build their core objects from them once, so `ros2 param set` on a running node is
+    refused with that reason instead of being accepted and silently ignored.
     """
-    descriptor = ParameterDescriptor(dynamic_typing=True, description=description)
+    descriptor = ParameterDescriptor(dynamic_typing=True, read_only=True,
+                                     description=f"{description} (read-only: set at start-up)".lstrip())
     value = node.declare_parameter(name, default, descriptor).value
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
