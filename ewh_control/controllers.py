@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.policy import PPOController
+from ewh_control.planning.mpc import MPCController
 
-CONTROLLERS = {c.name: c for c in (HysteresisController, RuleBasedController, PPOController)}
+CONTROLLERS = {c.name: c for c in (HysteresisController, RuleBasedController, PPOController, MPCController)}
 
 
 def controller_class(name: str):

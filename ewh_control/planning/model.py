@@ -1,0 +1,108 @@
+"""The linear tank model the optimum and the MPC plan with, calibrated on the two-layer plant.
+
+The plant (ewh_sim.tank) is nonlinear: buoyancy mixes the layers, the tap's valve takes a
+temperature-dependent volume. For planning, two linear states per step k suffice:
+
+  T_k   mean tank temperature [C] (exact heat content, mu^T of Eq. 7),
+  s_k   stratification [K]: top minus bottom layer, >= 0; the backup sensor (Eq. 10, in the
+        bottom layer) reads T_b = T - f s with f the top layer's volume fraction.
+
+  T_{k+1} = T_amb + a (T_k - T_amb) + (1 - a) / UA * (u_k P - E_d,k / dt)      (heat balance)
+  s_{k+1} = max(0, s_k + (E_d,k - u_k P dt) / C_bot)                           (Lindley)
+
+A draw's cold inlet water enters the bottom layer (T_b drops by E_d / C_bot, the top keeps its
+temperature); heating warms the bottom layer first and mixes the tank once it is no colder than
+the top. E_d = litres at the tap x c (tap_c - inlet_c) is exact while the top is hot enough for
+the tap. In a linear programme the max is written s_{k+1} >= both terms: any feasible s is an
+upper bound on the true stratification, so the constraint T_b >= T_min on T - f s stays safe.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ewh_sim.tank import TankParams, heat_capacity_j_per_k
+
+
+@dataclass(frozen=True)
+class TankModel:
+    """The linear two-state model of one tank (derived from TankParams, units in the names)."""
+
+    c_tot_j_per_k: float
+    c_bot_j_per_k: float
+    f_top: float
+    ua_w_per_k: float
+    ambient_c: float
+    inlet_c: float
+    tap_c: float
+    p_w: float
+    step_s: float
+    max_draw_l_per_step: float
+
+    @classmethod
+    def from_params(cls, params: TankParams = TankParams()) -> "TankModel":
+        return cls(c_tot_j_per_k=heat_capacity_j_per_k(params.volume_l),
+                   c_bot_j_per_k=heat_capacity_j_per_k(params.bottom_volume_l),
+                   f_top=params.top_volume_fraction,
+                   ua_w_per_k=params.ua_top_w_per_k + params.ua_bottom_w_per_k,
+                   ambient_c=params.ambient_c, inlet_c=params.inlet_c, tap_c=params.tap_c,
+                   p_w=params.rated_power_w, step_s=params.step_s,
+                   max_draw_l_per_step=params.max_draw_l_per_step)
+
+    @property
+    def a(self) -> float:
+        """Per-step decay of T - T_amb without heating or draws."""
+        return math.exp(-self.ua_w_per_k * self.step_s / self.c_tot_j_per_k)
+
+    @property
+    def gain_k_per_w(self) -> float:
+        """Rise of T at the end of a step per W of constant net heat input over the step."""
+        return (1.0 - self.a) / self.ua_w_per_k
+
+    @property
+    def heat_rise_k(self) -> float:
+        """Rise of the mean temperature from one step of full heating (losses aside)."""
+        return self.p_w * self.gain_k_per_w
+
+    def draw_energy_j(self, draw_l) -> np.ndarray:
+        """Heat a draw of `draw_l` litres at the tap takes out of the tank (relative to inlet water)."""
+        draw = np.asarray(draw_l, dtype=float)
+        too_big = np.flatnonzero(draw > self.max_draw_l_per_step + 1e-9)
+        if too_big.size:
+            k = int(too_big[0])
+            raise ValueError(f"draw_l[{k}] = {draw.flat[k]:g} L exceeds what the tank can deliver in "
+                             f"one step ({self.max_draw_l_per_step:g} L): comfort is infeasible")
+        return draw * heat_capacity_j_per_k(1.0) * (self.tap_c - self.inlet_c)
+
+    def draw_l_from_energy(self, e_draw_j) -> np.ndarray:
+        return np.asarray(e_draw_j, dtype=float) / (heat_capacity_j_per_k(1.0) * (self.tap_c - self.inlet_c))
+
+    def simulate(self, t0_c: float, s0_k: float, u, e_draw_j) -> tuple[np.ndarray, np.ndarray]:
+        """(T, s) at the start of steps 0..N under commands u and draw heat e_draw_j (length N)."""
+        u = np.asarray(u, dtype=float)
+        e = np.asarray(e_draw_j, dtype=float)
+        t = np.empty(u.size + 1)
+        s = np.empty(u.size + 1)
+        t[0], s[0] = t0_c, s0_k
+        a, g = self.a, self.gain_k_per_w
+        for k in range(u.size):
+            t[k + 1] = self.ambient_c + a * (t[k] - self.ambient_c) + g * (u[k] * self.p_w - e[k] / self.step_s)
+            s[k + 1] = max(0.0, s[k] + (e[k] - u[k] * self.p_w * self.step_s) / self.c_bot_j_per_k)
+        return t, s
+
+    def backup_c(self, t_c, s_k):
+        """The backup sensor's reading T_b = T - f s (Eq. 10's input)."""
+        return np.asarray(t_c) - self.f_top * np.asarray(s_k)
+
+    def state_from_readings(self, t_backup_c: float, t_mean_c: float) -> tuple[float, float]:
+        """(T, s) from the two readings every controller gets: T = mu^T, s = (mu^T - T_b) / f."""
+        return t_mean_c, max(0.0, (t_mean_c - t_backup_c) / self.f_top)
+
+    def estimate_draw_j(self, t_prev_c: float, t_now_c: float, p_el_w: float) -> float:
+        """Heat drawn over the last step from the heat balance of two mean-temperature readings and
+        the element's mean power (on a real heater: the measured power, else u x rated power)."""
+        expected = self.ambient_c + self.a * (t_prev_c - self.ambient_c) + self.gain_k_per_w * p_el_w
+        return max(0.0, (expected - t_now_c) / self.gain_k_per_w * self.step_s)

@@ -1,0 +1,274 @@
+"""The perfect-foresight optimum of a house-year: the bill-optimal heater schedule and a proven bound.
+
+Given the whole window's PV, load and draws (any dataset or imported file):
+
+1. Bound: the LP relaxation of the window programme (ewh_control.planning.problem, each step's
+   energy and peak terms in their convex hull, comfort T_b >= T_min without margin) over the whole
+   run at once: a proven lower bound of the model's bill (Eq. 3, month peaks of Eq. 1, injection
+   unpaid), fixed tax added.
+2. Schedule: closed-loop relax-and-fix. Every `commit_steps` (4 h) a MILP (HiGHS) plans from the
+   two-layer plant's real state, binary for the committed steps, relaxed to [0, 1] for the
+   `lookahead_steps` (24 h) after them, with the month's realised peak so far as its free peak
+   level and the year LP's mean temperature at the lookahead's end as terminal heat; the
+   committed steps then run through the plant with the backup H (Eq. 10) on top. Re-planning
+   from the plant's state keeps model error from accumulating.
+3. Realised optimum: that schedule played by a controller through the vectorised env
+   (EWHVecEnv.run_controllers) and metered as the experiment meters every baseline.
+
+Gap = (realised - bound) / realised: it holds the model's error, the decomposition and the
+integer rounding at once. Time limits: `block_time_limit_s` per MILP and `time_limit_s` for all
+of a house's MILPs; on either, HiGHS's best schedule is used (or the rounded LP when it has
+none) and counted in `block_status`; the bound is unaffected (LPs are always solved to the end).
+`python -m ewh_control.planning.optimum --house house1 --out DIR`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ewh_control.planning.model import TankModel
+from ewh_control.planning.problem import Window, local_months, plan, run_window
+from ewh_sim.comfort import ComfortBand, backup_action
+from ewh_sim.household import HouseholdData
+from ewh_sim.tank import TankParams, TwoLayerTank
+from tariff_monitor.tariff import TariffParams
+
+MIN_STEPS = 4  # a window must hold at least one hour
+
+
+@dataclass(frozen=True)
+class ScheduleController:
+    """Plays a fixed schedule u by step stamp (the optimum's realisation); H stays on top."""
+
+    start_s: float
+    step_s: float
+    u: tuple
+
+    def act(self, obs) -> int:
+        k = int(round((obs.stamp_s - self.start_s) / self.step_s))
+        if not 0 <= k < len(self.u):
+            raise ValueError(f"stamp {obs.stamp_s} is outside the schedule ({len(self.u)} steps "
+                             f"from {self.start_s})")
+        return int(self.u[k])
+
+
+@dataclass
+class OptimumResult:
+    house: str
+    u: np.ndarray                    # the schedule (policy proposals), int8 per step
+    bound_eur: float                 # proven lower bound of the bill (model, LP relaxation)
+    realised: dict                   # simulation.summarize of the schedule through the plant
+    solve_s: float
+    block_status: dict = field(default_factory=dict)  # status -> number of block MILPs
+    calibration: dict = field(default_factory=dict)
+    hit_time_limit: bool = False
+
+    @property
+    def realised_eur(self) -> float:
+        return self.realised["bill_eur"]["total_eur"]
+
+    @property
+    def gap(self) -> float:
+        return (self.realised_eur - self.bound_eur) / self.realised_eur
+
+    def row(self) -> dict:
+        return {"house": self.house, "realised_bill_eur": self.realised_eur,
+                "realised_mmp_kw": self.realised["mmp_kw"], "bound_eur": self.bound_eur,
+                "gap": self.gap, "solve_s": self.solve_s, "hit_time_limit": self.hit_time_limit,
+                "block_status": self.block_status, "comfort_violations": self.realised["comfort_violations"],
+                "monthly_peaks_kw": self.realised["monthly_peaks_kw"], "calibration": self.calibration}
+
+
+def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
+                tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, margin_c: float = 0.2,
+                time_limit_s: float = 3600.0, block_time_limit_s: float = 10.0, mip_rel_gap: float = 1e-3,
+                commit_steps: int = 16, lookahead_steps: int = 96,
+                progress=None) -> OptimumResult:
+    """The realised optimum and the proven bound of one house's run (<= 12 months)."""
+    if not time_limit_s > 0 or not block_time_limit_s > 0:
+        raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
+                         f"block_time_limit_s={block_time_limit_s!r}")
+    if commit_steps < 1 or lookahead_steps < 0:
+        raise ValueError(f"commit_steps must be >= 1 and lookahead_steps >= 0, got {commit_steps}, "
+                         f"{lookahead_steps}")
+    n = len(house)
+    if n < MIN_STEPS:
+        raise ValueError(f"house {house.name!r}: the window has {n} steps, the optimum needs at least "
+                         f"{MIN_STEPS} ({MIN_STEPS * house.step_s / 3600:g} h)")
+    if house.step_s != tank.step_s:
+        raise ValueError(f"house step_s {house.step_s} s differs from the tank's {tank.step_s} s")
+    started = time.perf_counter()
+    model = TankModel.from_params(tank)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    e_draw = model.draw_energy_j(house.draw_l)   # refuses draws the tank cannot deliver
+    year = run_window(stamps, house.pv_w, house.load_w, e_draw, tariff, house.step_s)
+    # The bound: the year LP with the comfort constraint at T_min itself (no margin).
+    lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
+    fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+    bound = lp.bound_eur + fixed_eur
+
+    plant = TwoLayerTank(tank, n=1, t_init_c=t_init_c)
+    u_sched = np.zeros(n, dtype=np.int8)
+    month = year.month
+    peak_so_far = np.array(year.peak_floor_kw, dtype=float)
+    starts = list(range(0, n, commit_steps)) + [n]
+    statuses: dict[str, int] = {}
+    hit = False
+    blocks = range(len(starts) - 1)
+    for d in (progress(blocks, desc=house.name, unit="block") if progress else blocks):
+        lo, hi = starts[d], starts[d + 1]
+        t_m, s0 = model.state_from_readings(float(plant.t_backup_c[0]), float(plant.t_mean_c[0]))
+        t_b = float(plant.t_backup_c[0])
+        forced = 1 if t_b <= band.t_min_c else (0 if t_b >= band.t_max_c else None)
+        end = min(hi + lookahead_steps, n)
+        months_here = np.unique(month[lo:end])
+        floor = peak_so_far[months_here]
+        window = Window(pv_w=house.pv_w[lo:end], load_w=house.load_w[lo:end], e_draw_j=e_draw[lo:end],
+                        month=np.searchsorted(months_here, month[lo:end]),
+                        peak_weight_eur_per_kw=year.peak_weight_eur_per_kw[months_here],
+                        peak_floor_kw=floor)
+        left = time_limit_s - (time.perf_counter() - started)
+        limit = max(min(block_time_limit_s, left / (len(starts) - 1 - d)), 1e-3)
+        t_end = None if end == n else min(float(lp.t_c[end]), band.t_max_c)
+        kwargs = dict(margin_c=margin_c, time_limit_s=limit, mip_rel_gap=mip_rel_gap, u_first=forced,
+                      integer_steps=hi - lo)
+        try:
+            block = plan(model, window, t_m, s0, band, tariff, t_end_min_c=t_end, **kwargs)
+        except ValueError:  # the terminal heat is out of reach from this state: plan without it
+            block = plan(model, window, t_m, s0, band, tariff, **kwargs)
+        statuses[block.status] = statuses.get(block.status, 0) + 1
+        hit |= block.status != "optimal"
+        for k in range(lo, hi):
+            u_sched[k] = block.u[k - lo]
+            u = backup_action(plant.t_backup_c, block.u[k - lo], band)
+            p = plant.step(u, min(house.draw_l[k], tank.max_draw_l_per_step)).p_el_w[0]
+            off_kw = max(0.0, (house.load_w[k] + p - house.pv_w[k]) / 1000.0)
+            peak_so_far[month[k]] = max(peak_so_far[month[k]], off_kw)
+    realised, trace = realise(house, u_sched, tank, band, tariff, t_init_c)
+    return OptimumResult(house=house.name, u=u_sched, bound_eur=bound, realised=realised,
+                         solve_s=time.perf_counter() - started, block_status=statuses,
+                         calibration=calibration(model, house, trace["u"], tank, t_init_c),
+                         hit_time_limit=hit)
+
+
+def _covered_fraction(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:
+    month, _, lengths = local_months(stamps, tariff.timezone)
+    return float(np.sum(np.bincount(month, minlength=len(lengths)) * step_s / lengths)) / 12.0
+
+
+def realise(house: HouseholdData, u, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
+            tariff: TariffParams = TariffParams(), t_init_c: float = 50.0) -> tuple[dict, dict]:
+    """Score schedule u as the experiment scores a baseline: a controller playing it in EWHVecEnv
+    (two-layer plant, backup H), then the TariffMeter summary; (summary, per-step trace)."""
+    from ewh_control.learning.env import EWHVecEnv, run_controllers
+
+    env = EWHVecEnv([house], tank=tank, band=band, t_init_c=t_init_c)
+    trace = run_controllers(env, [ScheduleController(house.start_s, house.step_s, tuple(int(x) for x in u))],
+                            env.n_steps)
+    row = {name: values[0] for name, values in trace.items()}
+    return score(house, row, band, tariff, tank), row
+
+
+def score(house: HouseholdData, trace: dict, band: ComfortBand, tariff: TariffParams, tank: TankParams) -> dict:
+    """simulation.summarize of one env run (TRACE_FIELDS arrays), as grid.run_metrics computes it."""
+    from ewh_control.simulation import Trace, meter_trace, summarize
+
+    n = len(house)
+    t = Trace.empty(n)
+    t.stamp_s[:] = house.start_s + house.step_s * np.arange(n)
+    t.pv_w[:], t.load_w[:] = house.pv_w, house.load_w
+    t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
+    for name, values in trace.items():
+        getattr(t, name)[:] = values
+    return summarize(t, meter_trace(t, tariff, house.step_s), band, house.step_s)
+
+
+def calibration(model: TankModel, house: HouseholdData, u_applied, tank: TankParams = TankParams(),
+                t_init_c: float = 50.0, horizon_steps: int = 96) -> dict:
+    """The model against the two-layer plant on a run's applied commands: RMS and max error [K] of
+    the backup temperature T_b and the mean T predicted one step ahead and `horizon_steps` ahead
+    (open loop from the plant's state at each day start)."""
+    n = len(house)
+    plant = TwoLayerTank(tank, n=1, t_init_c=t_init_c)
+    draw = np.minimum(house.draw_l, tank.max_draw_l_per_step)
+    t_b, t_m, p = np.empty(n + 1), np.empty(n + 1), np.empty(n)
+    for k in range(n):
+        t_b[k], t_m[k] = plant.t_backup_c[0], plant.t_mean_c[0]
+        p[k] = plant.step(int(u_applied[k]), draw[k]).p_el_w[0]
+    t_b[n], t_m[n] = plant.t_backup_c[0], plant.t_mean_c[0]
+    e = model.draw_energy_j(draw)
+    s = np.maximum(0.0, (t_m - t_b) / model.f_top)
+    t_next = model.ambient_c + model.a * (t_m[:-1] - model.ambient_c) + model.gain_k_per_w * (p - e / model.step_s)
+    s_next = np.maximum(0.0, s[:-1] + (e - p * model.step_s) / model.c_bot_j_per_k)
+    one_b = model.backup_c(t_next, s_next) - t_b[1:]
+    one_m = t_next - t_m[1:]
+    ahead_b, ahead_m = [], []
+    for start in range(0, n, horizon_steps):
+        stop = min(start + horizon_steps, n)
+        t, st = model.simulate(t_m[start], s[start], p[start:stop] / model.p_w, e[start:stop])
+        ahead_b.append(model.backup_c(t, st)[1:] - t_b[start + 1:stop + 1])
+        ahead_m.append(t[1:] - t_m[start + 1:stop + 1])
+    ahead_b, ahead_m = np.concatenate(ahead_b), np.concatenate(ahead_m)
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x))))
+
+    return {"one_step_t_backup_rms_k": rms(one_b), "one_step_t_mean_rms_k": rms(one_m),
+            "day_ahead_t_backup_rms_k": rms(ahead_b), "day_ahead_t_backup_max_abs_k": float(np.max(np.abs(ahead_b))),
+            "day_ahead_t_mean_rms_k": rms(ahead_m)}
+
+
+def write_outputs(out: Path, result: OptimumResult, house: HouseholdData) -> None:
+    """DIR/<house>/schedule.csv (stamp_s,u) and DIR/<house>/summary.json, each written atomically."""
+    from ewh_control.atomic import write_atomically, write_json_atomically
+
+    stamps = house.start_s + house.step_s * np.arange(len(house))
+    lines = ["stamp_s,u"] + [f"{s:.0f},{int(u)}" for s, u in zip(stamps, result.u)]
+    write_atomically(out / house.name / "schedule.csv", "\n".join(lines) + "\n")
+    write_json_atomically(out / house.name / "summary.json", result.row())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m ewh_control.planning.optimum",
+        description="Perfect-foresight optimum per house: realised bill (schedule through the plant, "
+                    "backup H and tariff meter), proven lower bound and gap.")
+    parser.add_argument("--house", nargs="+", required=True, help="built-in house names or data files")
+    parser.add_argument("--days", type=int, default=365, help="days from the data's start (<= 12 months)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--time-limit", type=float, default=3600.0, help="solver seconds per house")
+    parser.add_argument("--block-time-limit", type=float, default=5.0, help="solver seconds per block MILP")
+    parser.add_argument("--margin", type=float, default=0.2, help="K kept above T_min on the backup sensor")
+    args = parser.parse_args(argv)
+    from tqdm import tqdm
+
+    from ewh_control.atomic import write_json_atomically
+    from ewh_sim.importer import load_house
+
+    rows = []
+    try:
+        for name in args.house:
+            house = load_house(name, days=args.days)
+            result = solve_house(house, margin_c=args.margin, time_limit_s=args.time_limit,
+                                 block_time_limit_s=args.block_time_limit, progress=tqdm)
+            write_outputs(args.out, result, house)
+            rows.append(result.row())
+            note = " (time limit hit: best schedules, gap proven)" if result.hit_time_limit else ""
+            tqdm.write(f"{house.name}: realised {result.realised_eur:.2f} EUR, MMP "
+                       f"{result.realised['mmp_kw']:.3f} kW, bound {result.bound_eur:.2f} EUR, gap "
+                       f"{100 * result.gap:.2f} %, solver {result.solve_s:.0f} s{note}")
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    write_json_atomically(args.out / "summary.json", {"houses": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""The perfect-foresight optimum and the MPC controller (ewh_control.planning)."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from ewh_control.control.decision import Observation
+from ewh_control.controllers import make_controller
+from ewh_control.control.rules import HysteresisController, RuleBasedController
+from ewh_control.learning.env import EWHVecEnv, run_controllers
+from ewh_control.planning.model import TankModel
+from ewh_control.planning.mpc import MPCController
+from ewh_control.planning.optimum import realise, score, solve_house
+from ewh_control.planning.problem import plan, run_window
+from ewh_control.simulation import make_scenario, run_in_process, summarize
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.household import HouseholdData
+from ewh_sim.importer import load_house
+from ewh_sim.tank import TankParams, TwoLayerTank
+from tariff_monitor.tariff import TariffMeter, TariffParams
+
+BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
+
+
+def _brute_force(house: HouseholdData, t_init_c: float) -> tuple[float, np.ndarray]:
+    """Lowest bill over every schedule the backup H never overrides, each run through the plant."""
+    n = len(house)
+    schedules = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
+    tank = TwoLayerTank(TANK, n=len(schedules), t_init_c=t_init_c)
+    p = np.zeros(schedules.shape)
+    ok = np.ones(len(schedules), dtype=bool)
+    for k in range(n):
+        t_b = tank.t_backup_c
+        ok &= (t_b > BAND.t_min_c) & ((schedules[:, k] == 0) | (t_b < BAND.t_max_c))
+        p[:, k] = tank.step(schedules[:, k], house.draw_l[k]).p_el_w
+    ok &= tank.t_backup_c > BAND.t_min_c
+    stamps = house.start_s + house.step_s * np.arange(n)
+    bills = np.full(len(schedules), np.inf)
+    for i in np.flatnonzero(ok):
+        meter = TariffMeter(TARIFF, step_s=house.step_s)
+        meter.add_many(stamps, p[i], house.load_w, house.pv_w)
+        bills[i] = meter.bill().total_eur
+    best = int(np.argmin(bills))
+    return float(bills[best]), schedules[best]
+
+
+@pytest.mark.parametrize("first_step", [36, 70])  # house1's day 0: morning PV, evening draws
+def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(first_step):
+    house = load_house("house1", days=1).window(first_step, 10)
+    result = solve_house(house, margin_c=0.0, t_init_c=48.5)
+    best_bill, _ = _brute_force(house, 48.5)
+    assert result.realised_eur == pytest.approx(best_bill, abs=1e-9)
+    assert result.bound_eur <= best_bill + 1e-9
+
+
+def test_bound_never_exceeds_a_realised_bill_on_the_first_week():
+    houses = [load_house(f"house{i}", days=7) for i in range(1, 6)]
+    ctrls = [HysteresisController()] + [RuleBasedController(t_rbc_h=float(t)) for t in (10, 11, 12, 13)]
+    env = EWHVecEnv([h for h in houses for _ in ctrls])
+    out = run_controllers(env, ctrls * len(houses), env.n_steps)
+    model = TankModel.from_params(TANK)
+    for i, house in enumerate(houses):
+        stamps = house.start_s + house.step_s * np.arange(len(house))
+        window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF,
+                            house.step_s)
+        bound = plan(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0, integer=False).bound_eur
+        bound += TARIFF.fixed_tax_eur_per_year * 7 / 31 / 12
+        for j in range(len(ctrls)):
+            row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
+            assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
+    first = solve_house(houses[0])
+    assert first.bound_eur <= first.realised_eur
+    assert first.realised["comfort_violations"] == 0
+
+
+def test_mpc_with_perfect_forecasts_is_within_3_percent_of_the_optimum():
+    days = 2
+    house = load_house("house1", days=days)
+    optimum = solve_house(house)
+    scenario = make_scenario("house1", days=days, controller="mpc",
+                             controller_params={"house": "house1", "pv_forecast": "perfect",
+                                                "load_forecast": "perfect", "margin_c": 0.5})
+    run = run_in_process(scenario)
+    mpc_bill = summarize(run.trace, run.meter, BAND, house.step_s)["bill_eur"]["total_eur"]
+    assert optimum.bound_eur <= mpc_bill <= 1.03 * optimum.realised_eur
+    assert run.controller.failed_plans == 0
+
+
+def test_bad_input_gives_clear_errors_or_the_documented_fallback():
+    house = load_house("house1", days=1)
+    with pytest.raises(ValueError, match="at least 4"):
+        solve_house(house.window(0, 3))
+    big = HouseholdData(name="bath", start_s=house.start_s, pv_w=house.pv_w[:8], load_w=house.load_w[:8],
+                        draw_l=np.r_[0, 0, 2 * TANK.max_draw_l_per_step, np.zeros(5)])
+    with pytest.raises(ValueError, match=r"draw_l\[2\].*comfort is infeasible"):
+        solve_house(big)
+    with pytest.raises(ValueError, match="time limits must be > 0"):
+        solve_house(house.window(0, 8), time_limit_s=0)
+    # a time limit too short for any MILP: rounded LP schedules, still scored and bounded
+    hurried = solve_house(house.window(0, 32), time_limit_s=1e-6)
+    assert hurried.hit_time_limit and set(hurried.block_status) == {"rounded LP"}
+    assert hurried.bound_eur <= hurried.realised_eur
+    # the schedule is realised through the same plant as any controller
+    again, _ = realise(house.window(0, 32), hurried.u)
+    assert again["bill_eur"]["total_eur"] == hurried.realised_eur
+
+
+def test_mpc_parameters_are_checked_and_it_runs_everywhere():
+    assert isinstance(make_controller("mpc"), MPCController)
+    for bad, match in (({"pv_forecast": "oracle"}, "pv_forecast"), ({"horizon_h": 0.5}, "horizon_h"),
+                       ({"pv_forecast": "perfect"}, "house is needed"), ({"replan_steps": 0}, "replan_steps")):
+        with pytest.raises(ValueError, match=match):
+            MPCController(**bad)
+    # the vectorised env (learned profiles, persistence PV) for a day; H has no reason to act
+    house = load_house("house2", days=1)
+    ctrl = MPCController()
+    env = EWHVecEnv([house])
+    trace = run_controllers(env, [ctrl], env.n_steps)
+    assert ctrl.failed_plans == 0 and trace["u"].sum() > 0
+    assert ctrl._state.draw.counts.sum() == env.n_steps - 1
+    # the state the agent node saves restores into a fresh controller
+    fresh = MPCController()
+    fresh.load_state_arrays(ctrl.state_arrays())
+    np.testing.assert_array_equal(fresh._state.draw.sums, ctrl._state.draw.sums)
+    with pytest.raises(ValueError, match="lacks"):
+        fresh.load_state_arrays({})
+
+
+def test_draw_heat_estimated_from_the_readings_matches_the_plant():
+    """What the MPC learns draws from on any heater: the mean-temperature heat balance."""
+    house = load_house("house1", days=2)
+    model = TankModel.from_params(TANK)
+    tank = TwoLayerTank(TANK, n=1, t_init_c=52.0)
+    estimated = []
+    for k in range(len(house)):
+        t_prev = float(tank.t_mean_c[0])
+        u = int(tank.t_backup_c[0] < 50.0)
+        p = tank.step(u, house.draw_l[k]).p_el_w[0]
+        estimated.append(model.estimate_draw_j(t_prev, float(tank.t_mean_c[0]), p))
+    true = model.draw_energy_j(house.draw_l)
+    assert sum(estimated) == pytest.approx(true.sum(), rel=0.02)
+    drawn = true > 0
+    assert np.corrcoef(np.array(estimated)[drawn], true[drawn])[0, 1] > 0.99
+
+
+def test_model_tracks_the_two_layer_plant():
+    house = load_house("house3", days=2)
+    result = solve_house(house)
+    cal = result.calibration
+    assert cal["one_step_t_mean_rms_k"] < 0.01 and cal["day_ahead_t_backup_rms_k"] < 1.0
+    obs = Observation(stamp_s=house.start_s, t_backup_c=48.0, t_mean_c=50.0, pv_w=0.0, load_w=300.0, u_prev=0)
+    assert TankModel.from_params(TANK).state_from_readings(obs.t_backup_c, obs.t_mean_c) == (50.0, 6.0)
