@@ -151,3 +151,19 @@ def test_model_tracks_the_two_layer_plant():
     assert cal["one_step_t_mean_rms_k"] < 0.01 and cal["day_ahead_t_backup_rms_k"] < 1.0
     obs = Observation(stamp_s=house.start_s, t_backup_c=48.0, t_mean_c=50.0, pv_w=0.0, load_w=300.0, u_prev=0)
     assert TankModel.from_params(TANK).state_from_readings(obs.t_backup_c, obs.t_mean_c) == (50.0, 6.0)
+
+
+def test_mpc_in_the_ros_loop_equals_the_in_process_run(ros_domain):
+    """The agent node runs `controller:=mpc` step for step as the in-process loop (half a day)."""
+    from test_ros_loop import ros_run, run_node
+
+    from ewh_control.simulation import Trace
+
+    scenario = make_scenario(days=0.5, controller="mpc")
+    trace, tariff_last, _ = ros_run(scenario, True, days=0.5)
+    expected = run_in_process(scenario)
+    for name in Trace.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(trace, name), getattr(expected.trace, name), err_msg=name)
+    assert tariff_last["bill_eur"] == expected.meter.bill().total_eur
+    out = run_node("ewh_control.agent_node", "controller:=mpc", "pv_forecast:=oracle")
+    assert out.returncode == 2 and "pv_forecast" in out.stderr and "Traceback" not in out.stderr
