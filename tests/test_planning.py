@@ -123,6 +123,7 @@ def test_mpc_parameters_are_checked_and_it_runs_everywhere():
     fresh = MPCController()
     fresh.load_state_arrays(ctrl.state_arrays())
     np.testing.assert_array_equal(fresh._state.draw.sums, ctrl._state.draw.sums)
+    assert (fresh._state.month, fresh._state.peak_kw) == (ctrl._state.month, ctrl._state.peak_kw) != ("", 0.0)
     with pytest.raises(ValueError, match="lacks"):
         fresh.load_state_arrays({})
 

@@ -219,7 +219,8 @@ class MPCController:
         st = self._state
         return {"load_sums": st.load.sums, "load_counts": st.load.counts, "draw_sums": st.draw.sums,
                 "draw_counts": st.draw.counts, "pv_last_w": st.pv.last_w, "pv_seen": st.pv.seen,
-                "pv_index": np.array(st.pv.index)}
+                "pv_index": np.array(st.pv.index), "month_peak_kw": np.array(st.peak_kw),
+                "month": np.array(int(st.month.replace("-", "")) if st.month else 0)}
 
     def load_state_arrays(self, arrays: dict) -> None:
         st = self._state
@@ -233,6 +234,9 @@ class MPCController:
             st.pv.last_w = np.asarray(arrays["pv_last_w"], dtype=float).copy()
             st.pv.seen = np.asarray(arrays["pv_seen"], dtype=bool).copy()
             st.pv.index = float(arrays["pv_index"])
+            st.peak_kw = float(arrays["month_peak_kw"])
+            month = int(arrays["month"])
+            st.month = f"{month // 100:04d}-{month % 100:02d}" if month else ""
         except KeyError as err:
             raise ValueError(f"mpc state lacks {err}") from None
 
