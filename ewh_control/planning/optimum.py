@@ -244,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--time-limit", type=float, default=3600.0, help="solver seconds per house")
     parser.add_argument("--block-time-limit", type=float, default=5.0, help="solver seconds per block MILP")
+    parser.add_argument("--mip-gap", type=float, default=1e-3, help="relative MILP gap HiGHS stops at")
     parser.add_argument("--margin", type=float, default=0.2, help="K kept above T_min on the backup sensor")
     args = parser.parse_args(argv)
     from tqdm import tqdm
@@ -256,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.house:
             house = load_house(name, days=args.days)
             result = solve_house(house, margin_c=args.margin, time_limit_s=args.time_limit,
-                                 block_time_limit_s=args.block_time_limit, progress=tqdm)
+                                 block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
+                                 progress=tqdm)
             write_outputs(args.out, result, house)
             rows.append(result.row())
             note = " (time limit hit: best schedules, gap proven)" if result.hit_time_limit else ""
