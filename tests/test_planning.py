@@ -168,3 +168,20 @@ def test_mpc_in_the_ros_loop_equals_the_in_process_run(ros_domain):
     assert tariff_last["bill_eur"] == expected.meter.bill().total_eur
     out = run_node("ewh_control.agent_node", "controller:=mpc", "pv_forecast:=oracle")
     assert out.returncode == 2 and "pv_forecast" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_commands_write_their_outputs(tmp_path):
+    import json
+
+    from ewh_control.planning import compare, optimum
+
+    assert optimum.main(["--house", "house1", "--days", "1", "--out", str(tmp_path / "opt")]) == 0
+    summary = json.loads((tmp_path / "opt" / "summary.json").read_text())["houses"][0]
+    assert summary["bound_eur"] <= summary["realised_bill_eur"]
+    schedule = (tmp_path / "opt" / "house1" / "schedule.csv").read_text().splitlines()
+    assert schedule[0] == "stamp_s,u" and len(schedule) == 97
+    assert optimum.main(["--house", "house1", "--days", "1", "--time-limit", "0", "--out", str(tmp_path)]) == 2
+    assert compare.main(["--house", "house1", "--days", "1", "--forecast", "persistence", "--skip-baselines",
+                         "--out", str(tmp_path / "cmp")]) == 0
+    lines = (tmp_path / "cmp" / "compare.csv").read_text().splitlines()
+    assert lines[1].startswith("house1,mpc_persistence,")
