@@ -183,7 +183,9 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
     bounds = Bounds(lb, ub)
     constraints = LinearConstraint(a_matrix, lo, hi)
 
-    lp = milp(cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints)
+    # HiGHS's presolve costs more than it saves on a day-sized LP (4-5x slower, same optimum)
+    lp = milp(cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints,
+              options={"presolve": n > 1000})
     if lp.status == 2:
         raise ValueError("the window programme is infeasible: no schedule meets the terminal heat "
                          f"t_end_min_c={t_end_min_c!r} C from T = {t0_c:.2f} C")
