@@ -25,19 +25,21 @@ from ewh_sim.importer import load_house  # noqa: E402
 from ewh_sim.tank import TankParams, TwoLayerTank  # noqa: E402
 
 
-def decision_times_s(controller, house) -> np.ndarray:
-    """Wall time of every act() call over the house's steps, the plant stepped in between."""
+def decision_times_s(controller, house) -> tuple[np.ndarray, np.ndarray]:
+    """(wall, process CPU) time of every act() call over the house's steps, the plant stepped in
+    between; CPU time stays meaningful when other jobs share the cores."""
     band, tank = ComfortBand(), TwoLayerTank(TankParams())
-    times, u_prev = [], 0
+    wall, cpu, u_prev = [], [], 0
     for k in range(len(house)):
         obs = Observation(house.stamp_s(k), float(tank.t_backup_c[0]), float(tank.t_mean_c[0]),
                           float(house.pv_w[k]), float(house.load_w[k]), u_prev)
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         u = controller.act(obs)
-        times.append(time.perf_counter() - started)
+        wall.append(time.perf_counter() - started)
+        cpu.append(time.process_time() - started_cpu)
         u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
         tank.step(u_prev, min(house.draw_l[k], tank.params.max_draw_l_per_step))
-    return np.array(times)
+    return np.array(wall), np.array(cpu)
 
 
 def main() -> None:
@@ -52,9 +54,9 @@ def main() -> None:
     runs += [(f"mpc {f}, {h:g} h", MPCController(pv_forecast=f, house=args.house, horizon_h=h))
              for h in args.horizon_h for f in PV_FORECASTS]
     for label, ctrl in runs:
-        t = decision_times_s(ctrl, house) * 1000
-        print(f"{label:26s} median {np.median(t):7.2f} ms  p99 {np.percentile(t, 99):7.2f} ms  "
-              f"max {t.max():7.2f} ms")
+        wall, cpu = (t * 1000 for t in decision_times_s(ctrl, house))
+        print(f"{label:24s} wall median {np.median(wall):7.2f} ms p99 {np.percentile(wall, 99):7.2f} ms | "
+              f"CPU median {np.median(cpu):7.2f} ms p99 {np.percentile(cpu, 99):7.2f} ms")
 
 
 if __name__ == "__main__":
