@@ -7,7 +7,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=["ewh_control", "ewh_control.control", "ewh_control.learning", "ewh_control.hardware",
-              "ewh_control.recording", "ewh_control.experiment", "ewh_sim", "tariff_monitor", "msg_schemas"],
+              "ewh_control.recording", "ewh_control.experiment", "ewh_control.planning", "ewh_sim", "tariff_monitor", "msg_schemas"],
     package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control.hardware": ["config/*.yaml"],
                   "ewh_control.learning": ["policies/*.safetensors"]},
     data_files=[
