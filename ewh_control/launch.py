@@ -162,7 +162,7 @@ def parse_args(argv=None, defaults: dict | None = None):
                         "load, no draw) or interpolate")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated default house")
     p.add_argument("--controller", default="ppo",
-                   help="agent controller: hc, rbc or ppo (default ppo: the shipped expert actor)")
+                   help="agent controller: hc, rbc, ppo or mpc (default ppo: the shipped expert actor)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=controller_param,
                    help="a controller parameter, e.g. --param t_rbc_h=10 (repeatable)")
     p.add_argument("--one-process", action="store_true", help="all nodes in this process")
