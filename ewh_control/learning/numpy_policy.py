@@ -36,7 +36,8 @@ def _relu(x: np.ndarray) -> np.ndarray:
 
 
 class NumpyPolicy:
-    """P(u=1) of one agent's actor of a trainer file; `p_on` for one input, `probabilities` for many.
+    """P(u=1) of one agent's actor (`p_on` for one input, `probabilities` for many), or of A agents'
+    stacked actors side by side (`agents=True`: the trainer's rollout samples through it).
 
     t must be a whole quarter 0..95, as mdp.quarter_of_day gives: the expert actor's two hours,
     their blend weights and their stacked weights are tabled per quarter, so a decision gathers
@@ -44,14 +45,16 @@ class NumpyPolicy:
     """
 
     def __init__(self, cfg: PPOConfig, band: ComfortBand,
-                 actor_layers: list[tuple[np.ndarray, np.ndarray]]):
-        """`actor_layers`: (weight (..., in, out), bias (..., out)) of one agent's three actor
-        layers, with a leading hour axis for the expert actor."""
-        self.kind = cfg.actor
+                 actor_layers: list[tuple[np.ndarray, np.ndarray]], agents: bool = False):
+        """`actor_layers`: (weight (..., in, out), bias (..., out)) of the three actor layers, with
+        a leading hour axis for the expert actor and, if `agents`, a leading agent axis before it."""
+        self.kind, self.agents = cfg.actor, agents
         self.t_min_c, self.t_max_c = band.t_min_c, band.t_max_c
         layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in actor_layers]
+        if not agents:  # one agent: an agent axis of 1
+            layers = [(w[None], b[None]) for w, b in layers]
         if self.kind == "fc":
-            self.layers = layers
+            self.layers = [(w, b[:, None, :]) for w, b in layers]  # bias (A, 1, out)
             return
         quarter = np.arange(QUARTERS_PER_DAY, dtype=np.float32)
         if cfg.expert_blend_hours:  # as ppo.ExpertActor: hour centres at quarter 4h + 1.5
@@ -64,8 +67,8 @@ class NumpyPolicy:
         else:
             hours = np.floor(quarter / np.float32(QUARTERS_PER_HOUR)).astype(np.int64)[:, None]
             self.mix = np.ones(hours.shape, np.float32)
-        # per quarter: weights (96, K, in, out), biases (96, K, 1, out) of its K hours
-        self.layers = [(w[hours], b[hours][:, :, None, :]) for w, b in layers]
+        # per agent and quarter: weights (A, 96, K, in, out), biases (A, 96, K, 1, out) of its K hours
+        self.layers = [(w[:, hours], b[:, hours][..., None, :]) for w, b in layers]
 
     def p_on(self, x_actor: np.ndarray) -> float:
         """P(u=1) for one Eq. 16 input (T_b [C], mu [C], F_E, P_PV/F_P, t)."""
@@ -73,10 +76,17 @@ class NumpyPolicy:
 
     def probabilities(self, x_actor: np.ndarray) -> np.ndarray:
         """P(u=1) for inputs x_actor (..., 5), shape (...); float32 as the torch actor computes it.
+        With `agents`: x_actor (A, E, 5), agent a's E inputs through agent a's actor, -> (A, E).
 
         ValueError for a t that is not a whole quarter 0..95.
         """
         x = np.asarray(x_actor, dtype=np.float32)
+        if not self.agents:
+            return self._probabilities(x.reshape(1, -1, 5)).reshape(x.shape[:-1])
+        return self._probabilities(x)
+
+    def _probabilities(self, x: np.ndarray) -> np.ndarray:
+        """(A, E, 5) -> (A, E)."""
         quarter = x[..., 4]
         q = quarter.astype(np.int64)
         if ((q != quarter) | (q < 0) | (q >= QUARTERS_PER_DAY)).any():
@@ -89,9 +99,10 @@ class NumpyPolicy:
             z = _relu(z @ w0 + b0)
             z = _relu(z @ w1 + b1)
             return _sigmoid((z @ w2 + b2)[..., 0])
-        z = features[..., None, None, :]  # (..., 1, 1, in) @ (..., K, in, out) -> (..., K, 1, out)
+        a = np.arange(x.shape[0])[:, None]
+        z = features[..., None, None, :]  # (A, E, 1, 1, in) @ (A, E, K, in, out) -> (A, E, K, 1, out)
         for i, (w, b) in enumerate(self.layers):
-            z = z @ w[q] + b[q]
+            z = z @ w[a, q] + b[a, q]
             if i < 2:
                 z = _relu(z)
         logit = (z[..., 0, 0] * self.mix[q]).sum(axis=-1)

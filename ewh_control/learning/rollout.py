@@ -7,6 +7,10 @@ Per step k, for A agents x E envs (rows agent-major, as EWHVecEnv lays them out)
   reward(r_k)    the step's reward Eq. 4, known once the step has run;
   finish(x_K)    after the last step, with the state that follows it: the Rollout and V(x_K) for GAE.
 The backup H (Eq. 10) is applied by the caller to u_k; PPO learns from the policy's own u_k.
+The policy is fixed during a rollout (the update follows it), so act samples through a numpy copy
+of the actors (ewh_control.learning.numpy_policy, the agent node's greedy forward): a step then
+costs a few numpy calls instead of ~30 torch calls. Its P(u=1) equals the torch actor's to float
+round-off (~1e-7), so an action differs from torch's only where a uniform falls in between.
 Everything a restart needs is in state_tensors(), so online learning can persist every quarter.
 """
 
@@ -16,12 +20,20 @@ import numpy as np
 import torch
 
 from ewh_control.learning.env import actor_input, critic_input
+from ewh_control.learning.numpy_policy import NumpyPolicy
 from ewh_control.learning.ppo import PPO, Rollout
 
 
 def agent_view(x: np.ndarray, n_agents: int) -> torch.Tensor:
     """(N, f) env rows, agent-major, -> (A, E, f) float32."""
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).view(n_agents, -1, x.shape[1])
+
+
+def sampling_policy(ppo: PPO) -> NumpyPolicy:
+    """A copy of the agents' actors as they are now, in numpy, for one rollout's act steps."""
+    layers = [(layer.weight.detach().numpy().copy(), layer.bias.detach().numpy().copy())
+              for layer in ppo.model.actor.layers]
+    return NumpyPolicy(ppo.cfg, ppo.band, layers, agents=True)
 
 
 class RolloutBuilder:
@@ -32,6 +44,7 @@ class RolloutBuilder:
             raise ValueError(f"rollout n_steps must be >= 1, got {n_steps}")
         self.ppo, self.n_steps = ppo, n_steps
         self.uniform = ppo.sample_uniforms(n_steps, n_envs_per_agent)  # (T, A, E)
+        self.policy = sampling_policy(ppo)
         self.x_actor: list[torch.Tensor] = []
         self.x_critic: list[torch.Tensor] = []
         self.u: list[torch.Tensor] = []
@@ -54,11 +67,12 @@ class RolloutBuilder:
             raise RuntimeError("RolloutBuilder.act: the rollout is full; finish() it")
         a_n = self.ppo.n_agents
         xa = agent_view(actor_input(x_state, self.ppo.band), a_n)
-        u = self.ppo.act(xa, uniform=self.uniform[self.steps])
+        # u = 1 where the step's uniform < P(u=1), as PPO.act samples
+        u = (self.uniform[self.steps].numpy() < self.policy.probabilities(xa.numpy())).astype(np.float32)
         self.x_actor.append(xa)
         self.x_critic.append(agent_view(critic_input(x_state), a_n))
-        self.u.append(u)
-        return u.reshape(-1).numpy().astype(np.int8)
+        self.u.append(torch.from_numpy(u))
+        return u.reshape(-1).astype(np.int8)
 
     def reward(self, reward_kw: np.ndarray) -> None:
         """The reward Eq. 4 of the step just acted on, one per env row."""
@@ -93,6 +107,7 @@ class RolloutBuilder:
         builder = cls.__new__(cls)
         builder.ppo, builder.n_steps = ppo, int(tensors["n_steps"][0])
         builder.uniform = tensors["uniform"].clone()
+        builder.policy = sampling_policy(ppo)
         if tuple(builder.uniform.shape[:2]) != (builder.n_steps, ppo.n_agents):
             raise ValueError(f"rollout state: uniforms of shape {tuple(builder.uniform.shape)} do "
                              f"not fit {builder.n_steps} steps of {ppo.n_agents} agent(s)")
