@@ -43,16 +43,17 @@ class StackedLinear(nn.Module):
         for block in w:  # one (in, out) matrix per hour, or just one
             nn.init.orthogonal_(block.T, gain=self.gain, generator=generator)
 
-    def forward(self, x: torch.Tensor, hours: torch.Tensor | None = None) -> torch.Tensor:
-        """Agent layer: x (A, B, in) -> (A, B, out). Hourly layer: x (A, B, K, in) and the hour of
-        each of the K slots, hours (A, B, K) -> (A, B, K, out), each slot through its hour's weights
-        (gathered per sample: 2 of 24 sub-networks run instead of all of them)."""
-        if hours is None:
+    def forward(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """Agent layer: x (A, B, in) -> (A, B, out). Hourly layer: x (A, B, K, in) and the
+        sub-network of each of the K slots, rows (A, B, K) = agent * 24 + hour, -> (A, B, K, out),
+        each slot through its hour's weights (gathered per sample: 2 of 24 sub-networks run
+        instead of all of them; a dense pass over all 24 measured slower)."""
+        if rows is None:
             return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight)
-        n_agents, n_hours, n_in, n_out = self.weight.shape
-        flat = (torch.arange(n_agents).view(-1, 1, 1) * n_hours + hours).reshape(-1)
-        w = self.weight.reshape(-1, n_in * n_out).index_select(0, flat).view(*hours.shape, n_in, n_out)
-        b = self.bias.reshape(-1, n_out).index_select(0, flat).view(*hours.shape, n_out)
+        n_in, n_out = self.weight.shape[-2:]
+        flat = rows.reshape(-1)
+        w = self.weight.reshape(-1, n_in * n_out).index_select(0, flat).view(*rows.shape, n_in, n_out)
+        b = self.bias.reshape(-1, n_out).index_select(0, flat).view(*rows.shape, n_out)
         return (x.unsqueeze(-1) * w).sum(-2) + b
 
 
@@ -127,6 +128,7 @@ class ExpertActor(nn.Module):
     the sub-networks of the two nearest hour centres (wrapping at midnight), so hour h dominates its
     own quarters and hands over smoothly to h +- 1; without it, hour h alone decides. All 24
     sub-networks' weights are stacked; each sample gathers the weights of its one or two hours.
+    The hours and blend weights are tabled per quarter t (a whole quarter 0..95, as the env gives).
     The final neuron is Eq. 10 applied to the probability: P(u=1) = H(T_b, sigmoid(z)), so
     P(u=1) = 1 at T_b <= T_min and 0 at T_b >= T_max; `forced` carries that decision.
     """
@@ -137,10 +139,7 @@ class ExpertActor(nn.Module):
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
         self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
-
-    def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
-        quarter = x_actor[..., 4]
+        quarter = torch.arange(N_HOURS * QUARTERS_PER_HOUR, dtype=torch.float32)
         if self.blend:
             # Hour centres sit at quarter 4h + 1.5; s is the position between two centres.
             s = (quarter - 1.5) / QUARTERS_PER_HOUR
@@ -152,10 +151,19 @@ class ExpertActor(nn.Module):
         else:
             hours = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long().unsqueeze(-1)
             mix = torch.ones(hours.shape)
-        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
-        x = F.relu(self.layers[0](x, hours=hours))
-        x = F.relu(self.layers[1](x, hours=hours))
-        logit = (self.layers[2](x, hours=hours).squeeze(-1) * mix).sum(-1)
+        # per quarter (96, K): the K hours' sub-networks of every agent (agent * 24 + hour), blends
+        self.rows = torch.arange(n_agents).view(-1, 1, 1) * N_HOURS + hours
+        self.mix = mix
+
+    def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
+        quarter = x_actor[..., 4].long()
+        rows = self.rows.gather(1, quarter.unsqueeze(-1).expand(-1, -1, self.rows.shape[-1]))
+        mix = self.mix[quarter]
+        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, rows.shape[-1], -1)
+        x = F.relu(self.layers[0](x, rows))
+        x = F.relu(self.layers[1](x, rows))
+        logit = (self.layers[2](x, rows).squeeze(-1) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
         forced = torch.where(t_b <= self.band.t_min_c, 1.0,
                              torch.where(t_b >= self.band.t_max_c, 0.0, -1.0))
@@ -216,15 +224,20 @@ def gae(reward, value, next_value, gamma: float, lam: float) -> tuple[torch.Tens
     reward, value: (T, A, E); next_value: (A, E), V of the state after the rollout.
     A continuing task (the data year loops with the tank state kept), so nothing terminates and
     the last step bootstraps from V of the state after the rollout. Returns (advantages, V_targ).
+    The backward recursion runs in numpy (float32, the same operations as torch's: equal bits), as
+    480 steps of a few small torch calls cost ~6x more.
     """
-    advantages = torch.zeros_like(reward)
-    running = torch.zeros_like(next_value)
-    for t in reversed(range(reward.shape[0])):
-        v_next = next_value if t == reward.shape[0] - 1 else value[t + 1]
-        delta = reward[t] + gamma * v_next - value[t]
+    r, v = reward.numpy(), value.numpy()
+    advantages = np.zeros_like(r)
+    running = np.zeros_like(r[0])
+    v_next = next_value.numpy()
+    for t in reversed(range(r.shape[0])):
+        delta = r[t] + gamma * v_next - v[t]
         running = delta + gamma * lam * running
         advantages[t] = running
-    return advantages, advantages + value
+        v_next = v[t]
+    adv = torch.from_numpy(advantages)
+    return adv, adv + value
 
 
 def explained_variance(value: torch.Tensor, target: torch.Tensor) -> np.ndarray:
