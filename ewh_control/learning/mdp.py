@@ -62,7 +62,8 @@ def state(mu_history_c, t_backup_c, t_min_c, f_e, pv_w, f_p_w, quarter) -> np.nd
     ratio = np.divide(pv, f_p, out=np.zeros(np.broadcast(pv, f_p).shape), where=f_p > 0)
     t = np.asarray(quarter, dtype=float)
     angle = 2.0 * np.pi * t / QUARTERS_PER_DAY
-    columns = [mu[:, 0], mu[:, 1], mu[:, 2], mu[:, 3], np.asarray(t_backup_c, dtype=float) - t_min_c,
-               f_e, ratio, np.cos(angle), np.sin(angle), t]
-    n = mu.shape[0]
-    return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in columns], axis=1)
+    x = np.empty((mu.shape[0], len(STATE_FIELDS)))  # columns filled in place (a step's hot path)
+    x[:, :4] = mu
+    x[:, 4] = np.asarray(t_backup_c, dtype=float) - t_min_c
+    x[:, 5], x[:, 6], x[:, 7], x[:, 8], x[:, 9] = f_e, ratio, np.cos(angle), np.sin(angle), t
+    return x
