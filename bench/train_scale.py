@@ -1,14 +1,14 @@
 """PPO training speed against the number of batched agents, this tree beside an older revision.
 
-    .venv/bin/python bench/train_scale.py [--old integ] [--agents 1,10,50,200] [--updates 3]
+    .venv/bin/python bench/train_scale.py [--old 5685317] [--agents 1,10,50,200] [--updates 3]
 
 One measurement: UPDATES pre-training updates (a 480-step rollout of every agent on the
 `training` house, then PPO.update: 8 epochs x 4 minibatches) after one warm-up update, as
 ewh_control.learning.train runs them, in a fresh process with one torch thread. Figures: CPU
 time (process_time, steadier than wall time on a shared machine) and wall time per update, and
 env-steps/s = agents x 480 / CPU time per update. Each agent count runs for this tree and for
-the OLD revision (git archive into a temporary folder) one after the other, so machine drift
-enters both alike.
+the OLD revision (git archive into a temporary folder; the default is the last revision before
+the training speed-up) one after the other, so machine drift enters both alike.
 
 The grid-equivalent time is what `make experiment` costs with that many seeds per actor, from
 these per-update figures: 15 years of pre-training (1095 updates of A agents) plus the online
@@ -62,7 +62,7 @@ def measure(tree: Path, actor: str, n_agents: int, updates: int) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--old", default="integ", help="git revision to compare with ('' skips it)")
+    p.add_argument("--old", default="5685317", help="git revision to compare with ('' skips it)")
     p.add_argument("--agents", default="1,10,50,200")
     p.add_argument("--updates", type=int, default=3, help="timed updates per measurement")
     args = p.parse_args()
