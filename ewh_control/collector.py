@@ -1,4 +1,8 @@
-"""Collector node: records every record of a run into a Trace, for the launcher's summary and tests."""
+"""Collector node: records every record of a run into a Trace, for the launcher's summary and tests.
+
+A step is complete with its household inputs, state and power, and its command unless the
+plant's backup decided it (the power record says so): a gone agent sends none.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ import time
 from rclpy.node import Node
 
 from ewh_control.simulation import Trace
-from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
+from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF, DecidedBy
 from msg_schemas.rosnode import record_subscription
 
 STEP_RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER)
@@ -21,6 +25,7 @@ class Collector(Node):
         self.start_s, self.step_s, self.n_steps = start_s, step_s, n_steps
         self.trace = Trace.empty(n_steps)
         self.seen = {r.topic: set() for r in STEP_RECORDS}
+        self.backup: set[int] = set()  # steps the plant's backup decided
         self.tariff_last: dict | None = None
         self.first_wall = self.last_wall = None
         self.subs = [record_subscription(self, r, lambda v, r=r: self.on_record(r, v))
@@ -39,6 +44,8 @@ class Collector(Node):
             self.first_wall = time.monotonic()
         self.trace.set_step(k, values)
         self.seen[record.topic].add(k)
+        if record is EWH_POWER and values["decided_by"] == DecidedBy.BACKUP:
+            self.backup.add(k)
 
     def on_tariff(self, values: dict) -> None:
         if self.step_index(values["stamp_s"]) == self.n_steps - 1:
@@ -51,7 +58,8 @@ class Collector(Node):
 
     @property
     def complete_steps(self) -> int:
-        return min(len(s) for s in self.seen.values())
+        return min(len(s | self.backup) if topic == EWH_COMMAND.topic else len(s)
+                   for topic, s in self.seen.items())
 
     @property
     def done(self) -> bool:

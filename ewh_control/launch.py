@@ -9,6 +9,12 @@ Every run is recorded (unless `--no-record`) by the recorder node, as its own pr
 one, into `runs/<UTC time>_<house>_<controller>_<days>d/`: the MCAP, rosbag2's metadata.yaml and
 summary.json. The plant starts only once the recorder is subscribed, and the launcher compares
 what was recorded per topic with the steps that ran.
+
+Nothing here hurries a live node: the run waits for every node (a slow recorder too) as long as
+it is alive; a node process that exits, or the plant stopping the run (a peer gone), ends it with
+an error. A run refuses to start on a ROS domain where another simulation publishes contract
+topics. The exit status is 1 when any step was not decided by the agent as first asked, the
+recording misses a step, or the tariff monitor disagrees with the trace.
 """
 
 from __future__ import annotations
@@ -26,7 +32,14 @@ from pathlib import Path
 
 from ewh_control.atomic import write_json_atomically
 from ewh_control.controllers import controller_class
-from ewh_control.simulation import Scenario, format_summary, make_scenario, meter_trace, summarize
+from ewh_control.simulation import (
+    Scenario,
+    format_summary,
+    make_scenario,
+    meter_trace,
+    summarize,
+    undecided_steps,
+)
 
 NODES = {  # node name -> (module whose main() runs it, its Node class)
     "plant": ("ewh_sim.plant_node", "PlantNode"),
@@ -36,7 +49,8 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
 }
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
-RECORDER_GRACE_S = 10.0  # wall seconds the recorder may take to catch up once the run is done
+DISCOVERY_S = 1.0  # wall seconds to discover another simulation's nodes before starting ours
+RECORDER_NOTE_S = 10.0  # wall seconds of waiting for the recorder before saying so
 
 
 def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> dict[str, dict]:
@@ -127,8 +141,11 @@ def parse_args(argv=None):
     p.add_argument("--one-process", action="store_true", help="all nodes in this process")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this run (default: environment)")
     p.add_argument("--step-timeout", type=float, default=1.0,
-                   help="wall seconds the plant waits for a step's inputs before asking again")
-    p.add_argument("--timeout", type=float, help="wall seconds before the run is abandoned")
+                   help="wall seconds between the plant's looks at the ROS graph while a step "
+                        "waits (a gone peer is found within this; a live one is waited for)")
+    p.add_argument("--timeout", type=float,
+                   help="wall seconds before the run is abandoned (default: none; a live run is "
+                        "waited for, a node that exits ends it)")
     p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
     p.add_argument("--log-level", default="warn", help="ROS log level of the nodes")
     p.add_argument("--no-record", dest="record", action="store_false",
@@ -164,7 +181,7 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
 
     `nodes` and `playback_params` let a caller swap the household playback for another node.
     """
-    timeout = args.timeout or 60.0 + 0.1 * scenario.n_steps
+    timeout = args.timeout
     folder = (run_folder(args.runs_dir, house_label, scenario.controller, args.days)
               if args.record else None)
     mcap = folder / f"{folder.name}_0.mcap" if folder else None
@@ -187,37 +204,45 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
           f"WARNING: tariff monitor says bill {tariff_last['bill_eur']}, MMP {tariff_last['mmp_kw']}")
     complete = True
     if folder:
-        complete = check_recording(folder, scenario.n_steps)
+        complete = check_recording(folder, scenario.n_steps, summary["backup_steps"])
         summary["recording"] = str(mcap)
         write_json_atomically(folder / "summary.json", summary)
         print(f"recorded to {folder}/")
     if args.json:
         write_json_atomically(args.json, summary)
-    return 0 if agrees and complete else 1
+    undecided = undecided_steps(summary)
+    if undecided:
+        print(f"WARNING: not the run the data and the agent make: {undecided}")
+    return 0 if agrees and complete and not undecided else 1
 
 
-def check_recording(folder: Path, n_steps: int) -> bool:
-    """Compare the recorded messages per topic with the steps that ran; print any difference.
+def check_recording(folder: Path, n_steps: int, backup_steps: int = 0) -> bool:
+    """Compare the recorded steps per topic with the steps that ran; print any difference.
 
-    Every record topic carries one message per step (more when the plant asked again), /clock at
-    least one per step; fewer means the recording lost messages.
+    The contract delivers every message, /clock's ticks included: each topic holds every step
+    (distinct stamps), /ewh/command all but the `backup_steps` the plant's backup decided; more
+    messages than steps are steps published again.
     """
-    from ewh_control.recording.bag import RecordingError, read_metadata
+    from ewh_control.recording.bag import RecordingError, read_metadata, recorded_steps
+    from msg_schemas.contract import EWH_COMMAND
 
     try:
         info = read_metadata(folder)
+        steps = recorded_steps(folder / info["relative_file_paths"][0])
     except RecordingError as err:
         print(f"WARNING: {err}")
         return False
     ok = True
     for entry in info["topics_with_message_count"]:
         topic, count = entry["topic_metadata"]["name"], entry["message_count"]
-        if count < n_steps:
-            print(f"WARNING: recording has {count} messages on {topic}, the run had {n_steps} steps")
+        expected = n_steps - (backup_steps if topic == EWH_COMMAND.topic else 0)
+        distinct = len(steps.get(topic, ()))
+        if distinct < expected:
+            print(f"WARNING: recording has {distinct} of the run's {expected} steps on {topic}")
             ok = False
-        elif count > n_steps:
-            print(f"recording: {topic} has {count - n_steps} message(s) more than the {n_steps} "
-                  "steps (steps asked again)")
+        elif count > distinct:
+            print(f"recording: {topic} has {count - distinct} message(s) more than its {distinct} "
+                  "steps (steps published again)")
     if ok:
         print(f"recording complete: {info['message_count']} messages, every topic has all "
               f"{n_steps} steps")
@@ -226,10 +251,12 @@ def check_recording(folder: Path, n_steps: int) -> bool:
 
 def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str,
             nodes: dict = NODES):
-    """Run the nodes until the collector has every step; (trace, last tariff record, wall s).
+    """Run the nodes until the collector has every step; (trace, last tariff record, wall s), or
+    None after printing why not.
 
     `nodes` maps node names to (module, class); a recorder runs too when `params` has one, and
-    the run ends only once it has recorded every step (or RECORDER_GRACE_S passed).
+    the run ends only once it has recorded every step. `timeout` (wall s, None: none) guards
+    against a hang; a live node is otherwise waited for.
     """
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -244,28 +271,38 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
         nodes = {"recorder": RECORDER, **nodes}
     started, children = {}, {}
     try:
+        foreign = foreign_publishers(executor, collector)
+        if foreign:
+            print(f"error: another simulation runs on ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', 0)}"
+                  f" (publishers on {foreign}); give this run its own --domain-id", file=sys.stderr)
+            return None
         if one_process:
             started = start_in_process(params, log_level, nodes)
             for node in started.values():
                 executor.add_node(node)
         else:
             children = start_processes(params, log_level, nodes)
-        deadline = time.monotonic() + timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
         while not collector.done:
             executor.spin_once(timeout_sec=0.1)
             failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
                       and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
+            plant = started.get("plant")
+            if plant is not None and plant.loop.failure is not None:
+                failed["plant"] = plant.loop.failure
             if failed:
-                print(f"error: node(s) exited early: {failed}", file=sys.stderr)
+                why = " (the plant stopped the run: its error above says why)" if "plant" in failed else ""
+                print(f"error: node(s) exited early: {failed}{why}", file=sys.stderr)
                 return None
-            if time.monotonic() > deadline:
+            if deadline is not None and time.monotonic() > deadline:
                 print(f"error: run did not finish within {timeout:.0f} s: "
                       f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
                       f"({collector.counts()})", file=sys.stderr)
                 return None
         # the monitor's last publish() may still be returning when its record has arrived here
         time.sleep(SETTLE_S)
-        wait_for_recorder(executor, started.get("recorder"), children.get("recorder"))
+        if not wait_for_recorder(executor, started.get("recorder"), children.get("recorder"), deadline):
+            return None
         return collector.trace, collector.tariff_last, collector.wall_s
     finally:
         recorder = children.pop("recorder", None)
@@ -279,18 +316,42 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
         rclpy.try_shutdown()
 
 
-def wait_for_recorder(executor, node, child: subprocess.Popen | None) -> None:
-    """Let the recorder (in-process `node` or process `child`) finish recording every step."""
-    deadline = time.monotonic() + RECORDER_GRACE_S
-    if node is not None:
-        while not node.complete and time.monotonic() < deadline:
+def foreign_publishers(executor, node) -> str:
+    """Contract topics that already have publishers on this domain (another simulation), after
+    DISCOVERY_S of discovery; "" when there are none."""
+    from ewh_control.recording.bag import CONTRACT_TOPICS
+
+    end = time.monotonic() + DISCOVERY_S
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    found = {t: node.get_publishers_info_by_topic(t) for t in CONTRACT_TOPICS}
+    return ", ".join(f"{t} by {', '.join(sorted({i.node_name for i in infos}))}"
+                     for t, infos in found.items() if infos)
+
+
+def wait_for_recorder(executor, node, child: subprocess.Popen | None, deadline: float | None) -> bool:
+    """Wait while the recorder (in-process `node` or process `child`) is alive and recording the
+    rest; False (and why) if it exits with an error or the run's `deadline` passes."""
+    if node is None and child is None:
+        return True
+    note_at = time.monotonic() + RECORDER_NOTE_S
+    while not (node.complete if node is not None else child.poll() is not None):
+        if deadline is not None and time.monotonic() > deadline:
+            print("error: the recorder had not recorded every step by the run's --timeout",
+                  file=sys.stderr)
+            return False
+        if note_at is not None and time.monotonic() > note_at:
+            note_at = None
+            print("waiting for the recorder to record every step (it is alive, only behind)",
+                  file=sys.stderr)
+        if node is not None:
             executor.spin_once(timeout_sec=0.05)
-    elif child is not None:
-        try:
-            child.wait(timeout=RECORDER_GRACE_S)
-        except subprocess.TimeoutExpired:
-            print(f"warning: the recorder did not record every step within {RECORDER_GRACE_S:.0f} s "
-                  "after the run; stopping it", file=sys.stderr)
+        else:
+            time.sleep(0.05)
+    if child is not None and child.returncode != 0:
+        print(f"error: the recorder exited with status {child.returncode}", file=sys.stderr)
+        return False
+    return True
 
 
 def start_in_process(params: dict, log_level: str, nodes: dict = NODES) -> dict:

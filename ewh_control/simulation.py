@@ -21,6 +21,7 @@ from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
 from ewh_sim.plant import Plant
 from ewh_sim.tank import TankParams
+from msg_schemas.contract import DecidedBy
 from tariff_monitor.tariff import TariffMeter, TariffParams
 
 
@@ -83,6 +84,8 @@ class Trace:
     p_ewh_w: np.ndarray
     t_outlet_c: np.ndarray
     cutout: np.ndarray
+    u_applied: np.ndarray
+    decided_by: np.ndarray  # msg_schemas.contract.DecidedBy
 
     @classmethod
     def empty(cls, n: int) -> "Trace":
@@ -130,6 +133,7 @@ def run_in_process(scenario: Scenario) -> RunResult:
                   "f_p_w": float(scenario.forecast[1][k])}
         decision = decide(controller, Observation.from_records(state, inputs, u_prev), scenario.band)
         power = plant.step(stamp, decision.u, inputs["draw_l"])
+        power.update(u_applied=float(decision.u), decided_by=float(DecidedBy.AGENT))
         if observe_power is not None:
             observe_power(stamp, power["p_ewh_w"])
         meter.add(stamp, power["p_ewh_w"], inputs["load_w"], inputs["pv_w"])
@@ -142,7 +146,8 @@ def run_in_process(scenario: Scenario) -> RunResult:
 
 
 def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float) -> dict:
-    """Run metrics: energy, monthly peaks, MMP, bill, self-consumption, comfort violations.
+    """Run metrics: energy, monthly peaks, MMP, bill, self-consumption, comfort violations, and
+    the steps the agent did not decide (DecidedBy: published again, or the backup's).
 
     A comfort violation is a step in which hot water was drawn below T_min at the outlet.
     """
@@ -166,7 +171,17 @@ def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float
         "comfort_violations": int(np.sum(drawn & (trace.t_outlet_c < band.t_min_c))),
         "fallback_steps": int(np.nansum(trace.fallback)),
         "cutout_steps": int(np.nansum(trace.cutout)),
+        "asked_again_steps": int(np.sum(trace.decided_by == DecidedBy.ASKED_AGAIN)),
+        "backup_steps": int(np.sum(trace.decided_by == DecidedBy.BACKUP)),
     }
+
+
+def undecided_steps(summary: dict) -> str:
+    """What a run's steps not decided by the agent were, or "" when the agent decided every one."""
+    parts = [f"{summary[key]} step(s) {what}" for key, what in (
+        ("asked_again_steps", "decided only after the plant published them again"),
+        ("backup_steps", "decided by the plant's backup H (Eq. 10), not the agent")) if summary.get(key)]
+    return "; ".join(parts)
 
 
 def format_summary(summary: dict) -> str:
@@ -186,6 +201,7 @@ def format_summary(summary: dict) -> str:
         f"ratio {summary['self_consumption_ratio']:.3f}",
         f"comfort violations {summary['comfort_violations']} steps; fallback steps "
         f"{summary['fallback_steps']}; safety cut-out steps {summary['cutout_steps']}",
+        "lockstep: " + (undecided_steps(summary) or "the agent decided every step, as first asked"),
     ]
     if "steps_per_s" in summary:
         lines.append(f"simulation speed {summary['steps_per_s']:.0f} steps/s ({summary['mode']})")

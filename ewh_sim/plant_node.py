@@ -1,26 +1,26 @@
-"""Plant simulator node: the heater, and the master of simulated time.
+"""Plant simulator node: the heater, and the master of simulated time (ROS wiring only).
 
-Each step it publishes /clock and the tank state at t_k, waits for the household inputs and the
-element command of that step, integrates the step and publishes its mean power. A missing input
-is asked for again by re-publishing the step (up to `max_retries` times, `timeout_s` of wall time
-each); after that the heater's own thermostat, the backup H of Eq. 10, decides and zero draw is
-assumed for missing household data, so a lost message never deadlocks the loop.
+The lockstep (when a step runs, what happens when a peer is slow or gone, who decides a step) is
+ewh_sim.plant_loop.PlantLoop; this node feeds it records, wall-clock ticks and looks at the ROS
+graph, and publishes what it returns. When the loop stops the run (a peer gone, another
+simulation on the domain) the node exits with status 1 after logging why.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_sim.comfort import ComfortBand, backup_action
+from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import default_house
 from ewh_sim.plant import Plant
+from ewh_sim.plant_loop import GRAPH_TOPICS, Peers, PlantLoop
 from ewh_sim.tank import TankParams
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD
 from msg_schemas.convert import clock_msg, to_msg
-from msg_schemas.lockstep import StepJoin
 from msg_schemas.rosnode import (
     clock_publisher,
     dataclass_from_params,
@@ -37,108 +37,53 @@ class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__("ewh_plant", **kwargs)
         tank = dataclass_from_params(self, TankParams)
-        self.band = dataclass_from_params(self, ComfortBand)
-        self.plant = Plant(tank, t_init_c=declare(self, "t_init_c", 50.0))
-        self.start_s = declare(self, "start_s", default_house(days=1).start_s)
-        self.n_steps = declare(self, "n_steps", 96)
-        self.timeout_s = declare(self, "timeout_s", 2.0)
-        self.max_retries = declare(self, "max_retries", 3)
-        self.min_power_subscribers = declare(self, "min_power_subscribers", 1)
-        if self.n_steps < 1:
-            raise ValueError(f"parameter n_steps must be >= 1, got {self.n_steps}")
-        if self.timeout_s <= 0:
-            raise ValueError(f"parameter timeout_s must be > 0, got {self.timeout_s}")
-
+        band = dataclass_from_params(self, ComfortBand)
+        self.loop = PlantLoop(
+            Plant(tank, t_init_c=declare(self, "t_init_c", 50.0)), band,
+            start_s=declare(self, "start_s", default_house(days=1).start_s),
+            n_steps=declare(self, "n_steps", 96),
+            # wall seconds between looks at the ROS graph while a step waits for a peer
+            timeout_s=declare(self, "timeout_s", 1.0),
+            # -1: never publish a step again; N >= 0: again up to N times, then the backup decides
+            max_retries=declare(self, "max_retries", -1),
+            min_power_subscribers=declare(self, "min_power_subscribers", 1))
         self.clock_pub = clock_publisher(self)
-        self.state_pub = record_publisher(self, EWH_STATE)
-        self.power_pub = record_publisher(self, EWH_POWER)
-        self.join = StepJoin("household", "command")
-        self.household_sub = record_subscription(self, HOUSEHOLD, self.on_household)
-        self.command_sub = record_subscription(self, EWH_COMMAND, self.on_command)
+        self.pubs = {"state": (EWH_STATE, record_publisher(self, EWH_STATE)),
+                     "power": (EWH_POWER, record_publisher(self, EWH_POWER))}
+        self.household_sub = record_subscription(
+            self, HOUSEHOLD, lambda v: self.send(self.loop.on_record("household", v, time.monotonic())))
+        self.command_sub = record_subscription(
+            self, EWH_COMMAND, lambda v: self.send(self.loop.on_record("command", v, time.monotonic())))
         self.watchdog = self.create_timer(WATCHDOG_PERIOD_S, self.on_watchdog,
                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.k = 0
-        self.started = False
-        self.finished = False
-        self.pending: dict = {}
-        self.u_prev = 0
-        self.sent_at = 0.0
-        self.retries = 0
 
-    @property
-    def stamp_s(self) -> float:
-        return self.start_s + self.k * self.plant.tank.params.step_s
-
-    def on_household(self, values: dict) -> None:
-        self.on_record("household", values)
-
-    def on_command(self, values: dict) -> None:
-        self.on_record("command", values)
-
-    def on_record(self, stream: str, values: dict) -> None:
-        if not self.started or self.finished or values["stamp_s"] != self.stamp_s:
-            return
-        self.pending[stream] = values
-        step = self.join.add(stream, values)
-        if step is not None:
-            self.advance(step["command"]["u"], step["household"]["draw_l"])
+    def peers(self) -> Peers:
+        return Peers({t: self.count_publishers(t) for t in GRAPH_TOPICS},
+                     self.count_subscribers(EWH_POWER.topic))
 
     def on_watchdog(self) -> None:
-        """Start once the peers are there; re-ask or fall back when a step's inputs are late."""
-        if self.finished:
-            return
-        if not self.started:
-            if (self.count_publishers(HOUSEHOLD.topic) and self.count_publishers(EWH_COMMAND.topic)
-                    and self.count_subscribers(EWH_POWER.topic) >= self.min_power_subscribers):
-                self.started = True
-                self.wall_start = time.monotonic()
-                self.publish_step()
-            return
-        if time.monotonic() - self.sent_at < self.timeout_s:
-            return
-        missing = sorted({"household", "command"} - self.pending.keys())
-        if self.retries < self.max_retries:
-            self.retries += 1
-            self.get_logger().warning(
-                f"step {self.k}: no {', '.join(missing)} after {self.timeout_s} s, asking again "
-                f"({self.retries}/{self.max_retries})")
-            self.publish_step(resend=True)
-            return
-        state = self.plant.readings(self.stamp_s)
-        u = int(self.pending["command"]["u"]) if "command" in self.pending else int(
-            backup_action(state["t_backup_c"], self.u_prev, self.band))
-        draw = self.pending["household"]["draw_l"] if "household" in self.pending else 0.0
-        self.get_logger().error(
-            f"step {self.k}: {', '.join(missing)} lost; backup decides u={u}, draw {draw} L")
-        self.advance(u, draw)
+        self.send(self.loop.on_tick(time.monotonic(), self.peers))
+        if self.loop.finished or self.loop.failure is not None:
+            self.watchdog.cancel()
 
-    def publish_step(self, resend: bool = False) -> None:
-        self.clock_pub.publish(clock_msg(self.stamp_s))
-        self.state_pub.publish(to_msg(EWH_STATE, self.plant.readings(self.stamp_s)))
-        self.sent_at = time.monotonic()
-        if not resend:
-            self.retries = 0
-
-    def advance(self, u: float, draw_l: float) -> None:
-        draw_l, reason = self.plant.admissible_draw_l(draw_l)
-        if reason:
-            self.get_logger().warning(f"step {self.k}: {reason}")
-        self.u_prev = int(u)
-        self.power_pub.publish(to_msg(EWH_POWER, self.plant.step(self.stamp_s, self.u_prev, draw_l)))
-        self.pending = {}
-        self.k += 1
-        if self.k < self.n_steps:
-            self.publish_step()
-            return
-        self.finished = True
-        self.watchdog.cancel()
-        wall = time.monotonic() - self.wall_start
-        self.get_logger().info(f"finished {self.n_steps} steps in {wall:.2f} s "
-                               f"({self.n_steps / wall:.0f} steps/s)")
+    def send(self, actions) -> None:
+        for kind, payload in actions:
+            if kind == "clock":
+                self.clock_pub.publish(clock_msg(payload))
+            elif kind in self.pubs:
+                record, pub = self.pubs[kind]
+                pub.publish(to_msg(record, payload))
+            elif kind == "info":  # one call site per severity: rclpy's logger insists
+                self.get_logger().info(payload)
+            elif kind == "warning":
+                self.get_logger().warning(payload)
+            else:
+                self.get_logger().error(payload)
 
 
 def main(args=None) -> None:
-    run(PlantNode, args)
+    if run(PlantNode, args, done=lambda node: node.loop.failure is not None).loop.failure is not None:
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ Step semantics, written once: for step k starting at stamp t_k,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 
 @dataclass(frozen=True)
@@ -33,9 +34,18 @@ class QosSpec:
 # sides for a simulated year: observers (tariff monitor, collector) may fall behind the loop on a
 # busy machine, and a KEEP_LAST writer or reader silently drops what overflows its depth.
 LOCKSTEP_QOS = QosSpec(reliable=True, transient_local=True, depth=100_000)
-# /clock: reliable publisher (compatible with rclpy's best-effort time-source subscription),
-# depth 1 as by convention; the lockstep loop never relies on every tick arriving.
-CLOCK_QOS = QosSpec(reliable=True, transient_local=False, depth=1)
+# /clock: one tick per step, every tick delivered (reliable, as deep and transient-local as the
+# records: a slow recorder falls behind without losing ticks, a restarted playback gets the tick
+# it missed). rclpy's own best-effort, volatile time-source subscription is compatible with it.
+CLOCK_QOS = LOCKSTEP_QOS
+
+
+class DecidedBy(IntEnum):
+    """Who chose the element command the plant applied in a step (/ewh/power `decided_by`)."""
+
+    AGENT = 0        # the agent's command, to the step as first published
+    ASKED_AGAIN = 1  # the agent's command, after the plant published the step again
+    BACKUP = 2       # the heater's backup H (Eq. 10): the agent was gone (or silent after retries)
 
 
 @dataclass(frozen=True)
@@ -85,9 +95,10 @@ EWH_COMMAND = Record(
 )
 EWH_POWER = Record(
     "/ewh/power",
-    ("stamp_s", "p_ewh_w", "t_outlet_c", "cutout"),
+    ("stamp_s", "p_ewh_w", "t_outlet_c", "cutout", "u_applied", "decided_by"),
     "Mean element power of the step [W], temperature of the drawn water [C] (NaN without draw), "
-    "1 when the heater's own safety cut-out acted.",
+    "1 when the heater's own safety cut-out acted, the command the plant applied (0/1), and who "
+    "chose it (DecidedBy: 0 agent, 1 agent after the step was published again, 2 backup H).",
 )
 TARIFF = Record(
     "/tariff/summary",

@@ -77,9 +77,10 @@ def dataclass_from_params(node: Node, cls, prefix: str = "", **fixed):
 
 
 def run(node_factory: Callable[[], Node], args=None,
-        done: Callable[[Node], bool] = lambda node: False) -> None:
-    """Spin one node until SIGINT/SIGTERM (or until `done(node)`); a bad parameter or an
-    unusable file exits with status 2 and its message."""
+        done: Callable[[Node], bool] = lambda node: False) -> Node:
+    """Spin one node until SIGINT/SIGTERM (or until `done(node)`), then return it (destroyed), so
+    main() can turn its end state into an exit status; a bad parameter or an unusable file exits
+    with status 2 and its message."""
     rclpy.init(args=args)
     try:
         node = node_factory()
@@ -99,3 +100,4 @@ def run(node_factory: Callable[[], Node], args=None,
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    return node

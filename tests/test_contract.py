@@ -21,7 +21,8 @@ def test_record_round_trip_is_exact():
 
 
 def test_nan_fields_travel_but_stamp_must_be_finite():
-    msg = to_msg(EWH_POWER, {"stamp_s": 0.0, "p_ewh_w": 0.0, "t_outlet_c": math.nan, "cutout": 0.0})
+    msg = to_msg(EWH_POWER, {"stamp_s": 0.0, "p_ewh_w": 0.0, "t_outlet_c": math.nan, "cutout": 0.0,
+                              "u_applied": 0.0, "decided_by": 0.0})
     assert math.isnan(from_msg(EWH_POWER, msg)["t_outlet_c"])
     msg.data[0] = math.nan
     with pytest.raises(SchemaError, match="stamp_s"):
@@ -29,7 +30,8 @@ def test_nan_fields_travel_but_stamp_must_be_finite():
 
 
 def test_foreign_schema_is_refused():
-    msg = to_msg(EWH_POWER, {"stamp_s": 0.0, "p_ewh_w": 0.0, "t_outlet_c": 0.0, "cutout": 0.0})
+    msg = to_msg(EWH_POWER, {"stamp_s": 0.0, "p_ewh_w": 0.0, "t_outlet_c": 0.0, "cutout": 0.0,
+                              "u_applied": 0.0, "decided_by": 0.0})
     with pytest.raises(SchemaError, match="/ewh/state: expected fields"):
         from_msg(EWH_STATE, msg)
     with pytest.raises(SchemaError, match="missing field"):

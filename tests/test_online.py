@@ -141,7 +141,6 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
     scenario = make_scenario(days=2, controller="ppo", controller_params=learning(trained))
     args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=2.0, step_timeout=0.5)
     params = node_parameters(scenario, args)
-    params["plant"]["max_retries"] = 120  # a minute of asking again: time for the restart
     state_file = tmp_path / "agent.state"
     params["agent"]["state_file"] = str(state_file)
     rclpy.init()

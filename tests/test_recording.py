@@ -280,7 +280,8 @@ def test_gaps_wrong_schemas_and_foreign_topics_are_named(tmp_path):
         rec.add(HOUSEHOLD.topic, serialize_message(to_msg(HOUSEHOLD, {
             "stamp_s": stamp, "pv_w": 0.0, "load_w": 500.0, "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0})), k * 10)
         rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
-            "stamp_s": stamp, "p_ewh_w": 2400.0, "t_outlet_c": 50.0, "cutout": 0.0})), k * 10 + 1)
+            "stamp_s": stamp, "p_ewh_w": 2400.0, "t_outlet_c": 50.0, "cutout": 0.0, "u_applied": 1.0,
+            "decided_by": 0.0})), k * 10 + 1)
     rec.add(EWH_POWER.topic, serialize_message(to_msg(HOUSEHOLD, {   # wrong schema
         "stamp_s": t0, "pv_w": 0.0, "load_w": 0.0, "draw_l": 0.0, "f_e": 0.0, "f_p_w": 0.0})), 100)
     rec.add("/stranger", serialize_message(to_msg(HOUSEHOLD, {

@@ -366,6 +366,19 @@ def _logged(schema, channel, message, factory, decoders) -> Logged:
     return Logged(channel.topic, message.log_time, message.publish_time, value)
 
 
+def recorded_steps(path: Path) -> dict[str, set[int]]:
+    """Distinct publish times [ns] (the steps, /clock's ticks) per topic of a finished recording,
+    read without decoding; a RecordingError names an unreadable file."""
+    path = Path(path)
+    _check_mcap(path)
+    steps: dict[str, set[int]] = {}
+    with open(path, "rb") as f:
+        messages = make_reader(f, validate_crcs=True).iter_messages(log_time_order=False)
+        for _, channel, message in _library_errors_named(path, messages):
+            steps.setdefault(channel.topic, set()).add(message.publish_time)
+    return steps
+
+
 def step_gaps(stamps: Iterable[float], step_s: float) -> list[tuple[float, int]]:
     """(stamp after which steps are missing, how many) for a sorted stamp sequence."""
     gaps, previous = [], None

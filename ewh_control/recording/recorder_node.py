@@ -1,13 +1,15 @@
 """Recorder node: writes every contract topic (or the `topics` subset) to a rosbag2-style MCAP.
 
 Raw subscriptions hand over the CDR bytes as they came off the wire, so recording costs no
-decoding. Records are subscribed reliable and transient-local as deep as their publishers (a late
-recorder still gets the first steps; a simulated year at full speed overflows nothing); /clock
-reliable and as deep, since its depth-1 publisher gives no history to catch up on.
+decoding. Every topic, /clock included, is subscribed with the contract's QoS: reliable and
+transient-local as deep as its publisher, so a late or slow recorder (reniced, on a busy machine)
+loses nothing; it is waited for, not hurried.
 
-With `stop_after_steps` > 0 the node ends by itself once it holds that many distinct steps of
-every record topic it records (the launcher's runs); otherwise on SIGINT/SIGTERM. Either way the
-file is finished (summary, footer), metadata.yaml is written, and the counts are printed.
+With `stop_after_steps` > 0 the node ends by itself once it holds that many distinct steps (stamps)
+of every topic it records, /clock's ticks included, /ewh/command's but for the steps the plant's
+backup decided (their /ewh/power says so; a gone agent sends none) (the launcher's runs); otherwise on
+SIGINT/SIGTERM. Either way the file is finished (summary, footer), metadata.yaml is written, and
+the counts are printed.
 """
 
 from __future__ import annotations
@@ -16,25 +18,23 @@ import time
 from pathlib import Path
 
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from ewh_control.recording.bag import (
     CHUNK_SIZE,
-    RECORD_BY_TOPIC,
     McapRecorder,
     RecordingError,
     contract_qos_dict,
     contract_topics,
     qos_dict,
 )
-from msg_schemas.contract import CLOCK, EWH_POWER, LOCKSTEP_QOS, QosSpec
-from msg_schemas.convert import qos_profile
+from msg_schemas.contract import EWH_COMMAND, EWH_POWER, DecidedBy
+from msg_schemas.convert import SchemaError, from_msg, qos_profile
 from msg_schemas.rosnode import declare, run
 
 MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
-# /clock's publisher keeps one sample: subscribe volatile (compatible) but deep, like the records.
-CLOCK_RECORD_QOS = QosSpec(reliable=True, transient_local=False, depth=LOCKSTEP_QOS.depth)
 
 
 def offered_qos(node: Node, topic: str) -> list[dict]:
@@ -62,7 +62,8 @@ class RecorderNode(Node):
         except RecordingError as err:
             raise ValueError(f"parameter topics: {err}") from None
         self.recording = McapRecorder(Path(output), chunk_size=chunk_size)
-        self.steps = {t: set() for t in topics if t in RECORD_BY_TOPIC}
+        self.steps = {t: set() for t in topics}
+        self.backup: set[int] = set()  # stamps [ns] of the steps the plant's backup decided
         self.complete = False
         self.subs = []
         # power last: the plant starts once it counts enough power subscribers, by then the rest is up
@@ -71,17 +72,35 @@ class RecorderNode(Node):
             self.recording.declare(topic, spec.msg_type, [contract_qos_dict(spec.qos)])
             self.subs.append(self.create_subscription(
                 MSG_CLASSES[spec.msg_type], topic, lambda data, t=topic: self.on_message(t, data),
-                qos_profile(CLOCK_RECORD_QOS if topic == CLOCK.topic else spec.qos), raw=True))
+                qos_profile(spec.qos), raw=True))
 
     def on_message(self, topic: str, data: bytes) -> None:
+        if self.recording.closed:  # a callback racing the shutdown
+            return
         log = self.recording.topics[topic]
         stamp = self.recording.add(topic, data, time.time_ns(),
                                    offered_qos(self, topic) if log.count == 0 else None)
-        if topic in self.steps and stamp is not None:
-            self.steps[topic].add(stamp)
-            if (self.stop_after_steps > 0 and not self.complete
-                    and all(len(s) >= self.stop_after_steps for s in self.steps.values())):
-                self.complete = True
+        if stamp is None:
+            return
+        self.steps[topic].add(stamp)
+        if topic == EWH_POWER.topic and self.decided_by_backup(data):
+            self.backup.add(stamp)
+        if self.stop_after_steps > 0 and not self.complete and all(
+                self.recorded(t) >= self.stop_after_steps for t in self.steps):
+            self.complete = True
+
+    def recorded(self, topic: str) -> int:
+        """Steps of `topic` recorded; for /ewh/command, the backup's steps count as done."""
+        steps = self.steps[topic]
+        return len(steps) + (len(self.backup - steps) if topic == EWH_COMMAND.topic else 0)
+
+    @staticmethod
+    def decided_by_backup(data: bytes) -> bool:
+        try:
+            values = from_msg(EWH_POWER, deserialize_message(data, Float64MultiArray))
+        except SchemaError:
+            return False
+        return values["decided_by"] == DecidedBy.BACKUP
 
     def destroy_node(self) -> None:
         """Finish the recording before the node goes, and say what it holds (once)."""

@@ -1,0 +1,230 @@
+"""The closed loop on a busy machine: beside CPU hogs, with one node reniced to 19, with the agent
+stopped for 10 s, the launcher's recorded run equals the in-process run step for step, and the
+recording holds every step of every topic. A second simulation on the same domain is refused;
+an agent that leaves is replaced by the backup, counted, and the exit status says so.
+
+Each run is short (2 simulated days): the point is the disturbance, not the length.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ewh_control.agent_node import AgentNode
+from ewh_control.recording.analyze import STEP_RECORDS, RunLog
+from ewh_control.recording.bag import recorded_steps
+from ewh_control.simulation import Trace, make_scenario, run_in_process
+from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, RECORDS, DecidedBy
+
+ROOT = Path(__file__).resolve().parents[1]
+DAYS = 2
+N_STEPS = DAYS * 96
+HANG_GUARD_S = 600  # only against a hang; a loaded machine may be slow, and that is the point
+
+
+@pytest.fixture
+def hogs():
+    """Two busy-loop processes beside the test, always killed."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture
+def probe(ros_domain):
+    """A node on the test's domain that counts the steps the plant ran (/ewh/power records)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from msg_schemas.rosnode import record_subscription
+
+    rclpy.init()
+    node = Node("stress_probe")
+    node.powers = set()
+    node.sub = record_subscription(node, EWH_POWER, lambda v: node.powers.add(v["stamp_s"]))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def spin_until(what, predicate, proc=None):
+        deadline = time.monotonic() + HANG_GUARD_S
+        while not predicate():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            assert proc is None or proc.poll() is None, f"the run ended before {what}"
+            executor.spin_once(timeout_sec=0.05)
+
+    node.spin_until = spin_until
+    try:
+        yield node
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def launch(domain, runs: Path, *extra) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "ewh_control.launch", "--days", str(DAYS), "--controller", "hc",
+         "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
+         "--timeout", str(HANG_GUARD_S), *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def child(parent: subprocess.Popen, module: str) -> int:
+    """The pid of the launcher's node process running `module`."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat.parent / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent.pid and module.encode() in cmdline:
+            return int(stat.parent.name)
+    raise AssertionError(f"no {module} process under the launcher")
+
+
+def renice(pid: int, nice: int = 19) -> None:
+    """Renice every thread of `pid` (Linux nice is per thread)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        os.setpriority(os.PRIO_PROCESS, int(task.name), nice)
+
+
+def recorded_trace(folder: Path, scenario) -> Trace:
+    """The run's Trace as its recording has it (first message of each stamp)."""
+    (mcap,) = folder.glob("*.mcap")
+    log = RunLog.read(mcap)
+    trace = Trace.empty(scenario.n_steps)
+    for record in STEP_RECORDS:
+        for stamp, values in log.steps[record.topic].items():
+            trace.set_step(round((stamp - scenario.house.start_s) / 900.0), values)
+    return trace
+
+
+def assert_complete_recording(folder: Path, scenario) -> None:
+    (mcap,) = folder.glob("*.mcap")
+    expected = {round(scenario.house.stamp_s(k) * 1e9) for k in range(scenario.n_steps)}
+    steps = recorded_steps(mcap)
+    for topic in [CLOCK.topic, *(r.topic for r in RECORDS)]:
+        assert steps[topic] == expected, f"{topic}: {len(steps[topic])} of {len(expected)} steps"
+
+
+def finish(proc: subprocess.Popen, runs: Path):
+    out, _ = proc.communicate(timeout=HANG_GUARD_S)
+    folders = [p for p in runs.iterdir() if p.is_dir()]
+    return proc.returncode, out, folders
+
+
+def assert_same_as_in_process(runs: Path, proc: subprocess.Popen) -> None:
+    code, out, (folder,) = finish(proc, runs)
+    assert code == 0, out
+    assert "recording complete" in out and "the agent decided every step" in out, out
+    scenario = make_scenario(days=DAYS, controller="hc")
+    expected = run_in_process(scenario)
+    trace = recorded_trace(folder, scenario)
+    for name in Trace.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(trace, name), getattr(expected.trace, name), err_msg=name)
+    summary = json.loads((runs / "summary.json").read_text())
+    assert summary["tariff_monitor"]["bill_eur"] == expected.meter.bill().total_eur
+    assert summary["asked_again_steps"] == summary["backup_steps"] == 0
+    assert_complete_recording(folder, scenario)
+
+
+@pytest.mark.parametrize("slow", [None, "ewh_control.agent_node", "ewh_control.recording.recorder_node"])
+def test_a_loop_beside_hogs_with_a_reniced_node_is_the_in_process_run(
+        ros_domain, hogs, probe, tmp_path, slow):
+    proc = launch(ros_domain, tmp_path)
+    if slow:
+        probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, proc)
+        renice(child(proc, slow))
+    assert_same_as_in_process(tmp_path, proc)
+
+
+def test_an_agent_stopped_for_10_s_is_waited_for_not_replaced(ros_domain, hogs, probe, tmp_path):
+    proc = launch(ros_domain, tmp_path)
+    probe.spin_until("50 steps", lambda: len(probe.powers) >= 50, proc)
+    agent = child(proc, "ewh_control.agent_node")
+    os.kill(agent, signal.SIGSTOP)
+    try:
+        t_stop = time.monotonic()
+        probe.spin_until("5 s of stop", lambda: time.monotonic() - t_stop >= 5.0)
+        halfway = len(probe.powers)  # what was in flight at the stop has arrived by now
+        probe.spin_until("10 s of stop", lambda: time.monotonic() - t_stop >= 10.0)
+        assert len(probe.powers) == halfway < N_STEPS  # the plant waited; no backup stepped in
+    finally:
+        os.kill(agent, signal.SIGCONT)
+    assert_same_as_in_process(tmp_path, proc)
+
+
+def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tmp_path):
+    """The first run is held (its agent stopped) while a second starts on its domain: the second
+    is refused, naming the domain; the first then finishes as if alone."""
+    first_runs, second_runs = tmp_path / "first", tmp_path / "second"
+    first_runs.mkdir()
+    second_runs.mkdir()
+    first = launch(ros_domain, first_runs)
+    probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, first)
+    agent = child(first, "ewh_control.agent_node")
+    os.kill(agent, signal.SIGSTOP)
+    try:
+        code, out, _ = finish(launch(ros_domain, second_runs, "--no-record"), second_runs)
+    finally:
+        os.kill(agent, signal.SIGCONT)
+    assert code == 1 and f"another simulation runs on ROS_DOMAIN_ID {ros_domain}" in out, out
+    assert "/clock by ewh_plant" in out and "Traceback" not in out, out
+    assert_same_as_in_process(first_runs, first)
+
+
+LEAVE_AFTER = 60
+
+
+class LeavingAgent(AgentNode):
+    """The real agent, whose command publisher leaves the ROS graph after LEAVE_AFTER decisions
+    (as a crashed agent's would)."""
+
+    def act(self, obs) -> None:
+        if self.decisions < LEAVE_AFTER:
+            super().act(obs)
+        elif self.command_pub is not None:
+            self.destroy_publisher(self.command_pub)
+            self.command_pub = None
+
+
+def test_an_agent_that_leaves_is_replaced_by_the_backup_counted_and_the_exit_status_says_so(
+        ros_domain, tmp_path, capsys):
+    from ewh_control.launch import NODES, simulate
+
+    scenario = make_scenario(days=1, controller="hc")
+    args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=1.0, step_timeout=0.05,
+                           timeout=HANG_GUARD_S, one_process=True, log_level="error", record=True,
+                           runs_dir=tmp_path, json=tmp_path / "summary.json")
+    nodes = {**NODES, "agent": ("test_stress", "LeavingAgent")}
+    assert simulate(scenario, args, "default", nodes) == 1
+    out = capsys.readouterr().out
+    n_backup = scenario.n_steps - LEAVE_AFTER
+    assert f"{n_backup} step(s) decided by the plant's backup H" in out and "WARNING" in out, out
+    assert "recording complete" in out, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["backup_steps"] == n_backup and summary["asked_again_steps"] == 0
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    trace = recorded_trace(folder, scenario)
+    expected = run_in_process(scenario).trace
+    np.testing.assert_array_equal(trace.decided_by[:LEAVE_AFTER], DecidedBy.AGENT)
+    np.testing.assert_array_equal(trace.decided_by[LEAVE_AFTER:], DecidedBy.BACKUP)
+    assert np.isnan(trace.u[LEAVE_AFTER:]).all()   # no command: the agent was gone
+    # HC is Eq. 10 itself, so the backup's steps heat exactly as the agent would have
+    for name in ("u_applied", "p_ewh_w", "t_mean_c", "draw_l"):
+        np.testing.assert_array_equal(getattr(trace, name), getattr(expected, name), err_msg=name)
+    steps = recorded_steps(next(folder.glob("*.mcap")))
+    assert len(steps[EWH_COMMAND.topic]) == LEAVE_AFTER
