@@ -49,7 +49,7 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
 }
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
-DISCOVERY_S = 1.0  # wall seconds to discover another simulation's nodes before starting ours
+DISCOVERY_S = 2.0  # wall seconds to discover another simulation's nodes before starting ours
 RECORDER_NOTE_S = 10.0  # wall seconds of waiting for the recorder before saying so
 
 
@@ -322,11 +322,12 @@ def foreign_publishers(executor, node) -> str:
     from ewh_control.recording.bag import CONTRACT_TOPICS
 
     end = time.monotonic() + DISCOVERY_S
-    while time.monotonic() < end:
+    found = {}
+    while not found and time.monotonic() < end:
         executor.spin_once(timeout_sec=0.05)
-    found = {t: node.get_publishers_info_by_topic(t) for t in CONTRACT_TOPICS}
-    return ", ".join(f"{t} by {', '.join(sorted({i.node_name for i in infos}))}"
-                     for t, infos in found.items() if infos)
+        found = {t: infos for t in CONTRACT_TOPICS if (infos := node.get_publishers_info_by_topic(t))}
+    named = {t: sorted({i.node_name for i in infos} - {"_NODE_NAME_UNKNOWN_"}) for t, infos in found.items()}
+    return ", ".join(t + (f" by {', '.join(names)}" if names else "") for t, names in named.items())
 
 
 def wait_for_recorder(executor, node, child: subprocess.Popen | None, deadline: float | None) -> bool:

@@ -14,6 +14,8 @@ looks at the ROS graph (`Peers`, the node's counts of publishers and subscribers
 - another plant on the domain (a second publisher of /clock, /ewh/state or /ewh/power), or, at
   start-up, more than one playback or agent: the run stops; two simulations must not share a
   ROS domain;
+- a live peer silent for LONG_WAIT_S: the step is published again (a message the transport did
+  not deliver; the step is counted as published again, and the run's exit status says so);
 - `max_retries` >= 0 (opt-in, for a link that loses messages): the step is published again every
   `timeout_s`, up to `max_retries` times, whether its peers are alive or not; then the backup
   decides (a missing household record stops the run).
@@ -35,6 +37,7 @@ from msg_schemas.lockstep import StepJoin
 
 STREAMS = {"household": HOUSEHOLD.topic, "command": EWH_COMMAND.topic}
 START_NOTE_S = 30.0  # wall seconds of waiting for the peers at start-up before saying for what
+LONG_WAIT_S = 30.0  # wall seconds without progress from a live peer before the step is published again
 
 
 @dataclass(frozen=True)
@@ -82,7 +85,7 @@ class PlantLoop:
         self.pending: dict[str, dict] = {}
         self.asked = 0           # times the current step was published again
         self.said_waiting = False
-        self.sent_at = self.next_look = 0.0
+        self.sent_at = self.next_look = self.nudged_at = 0.0
         self.waited_steps = 0    # steps that waited longer than timeout_s for a live peer
         self.longest_wait_s = 0.0
         self.warned_extra = False
@@ -157,6 +160,16 @@ class PlantLoop:
             self.waited_steps += 1
             out.append(("info", f"{step}: {', '.join(missing)} late by {waited:.1f} s; its node "
                                 "is alive (slow, not gone): waiting"))
+        elif now - self.nudged_at >= LONG_WAIT_S:
+            # Alive, yet nothing for LONG_WAIT_S: a message the transport did not deliver (seen
+            # with Fast DDS shared memory on a busy machine). Publishing the step again changes
+            # no value (the playback sends the same inputs, the agent its saved command for a
+            # repeated state) but the step is counted as published again.
+            self.nudged_at = now
+            self.asked += 1
+            out.append(("warning", f"{step}: still no {', '.join(missing)} after {waited:.0f} s from "
+                                   "a node that is alive (on the ROS graph): publishing the step again"))
+            return out + self._publish_step()
         return out
 
     def summary(self, wall_s: float) -> str:
@@ -191,7 +204,7 @@ class PlantLoop:
     def _publish_step(self, now: float | None = None) -> list[Out]:
         """Publish the current step (again, when `now` is None) and schedule the next look."""
         if now is not None:
-            self.sent_at = now
+            self.sent_at = self.nudged_at = now
             self.next_look = now + self.timeout_s
         return [("clock", self.stamp_s), ("state", self.plant.readings(self.stamp_s))]
 
@@ -206,7 +219,8 @@ class PlantLoop:
         out.append(("power", power))
         self.decided[by] += 1
         self.longest_wait_s = max(self.longest_wait_s, now - self.sent_at)
-        self.pending, self.asked, self.said_waiting = {}, 0, False
+        self.pending, self.asked = {}, 0
+        self.said_waiting = False
         self.k += 1
         if self.k < self.n_steps:
             return out + self._publish_step(now)

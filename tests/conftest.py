@@ -44,21 +44,31 @@ def _shm_files() -> set[str]:
     return {p.name for p in Path("/dev/shm").glob("*fastrtps*")}
 
 
+def _shm_in_use() -> set[str]:
+    """/dev/shm files another process maps or holds open (a Fast DDS port's `_el` lock file is
+    only open and locked, never mapped: deleting it lets a new participant take a live port)."""
+    used = set()
+    for proc in Path("/proc").glob("[0-9]*"):
+        if proc.name == str(os.getpid()):
+            continue
+        try:
+            used |= {line.rsplit("/", 1)[-1].strip() for line in (proc / "maps").read_text().splitlines()
+                     if "/dev/shm/" in line}
+            for fd in (proc / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("/dev/shm/"):
+                    used.add(target.rsplit("/", 1)[-1])
+        except OSError:
+            continue
+    return used
+
+
 @pytest.fixture
 def dds_shm_cleanup():
     """Remove the Fast DDS shared-memory files that processes this test SIGKILLed left behind:
-    the new ones no other live process maps (this process does not count: its ROS is shut down
-    by then but it still maps segments it shared with the killed process)."""
+    the new ones no other live process maps or holds open (this process does not count: its ROS
+    is shut down by then but it still maps segments it shared with the killed process)."""
     before = _shm_files()
     yield
-    mapped = set()
-    for maps in Path("/proc").glob("[0-9]*/maps"):
-        if maps.parent.name == str(os.getpid()):
-            continue
-        try:
-            mapped |= {line.rsplit("/", 1)[-1].strip() for line in maps.read_text().splitlines()
-                       if "/dev/shm/" in line}
-        except OSError:
-            continue
-    for name in _shm_files() - before - mapped:
+    for name in _shm_files() - before - _shm_in_use():
         Path("/dev/shm", name).unlink(missing_ok=True)

@@ -85,14 +85,18 @@ def test_start_waits_for_every_peer_and_refuses_another_simulation():
 def test_a_slow_live_agent_is_waited_for_never_replaced():
     loop = started()
     loop.on_record("household", household(START_S), 0.1)
+    waiting = [loop.on_tick(t, peers) for t in (1.0, 2.0, 29.9)]
+    assert [kinds(o) for o in waiting] == [["info"], [], []]   # said once, then waits
     out = []
-    for i in range(1, 600):                    # ten minutes of wall time, looked at every tick
+    for i in range(30, 600):                    # ten minutes of wall time, looked at every tick
         out += loop.on_tick(i, peers)
-    assert of(out, "power") == [] and of(out, "clock") == [] and loop.failure is None
-    assert len(of(out, "info")) == 1 and "alive" in of(out, "info")[0]
+    assert of(out, "power") == [] and loop.failure is None and "alive" in waiting[0][0][1]
+    # every LONG_WAIT_S without progress the step is published again, said and counted
+    assert of(out, "clock") == [START_S] * 19 and len(of(out, "warning")) == 19
+    assert "publishing the step again" in of(out, "warning")[0]
     out = loop.on_record("command", command(START_S, 1), 600.5)
     (power,) = of(out, "power")
-    assert power["decided_by"] == DecidedBy.AGENT and power["u_applied"] == 1.0
+    assert power["decided_by"] == DecidedBy.ASKED_AGAIN and power["u_applied"] == 1.0
     assert loop.waited_steps == 1 and loop.longest_wait_s == 600.5
     assert of(out, "clock") == [START_S + 900.0]
 

@@ -30,53 +30,70 @@ N_STEPS = DAYS * 96
 HANG_GUARD_S = 600  # only against a hang; a loaded machine may be slow, and that is the point
 
 
+def start_hogs(n: int = 2) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def stop_hogs(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.kill()
+        p.wait()
+
+
 @pytest.fixture
 def hogs():
     """Two busy-loop processes beside the test, always killed."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    procs = start_hogs()
     try:
         yield procs
     finally:
-        for p in procs:
-            p.kill()
-            p.wait()
+        stop_hogs(procs)
 
 
-@pytest.fixture
-def probe(ros_domain):
-    """A node on the test's domain that counts the steps the plant ran (/ewh/power records)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
+class Probe:
+    """A node on the run's domain that counts the steps the plant ran (/ewh/power records)."""
 
-    from msg_schemas.rosnode import record_subscription
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
 
-    rclpy.init()
-    node = Node("stress_probe")
-    node.powers = set()
-    node.sub = record_subscription(node, EWH_POWER, lambda v: node.powers.add(v["stamp_s"]))
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+        from msg_schemas.rosnode import record_subscription
 
-    def spin_until(what, predicate, proc=None):
+        rclpy.init()
+        self.powers = set()
+        self.node = Node("stress_probe")
+        self.sub = record_subscription(self.node, EWH_POWER, lambda v: self.powers.add(v["stamp_s"]))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def spin_until(self, what, predicate, proc=None):
         deadline = time.monotonic() + HANG_GUARD_S
         while not predicate():
             assert time.monotonic() < deadline, f"timed out waiting for {what}"
             assert proc is None or proc.poll() is None, f"the run ended before {what}"
-            executor.spin_once(timeout_sec=0.05)
+            self.executor.spin_once(timeout_sec=0.05)
 
-    node.spin_until = spin_until
-    try:
-        yield node
-    finally:
-        executor.shutdown()
-        node.destroy_node()
+    def close(self):
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
         rclpy.try_shutdown()
 
 
-def launch(domain, runs: Path, *extra) -> subprocess.Popen:
+@pytest.fixture
+def probe(ros_domain):
+    probe = Probe()
+    try:
+        yield probe
+    finally:
+        probe.close()
+
+
+def launch(domain, runs: Path, *extra, days=DAYS) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "ewh_control.launch", "--days", str(DAYS), "--controller", "hc",
+        [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
          "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
          "--timeout", str(HANG_GUARD_S), *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -112,43 +129,50 @@ def recorded_trace(folder: Path, scenario) -> Trace:
     return trace
 
 
-def assert_complete_recording(folder: Path, scenario) -> None:
-    (mcap,) = folder.glob("*.mcap")
-    expected = {round(scenario.house.stamp_s(k) * 1e9) for k in range(scenario.n_steps)}
-    steps = recorded_steps(mcap)
-    for topic in [CLOCK.topic, *(r.topic for r in RECORDS)]:
-        assert steps[topic] == expected, f"{topic}: {len(steps[topic])} of {len(expected)} steps"
-
-
 def finish(proc: subprocess.Popen, runs: Path):
     out, _ = proc.communicate(timeout=HANG_GUARD_S)
     folders = [p for p in runs.iterdir() if p.is_dir()]
     return proc.returncode, out, folders
 
 
-def assert_same_as_in_process(runs: Path, proc: subprocess.Popen) -> None:
-    code, out, (folder,) = finish(proc, runs)
-    assert code == 0, out
-    assert "recording complete" in out and "the agent decided every step" in out, out
-    scenario = make_scenario(days=DAYS, controller="hc")
+def run_problems(runs: Path, proc: subprocess.Popen, days=DAYS) -> list[str]:
+    """Why a launcher run (hc, `days` days, recorded into `runs`) is not the in-process run:
+    exit status, summary, every trace field, the bill, and every step of every recorded topic.
+    Empty when identical."""
+    code, out, folders = finish(proc, runs)
+    if code != 0 or len(folders) != 1:
+        return [f"exit status {code}, {len(folders)} run folder(s):\n{out}"]
+    problems = [f"output lacks {s!r}" for s in ("recording complete", "the agent decided every step")
+                if s not in out]
+    scenario = make_scenario(days=days, controller="hc")
     expected = run_in_process(scenario)
-    trace = recorded_trace(folder, scenario)
-    for name in Trace.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(trace, name), getattr(expected.trace, name), err_msg=name)
+    trace = recorded_trace(folders[0], scenario)
+    problems += [f"trace field {name} differs" for name in Trace.__dataclass_fields__
+                 if not np.array_equal(getattr(trace, name), getattr(expected.trace, name), equal_nan=True)]
     summary = json.loads((runs / "summary.json").read_text())
-    assert summary["tariff_monitor"]["bill_eur"] == expected.meter.bill().total_eur
-    assert summary["asked_again_steps"] == summary["backup_steps"] == 0
-    assert_complete_recording(folder, scenario)
+    if summary["tariff_monitor"]["bill_eur"] != expected.meter.bill().total_eur:
+        problems.append(f"bill {summary['tariff_monitor']['bill_eur']}, expected {expected.meter.bill().total_eur}")
+    if summary["asked_again_steps"] or summary["backup_steps"]:
+        problems.append(f"steps not decided by the agent: {summary}")
+    (mcap,) = folders[0].glob("*.mcap")
+    wanted = {round(scenario.house.stamp_s(k) * 1e9) for k in range(scenario.n_steps)}
+    steps = recorded_steps(mcap)
+    problems += [f"recording: {topic} has {len(steps.get(topic, ()))} of {len(wanted)} steps"
+                 for topic in [CLOCK.topic, *(r.topic for r in RECORDS)] if steps.get(topic) != wanted]
+    return problems + ([out] if problems else [])
 
 
-@pytest.mark.parametrize("slow", [None, "ewh_control.agent_node", "ewh_control.recording.recorder_node"])
+@pytest.mark.parametrize("slow, days", [(None, DAYS), ("ewh_control.agent_node", 1),
+                                        ("ewh_control.recording.recorder_node", 1)])
 def test_a_loop_beside_hogs_with_a_reniced_node_is_the_in_process_run(
-        ros_domain, hogs, probe, tmp_path, slow):
-    proc = launch(ros_domain, tmp_path)
+        ros_domain, hogs, probe, tmp_path, slow, days):
+    """A node at nice 19 beside busy loops crawls (one simulated day: minutes on a loaded
+    machine); it is waited for, and nothing is lost."""
+    proc = launch(ros_domain, tmp_path, days=days)
     if slow:
         probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, proc)
         renice(child(proc, slow))
-    assert_same_as_in_process(tmp_path, proc)
+    assert run_problems(tmp_path, proc, days=days) == []
 
 
 def test_an_agent_stopped_for_10_s_is_waited_for_not_replaced(ros_domain, hogs, probe, tmp_path):
@@ -164,7 +188,7 @@ def test_an_agent_stopped_for_10_s_is_waited_for_not_replaced(ros_domain, hogs, 
         assert len(probe.powers) == halfway < N_STEPS  # the plant waited; no backup stepped in
     finally:
         os.kill(agent, signal.SIGCONT)
-    assert_same_as_in_process(tmp_path, proc)
+    assert run_problems(tmp_path, proc) == []
 
 
 def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tmp_path):
@@ -181,9 +205,10 @@ def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tm
         code, out, _ = finish(launch(ros_domain, second_runs, "--no-record"), second_runs)
     finally:
         os.kill(agent, signal.SIGCONT)
-    assert code == 1 and f"another simulation runs on ROS_DOMAIN_ID {ros_domain}" in out, out
-    assert "/clock by ewh_plant" in out and "Traceback" not in out, out
-    assert_same_as_in_process(first_runs, first)
+    # refused by the launcher (it saw the first run's nodes) or, had discovery been slower, by
+    # the second run's plant at its start-up
+    assert code == 1 and "another simulation runs on" in out and "Traceback" not in out, out
+    assert run_problems(first_runs, first) == []
 
 
 LEAVE_AFTER = 60
