@@ -142,7 +142,8 @@ class PlantLoop:
             return out + self._publish_step()
         if "household" in missing:
             if "household" in gone or self.max_retries >= 0:
-                why = ("the household playback is gone (no publisher on /household/inputs)" if gone
+                why = ("the household playback is gone (no publisher on /household/inputs)"
+                       if "household" in gone
                        else f"no household inputs after {self.max_retries} re-publications")
                 return out + self._fail(f"{step}: {why}; the plant cannot step without the "
                                         "step's hot-water draw: stopping the run")
@@ -150,7 +151,7 @@ class PlantLoop:
             t_backup_c = self.plant.readings(self.stamp_s)["t_backup_c"]
             u = int(backup_action(t_backup_c, self.u_prev, self.band))
             draw_l = self.pending["household"]["draw_l"]
-            why = ("the agent is gone (no publisher on /ewh/command)" if gone
+            why = ("the agent is gone (no publisher on /ewh/command)" if "command" in gone
                    else f"no command after {self.max_retries} re-publications")
             out.append(("error", f"{step}: {why}; the backup H decides u={u} "
                                  f"(T_b {t_backup_c:.1f} C), draw {draw_l} L"))
