@@ -227,7 +227,7 @@ class LeavingAgent(AgentNode):
 
 
 def test_an_agent_that_leaves_is_replaced_by_the_backup_counted_and_the_exit_status_says_so(
-        ros_domain, tmp_path, capsys):
+        ros_domain, tmp_path, capfd):
     from ewh_control.launch import NODES, simulate
 
     scenario = make_scenario(days=1, controller="hc")
@@ -236,7 +236,7 @@ def test_an_agent_that_leaves_is_replaced_by_the_backup_counted_and_the_exit_sta
                            runs_dir=tmp_path, json=tmp_path / "summary.json")
     nodes = {**NODES, "agent": ("test_stress", "LeavingAgent")}
     assert simulate(scenario, args, "default", nodes) == 1
-    out = capsys.readouterr().out
+    out = capfd.readouterr().out
     n_backup = scenario.n_steps - LEAVE_AFTER
     assert f"{n_backup} step(s) decided by the plant's backup H" in out and "WARNING" in out, out
     assert "recording complete" in out, out
