@@ -38,18 +38,20 @@ def main() -> int:
           f"node reniced to 19 per run; load average {os.getloadavg()[0]:.1f}", flush=True)
     identical = 0
     hogs = start_hogs(args.hogs)
-    probe = Probe()
     try:
         for i in range(args.runs):
             slow = SLOW_NODES[i % len(SLOW_NODES)]
             start = time.monotonic()
-            with tempfile.TemporaryDirectory() as tmp:
-                runs = Path(tmp)
-                probe.powers.clear()
-                proc = launch(args.domain_id, runs, days=args.days)
-                probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, proc)
-                renice(child(proc, slow))
-                problems = run_problems(runs, proc, days=args.days)
+            probe = Probe()  # one per run: no record of the last run counts for this one
+            try:
+                with tempfile.TemporaryDirectory() as tmp:
+                    runs = Path(tmp)
+                    proc = launch(args.domain_id, runs, days=args.days)
+                    probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, proc)
+                    renice(child(proc, slow))
+                    problems = run_problems(runs, proc, days=args.days)
+            finally:
+                probe.close()
             identical += not problems
             print(f"run {i + 1:2d}: {slow.rsplit('.', 1)[1]:13s} reniced: "
                   f"{'identical' if not problems else 'DIFFERENT: ' + problems[0]} "
@@ -57,7 +59,6 @@ def main() -> int:
             if problems:
                 print("\n".join(problems[1:]), flush=True)
     finally:
-        probe.close()
         stop_hogs(hogs)
     print(f"{identical} of {args.runs} runs identical to the in-process run")
     return 0
