@@ -237,9 +237,10 @@ def stop_on_signals():
 
 
 def run(node_factory: Callable[[], Node], args=None,
-        done: Callable[[Node], bool] = lambda node: False) -> None:
-    """Spin one node until SIGINT/SIGTERM (or until `done(node)`); a bad parameter or an
-    unusable file exits with status 2 and its message; `--help` lists the parameters."""
+        done: Callable[[Node], bool] = lambda node: False) -> Node:
+    """Spin one node until SIGINT/SIGTERM (or until `done(node)`), then return it (destroyed), so
+    main() can turn its end state into an exit status; a bad parameter or an unusable file exits
+    with status 2 and its message; `--help` lists the parameters."""
     if wants_help(args):
         sys.exit(print_help(node_factory, args))
     with stop_on_signals() as stop:
@@ -267,3 +268,4 @@ def run(node_factory: Callable[[], Node], args=None,
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown()
+    return node
