@@ -320,7 +320,8 @@ def test_a_foreign_type_on_a_contract_topic_is_named(tmp_path, capsys):
     for k in range(4):
         rec.add(HOUSEHOLD.topic, serialize_message(String(data=f"inputs {k}")), 2 * k)
         rec.add(EWH_POWER.topic, serialize_message(to_msg(EWH_POWER, {
-            "stamp_s": 1.6e9 + 900.0 * k, "p_ewh_w": 0.0, "t_outlet_c": 50.0, "cutout": 0.0})), 2 * k + 1)
+            "stamp_s": 1.6e9 + 900.0 * k, "p_ewh_w": 0.0, "t_outlet_c": 50.0, "cutout": 0.0,
+            "u_applied": 0.0, "decided_by": 0.0})), 2 * k + 1)
     rec.close()
     assert analyze_cli.main([str(path)]) == 1
     err = capsys.readouterr().err
