@@ -19,8 +19,8 @@ ewh_plant:
     tap_c: 40.0                # mixing valve at the tap [C]
     cutout_c: 65.0             # the heater's own safety cut-out [C]
     t_init_c: 50.0             # tank at the start [C]
-    timeout_s: 1.0             # wall seconds before the plant asks again for a step's inputs
-    max_retries: 3
+    timeout_s: 1.0             # wall seconds between looks at the ROS graph while a step waits for a peer
+    max_retries: -1            # -1: never publish a step again (live peers are waited for)
 household_playback:
   ros__parameters:
     house: default             # built-in house (house1..house5, training, default) or a CSV/Parquet file

@@ -122,7 +122,7 @@ def code_default(node: str, key: str):
     if key == "use_sim_time":
         return launch.node_parameters(make_scenario(days=1), args)[node][key]
     if key == "max_retries":
-        return 3   # the plant node's declaration: checked against the node below
+        return -1  # the plant node's declaration: checked against the node below
     classes = {"plant": (TankParams, ComfortBand), "agent": (ComfortBand,), "tariff_monitor": (TariffParams,)}
     for cls in classes.get(node, ()):
         if key in cls.__dataclass_fields__:

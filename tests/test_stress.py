@@ -218,9 +218,9 @@ class LeavingAgent(AgentNode):
     """The real agent, whose command publisher leaves the ROS graph after LEAVE_AFTER decisions
     (as a crashed agent's would)."""
 
-    def act(self, obs) -> None:
-        if self.decisions < LEAVE_AFTER:
-            super().act(obs)
+    def publish(self, commands: list[dict]) -> None:
+        if self.core.decisions <= LEAVE_AFTER:
+            super().publish(commands)
         elif self.command_pub is not None:
             self.destroy_publisher(self.command_pub)
             self.command_pub = None
