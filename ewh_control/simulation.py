@@ -222,3 +222,18 @@ def format_summary(summary: dict) -> str:
     if "steps_per_s" in summary:
         lines.append(f"simulation speed {summary['steps_per_s']:.0f} steps/s ({summary['mode']})")
     return "\n".join(lines)
+
+
+def summarize_arrays(house: HouseholdData, trace: dict[str, np.ndarray], band: ComfortBand,
+                     tariff: TariffParams, tank: TankParams) -> dict:
+    """summarize() of a run kept as per-step arrays (the vectorised env's TRACE_FIELDS of one
+    house), with the house's inputs as the plant admits them: how the experiment and the
+    optimum score a schedule exactly as any launcher run is scored."""
+    n = len(house)
+    t = Trace.empty(n)
+    t.stamp_s[:] = house.start_s + house.step_s * np.arange(n)
+    t.pv_w[:], t.load_w[:] = house.pv_w, house.load_w
+    t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
+    for name, values in trace.items():
+        getattr(t, name)[:] = values
+    return summarize(t, meter_trace(t, tariff, house.step_s), band, house.step_s)

@@ -42,7 +42,7 @@ from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
 from ewh_control.learning.train import FINAL, Progress, RunSpec, train
-from ewh_control.simulation import Trace, meter_trace, summarize
+from ewh_control.simulation import summarize_arrays
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from ewh_sim.household import HouseholdData
@@ -93,16 +93,9 @@ def baseline_traces(houses: list[HouseholdData], preset: Preset, band: ComfortBa
 def run_metrics(house: HouseholdData, trace: dict[str, np.ndarray], band: ComfortBand,
                 tariff: TariffParams, tank: TankParams) -> dict:
     """The launcher's summary (simulation.summarize) of one test year from its per-step arrays."""
-    n = len(house)
-    t = Trace.empty(n)
-    t.stamp_s[:] = house.start_s + house.step_s * np.arange(n)
-    t.pv_w[:], t.load_w[:] = house.pv_w, house.load_w
-    t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
-    for name, values in trace.items():
-        getattr(t, name)[:] = values
-    meter = meter_trace(t, tariff, house.step_s)
-    summary = summarize(t, meter, band, house.step_s)
-    summary["mean_reward_kw"] = float(reward_kw(t.p_ewh_w, t.load_w, t.pv_w).mean())
+    summary = summarize_arrays(house, trace, band, tariff, tank)
+    p_w, load_w, pv_w = (np.asarray(a, dtype=float) for a in (trace["p_ewh_w"], house.load_w, house.pv_w))
+    summary["mean_reward_kw"] = float(reward_kw(p_w, load_w, pv_w).mean())
     return summary
 
 

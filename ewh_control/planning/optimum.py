@@ -176,17 +176,10 @@ def realise(house: HouseholdData, u, tank: TankParams = TankParams(), band: Comf
 
 
 def score(house: HouseholdData, trace: dict, band: ComfortBand, tariff: TariffParams, tank: TankParams) -> dict:
-    """simulation.summarize of one env run (TRACE_FIELDS arrays), as grid.run_metrics computes it."""
-    from ewh_control.simulation import Trace, meter_trace, summarize
+    """simulation.summarize of one env run (TRACE_FIELDS arrays), as the experiment scores runs."""
+    from ewh_control.simulation import summarize_arrays
 
-    n = len(house)
-    t = Trace.empty(n)
-    t.stamp_s[:] = house.start_s + house.step_s * np.arange(n)
-    t.pv_w[:], t.load_w[:] = house.pv_w, house.load_w
-    t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
-    for name, values in trace.items():
-        getattr(t, name)[:] = values
-    return summarize(t, meter_trace(t, tariff, house.step_s), band, house.step_s)
+    return summarize_arrays(house, trace, band, tariff, tank)
 
 
 def calibration(model: TankModel, house: HouseholdData, u_applied, tank: TankParams = TankParams(),
