@@ -17,7 +17,7 @@ from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffParams
 
 PRESET = experiment.PRESETS["quick"]
-FIGURES = ("days.png", "year.png", "houses.png", "scatter.png")
+FIGURES = ("days.png", "year.png", "houses.png", "scatter.png", "learning.png")
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_controllers_and_runs_as_the_preset_says(grid):
     for house in PRESET.houses:
         for c in ["hc"] + [f"rbc{t:g}" for t in PRESET.t_rbc_h]:
             expected[(house, c, "0", "")] += 1
-        for c in ("ppo", "expert_ppo"):
+        for c in ("ppo", "expert_ppo", "ppo_greedy", "expert_ppo_greedy"):
             for run, seed in enumerate(PRESET.seeds):
                 expected[(house, c, str(run), str(seed))] += 1
     assert runs == expected
@@ -114,6 +114,11 @@ def test_report_tables_are_the_csv_means(grid):
     line = next(l for l in report.splitlines() if l.startswith("| bill | HC |"))
     assert float(line.split("|")[-3]) == round(change, 2)
     assert line.split("|")[-2].strip() == "-14.51"
+    # the greedy table: the expert's greedy rows' mean bill over runs on house1
+    greedy = frame[(frame.controller == "expert_ppo_greedy") & (frame.house == "house1")]
+    section = report[report.index("## Stochastic vs greedy"):]
+    line = next(l for l in section.splitlines() if l.startswith("| house1 | expert PPO | 2 | "))
+    assert float(line.split("|")[6].split("±")[0]) == round(greedy.bill_eur.mean(), 2)
 
 
 def _fingerprints(work: Path) -> dict[str, tuple[int, str]]:

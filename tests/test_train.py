@@ -146,3 +146,25 @@ def test_per_update_ppo_statistics_are_kept_and_summarised(reference):
         assert results["test_update_stats"][name] == pytest.approx(history.mean(0).tolist())
         assert len(results["pretrain_update_stats_last_year"][name]) == 2     # one per seed
     assert (tensors["stats.clip_frac"].numpy() <= 1).all() and (tensors["stats.approx_kl"].numpy() > -1e-6).all()
+
+
+def test_greedy_row_is_the_pretrained_actor_as_the_agent_node_runs_it(reference):
+    """results.json's ppo_greedy and final.safetensors' greedy.* traces: each test agent's
+    pre-trained actor acting greedily without learning, decision for decision what the `ppo`
+    controller (numpy, greedy) does with that checkpoint on the same house."""
+    from ewh_control.learning.env import EWHVecEnv, run_controllers
+    from ewh_control.learning.policy import PPOController
+    from ewh_sim.datasets import builtin_house
+
+    run_dir, results = reference
+    tensors, meta = load_checkpoint(run_dir / FINAL)
+    agents = meta["agents"]
+    env = EWHVecEnv([builtin_house(a["house"], days=2) for a in agents])
+    n = tensors["greedy.u"].shape[1]
+    ctrl = [PPOController(checkpoint=str(run_dir / PRETRAINED), agent=a["pretrained_agent"])
+            for a in agents]
+    trace = run_controllers(env, ctrl, n)
+    np.testing.assert_array_equal(trace["u"], tensors["greedy.u"].numpy())
+    np.testing.assert_array_equal(trace["p_ewh_w"], tensors["greedy.p_ewh_w"].numpy())
+    for a in results["agents"]:
+        assert a["ppo_greedy"]["bill_eur"] > 0 and a["ppo_greedy"] != a["ppo"]

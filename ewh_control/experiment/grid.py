@@ -41,7 +41,7 @@ from ewh_control.learning.checkpoint import load_checkpoint
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
-from ewh_control.learning.train import FINAL, Progress, RunSpec, train
+from ewh_control.learning.train import FINAL, PRETRAINED, Progress, RunSpec, train
 from ewh_control.simulation import Trace, meter_trace, summarize
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
@@ -50,6 +50,7 @@ from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
 
 ACTORS = {"ppo": "fc", "expert_ppo": "expert"}  # controller name in the report -> PPOConfig.actor
+GREEDY = "_greedy"  # controller suffix of a PPO row whose pre-trained actor acted greedily, unlearning
 
 
 @dataclass(frozen=True)
@@ -154,7 +155,9 @@ def _baseline_job(preset: Preset, work: str) -> str:
 # --- Collecting the grid --------------------------------------------------------------------
 
 def _ppo_runs(run_dir: Path, preset: Preset):
-    """(house, run, seed, trace, pretrain final-year reward) of every test-phase agent."""
+    """(house, run, seed, trace, greedy trace, pretrain final-year reward) of every test-phase
+    agent; the greedy trace (the pre-trained actor acting greedily, without learning) is None in
+    a run directory written before the trainer recorded it."""
     results = json.loads((run_dir / "results.json").read_text())
     tensors, meta = load_checkpoint(run_dir / FINAL)
     pretrain_last = results["pretrain_mean_reward_kw_last_year"]
@@ -162,8 +165,26 @@ def _ppo_runs(run_dir: Path, preset: Preset):
     for j, agent in enumerate(meta["agents"]):
         row = j * envs_per_agent
         trace = {f: tensors[f"trace.{f}"][row].numpy() for f in TRACE_FIELDS}
+        greedy = ({f: tensors[f"greedy.{f}"][row].numpy() for f in TRACE_FIELDS}
+                  if "greedy.p_ewh_w" in tensors else None)
         run = preset.seeds.index(agent["seed"])
-        yield agent["house"], run, agent["seed"], trace, pretrain_last[agent["pretrained_agent"]]
+        yield (agent["house"], run, agent["seed"], trace, greedy,
+               pretrain_last[agent["pretrained_agent"]])
+
+
+def learning_curves(work: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Per PPO controller, pre-training's per-update mean reward [kW] and policy entropy, (updates,
+    seeds), and the simulated years at each update's end (the trainer's pretrained.safetensors)."""
+    out = {}
+    for controller, actor in ACTORS.items():
+        tensors, meta = load_checkpoint(work / "train" / actor / PRETRAINED)
+        reward = tensors["reward_history"].numpy()
+        steps_per_year = meta["steps_done"] / meta["config"]["pretrain_years"]
+        steps = np.minimum(np.arange(1, len(reward) + 1) * meta["config"]["rollout_steps"],
+                           meta["steps_done"])
+        out[controller] = {"years": steps / steps_per_year, "reward_kw": reward,
+                           "entropy": tensors["stats.entropy"].numpy()}
+    return out
 
 
 def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffParams,
@@ -178,9 +199,12 @@ def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffPa
                 rows.append(csv_row(h, name, 0, "", run_metrics(houses[h], trace, band, tariff, tank)))
                 traces[(h, name)] = trace
     for controller, actor in ACTORS.items():
-        for h, run, seed, trace, pre in _ppo_runs(work / "train" / actor, preset):
+        for h, run, seed, trace, greedy, pre in _ppo_runs(work / "train" / actor, preset):
             rows.append(csv_row(h, controller, run, seed,
                                 run_metrics(houses[h], trace, band, tariff, tank), pre))
+            if greedy is not None:
+                rows.append(csv_row(h, controller + GREEDY, run, seed,
+                                    run_metrics(houses[h], greedy, band, tariff, tank), pre))
             if run == 0:
                 traces[(h, controller)] = trace
     return rows, traces
@@ -261,7 +285,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     from ewh_control.experiment.report import write_report
 
     write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.houses},
-                 config)
+                 config, curves=learning_curves(work))
     return timings
 
 

@@ -6,6 +6,8 @@ runs.csv, report.md with four PNGs:
     year.png    monthly peak, self-consumption ratio and PV/load/DHW of one house (Fig. 3)
     houses.png  MMP, self-consumption ratio and bill per house, spread over runs (Fig. 4)
     scatter.png pre-training final-year vs test mean reward with Pearson's r (Fig. 5)
+    learning.png pre-training reward and entropy against simulated years, per actor and seed
+and a table of each PPO actor's stochastic online test year beside its greedy pre-trained actor.
 The paper shows each house's best t_RBC; here that is the t_RBC of lowest mean bill per house.
 """
 
@@ -154,6 +156,28 @@ def change_table(stats: pd.DataFrame, houses: list[str]) -> str:
             rows.append([heading.split(" [")[0], LABELS[baseline]]
                         + [fmt(v, 2, signed=True) for v in per_house + [np.mean(per_house), paper]])
     return md_table(["metric", "vs"] + houses + ["mean over houses", "paper"], rows)
+
+
+def greedy_table(frame: pd.DataFrame, houses: list[str]) -> str:
+    """Bill and MMP of each PPO actor's online stochastic test year beside its pre-trained actor
+    acting greedily (no learning), mean ± std over runs, per house and averaged as run_stats."""
+    rows = []
+    for c in ("ppo", "expert_ppo"):
+        runs = frame[frame.controller.isin([c, c + "_greedy"])]
+        if not (runs.controller == c + "_greedy").any():
+            continue
+        stats = run_stats(runs)
+        for house in houses + ["mean"]:
+            cells = []
+            for variant in (c, c + "_greedy"):
+                for metric in ("bill_eur", "mmp_kw"):
+                    mean, std, n = stats.loc[(house, variant), metric]
+                    dec = METRICS[metric][2]
+                    cells.append(fmt(mean, dec) + (f" ± {fmt(std, dec)}" if n > 1 else ""))
+            rows.append([house, LABELS[c], str(int(n))] + cells)
+    return md_table(["house", "controller", "runs", "bill [EUR] stochastic, online",
+                     "MMP [kW] stochastic, online", "bill [EUR] greedy, pre-trained",
+                     "MMP [kW] greedy, pre-trained"], rows)
 
 
 def pearson_table(runs: pd.DataFrame, houses: list[str]) -> str:
@@ -358,6 +382,29 @@ def scatter_figure(path: Path, runs: pd.DataFrame, houses: list[str]) -> None:
     save_png(fig, path)
 
 
+def curves_figure(path: Path, curves: dict[str, dict[str, np.ndarray]]) -> None:
+    """Pre-training learning curves: per-update mean reward (running mean over the last year's
+    updates) and policy entropy against simulated years, one line per seed, per PPO actor."""
+    fig = Figure(figsize=(9, 6), layout="constrained")
+    ax_r, ax_e = fig.subplots(2, 1, sharex=True)
+    for c, curve in curves.items():
+        years, reward = curve["years"], curve["reward_kw"]
+        per_year = max(1, int(np.searchsorted(years, years[0] + 1.0)))  # updates per simulated year
+        kernel = np.ones(per_year)
+        smooth = np.stack([np.convolve(r, kernel)[:len(r)] / np.minimum(np.arange(1, len(r) + 1), per_year)
+                           for r in reward.T], axis=1)
+        for seed in range(reward.shape[1]):
+            label = LABELS[c] if seed == 0 else None
+            ax_r.plot(years, smooth[:, seed], color=COLORS[c], lw=0.8, alpha=0.8, label=label)
+            ax_e.plot(years, curve["entropy"][:, seed], color=COLORS[c], lw=0.6, alpha=0.6, label=label)
+    ax_r.set_ylabel("mean reward [kW]\n(running mean over 1 year)")
+    ax_e.set_ylabel("policy entropy [nat]")
+    ax_e.set_xlabel("simulated pre-training years")
+    ax_r.legend(fontsize=7)
+    fig.suptitle("pre-training learning curves (one line per seed)", fontsize=10)
+    save_png(fig, path)
+
+
 # --- The report ---------------------------------------------------------------------------------
 
 def header(out: Path, config: dict) -> str:
@@ -395,8 +442,9 @@ with means over runs. `mean over houses` is the mean of the per-house changes (t
 
 
 def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, HouseholdData],
-                 config: dict) -> None:
-    """Write report.md and its four PNGs into `out` (beside runs.csv)."""
+                 config: dict, curves: dict[str, dict[str, np.ndarray]] | None = None) -> None:
+    """Write report.md and its PNGs into `out` (beside runs.csv); `curves` (grid.learning_curves)
+    adds learning.png."""
     frame = pd.DataFrame(rows)
     frame["pretrain_final_year_reward_kw"] = pd.to_numeric(frame.pretrain_final_year_reward_kw,
                                                             errors="coerce")
@@ -426,4 +474,14 @@ def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, Ho
         "Per house.", "![per house](houses.png)",
         "Pre-training vs test reward per run (labels: run).", "![reward scatter](scatter.png)",
     ]
+    if (frame.controller.str.endswith("_greedy")).any():
+        sections[sections.index("## Figures"):sections.index("## Figures")] = [
+            "## Stochastic vs greedy policy",
+            "The test phase acts with the stochastic policy and keeps learning online, as the paper; "
+            "beside it the same pre-trained actor acting greedily (the likelier action, behind the "
+            "backup H) without learning, as the agent node runs a checkpoint.",
+            greedy_table(frame, names)]
+    if curves:
+        curves_figure(out / "learning.png", curves)
+        sections += ["Pre-training learning curves.", "![learning curves](learning.png)"]
     write_atomically(out / "report.md", "\n\n".join(sections) + "\n")

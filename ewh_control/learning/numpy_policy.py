@@ -12,7 +12,8 @@ step as ppo.FCActor / ppo.ExpertActor compute it:
 - fully connected actor: (features, t / 96) -> 2 x hidden ReLU -> logit;
 - expert actor: the sub-networks of the two hour centres (quarter 4h + 1.5) around t, each
   features -> feature width ReLU -> hidden width ReLU -> logit, blended linearly in t (or hour
-  floor(t / 4) alone without blending); its final neuron is the backup H (Eq. 10): P(u=1) = 1 at
+  floor(t / 4) alone without blending; with expert_time_input t / 96 is a fifth input, with
+  expert_trunk the first two layers are shared by all hours); its final neuron is the backup H (Eq. 10): P(u=1) = 1 at
   T_b <= T_min, 0 at T_b >= T_max.
 
 tests/test_numpy_policy.py checks it against the torch actor to ~1e-6 and decision for decision.
@@ -48,6 +49,7 @@ class NumpyPolicy:
         """`actor_layers`: (weight (..., in, out), bias (..., out)) of one agent's three actor
         layers, with a leading hour axis for the expert actor."""
         self.kind = cfg.actor
+        self.time_input = cfg.actor == "expert" and cfg.expert_time_input
         self.t_min_c, self.t_max_c = band.t_min_c, band.t_max_c
         layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in actor_layers]
         if self.kind == "fc":
@@ -64,8 +66,10 @@ class NumpyPolicy:
         else:
             hours = np.floor(quarter / np.float32(QUARTERS_PER_HOUR)).astype(np.int64)[:, None]
             self.mix = np.ones(hours.shape, np.float32)
+        # expert_trunk: layers 1-2 shared by all hours, only the output layer is hourly
+        self.shared = layers[:2] if cfg.expert_trunk else []
         # per quarter: weights (96, K, in, out), biases (96, K, 1, out) of its K hours
-        self.layers = [(w[hours], b[hours][:, :, None, :]) for w, b in layers]
+        self.layers = [(w[hours], b[hours][:, :, None, :]) for w, b in layers[len(self.shared):]]
 
     def p_on(self, x_actor: np.ndarray) -> float:
         """P(u=1) for one Eq. 16 input (T_b [C], mu [C], F_E, P_PV/F_P, t)."""
@@ -89,10 +93,15 @@ class NumpyPolicy:
             z = _relu(z @ w0 + b0)
             z = _relu(z @ w1 + b1)
             return _sigmoid((z @ w2 + b2)[..., 0])
+        if self.time_input:
+            features = np.concatenate([features, quarter[..., None] / np.float32(QUARTERS_PER_DAY)],
+                                      axis=-1)
+        for w, b in self.shared:
+            features = _relu(features @ w + b)
         z = features[..., None, None, :]  # (..., 1, 1, in) @ (..., K, in, out) -> (..., K, 1, out)
         for i, (w, b) in enumerate(self.layers):
             z = z @ w[q] + b[q]
-            if i < 2:
+            if i < len(self.layers) - 1:
                 z = _relu(z)
         logit = (z[..., 0, 0] * self.mix[q]).sum(axis=-1)
         t_b = x[..., 0]  # the backup neuron, Eq. 10
@@ -111,7 +120,10 @@ def load_numpy_policy(path: str | Path, agent: int = 0) -> NumpyPolicy:
     cfg, band, weights, _ = checkpoint_agents(path, agent)
     if cfg.actor == "expert":
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        shapes = [(N_HOURS, 4, f), (N_HOURS, f, h), (N_HOURS, h, 1)]
+        n_in = 5 if cfg.expert_time_input else 4
+        shapes = [(N_HOURS, n_in, f), (N_HOURS, f, h), (N_HOURS, h, 1)]
+        if cfg.expert_trunk:
+            shapes[:2] = [(n_in, f), (f, h)]
     else:
         h = cfg.fc_actor_hidden
         shapes = [(5, h), (h, h), (h, 1)]

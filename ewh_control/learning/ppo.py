@@ -134,9 +134,14 @@ class ExpertActor(nn.Module):
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
         super().__init__()
         self.band, self.blend = band, cfg.expert_blend_hours
+        self.trunk, self.time_input = cfg.expert_trunk, cfg.expert_time_input
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
+        n_in = 5 if self.time_input else 4
+        self.layers = _two_hidden_layers(shape, n_in, f, h, 0.01)
+        if self.trunk:  # shared layers 1-2 (agent-stacked only), hourly output layer
+            self.layers[0] = StackedLinear((n_agents,), n_in, f, math.sqrt(2))
+            self.layers[1] = StackedLinear((n_agents,), f, h, math.sqrt(2))
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_actor (A, B, 5) = Eq. 16 -> (logit (A, B), forced (A, B): 1 on, 0 off, -1 free)."""
@@ -152,9 +157,16 @@ class ExpertActor(nn.Module):
         else:
             hours = torch.div(quarter, QUARTERS_PER_HOUR, rounding_mode="floor").long().unsqueeze(-1)
             mix = torch.ones(hours.shape)
-        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
-        x = F.relu(self.layers[0](x, hours=hours))
-        x = F.relu(self.layers[1](x, hours=hours))
+        x = _actor_features(x_actor, self.band)
+        if self.time_input:
+            x = torch.cat([x, quarter.unsqueeze(-1) / 96.0], dim=-1)
+        if self.trunk:
+            x = F.relu(self.layers[1](F.relu(self.layers[0](x))))
+            x = x.unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
+        else:
+            x = x.unsqueeze(2).expand(-1, -1, hours.shape[-1], -1)
+            x = F.relu(self.layers[0](x, hours=hours))
+            x = F.relu(self.layers[1](x, hours=hours))
         logit = (self.layers[2](x, hours=hours).squeeze(-1) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
         forced = torch.where(t_b <= self.band.t_min_c, 1.0,

@@ -12,7 +12,9 @@ Checkpoints (safetensors only: weights, Adam state, generator states, environmen
 counter, test-phase element powers; a JSON header with the configuration and architecture; a SHA-256 over
 all tensors) are written atomically every K updates to RUN_DIR/checkpoint.safetensors. Re-running
 the same command resumes from it and gives bit-identical results to an uninterrupted run.
-Outputs: RUN_DIR/pretrained.safetensors, RUN_DIR/final.safetensors, RUN_DIR/results.json.
+Outputs: RUN_DIR/pretrained.safetensors, RUN_DIR/final.safetensors (with `greedy.*`, the traces of
+the pre-trained actors acting greedily on the test houses without learning), RUN_DIR/results.json
+(per agent `ppo`, `ppo_greedy` and `hc`).
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ from tqdm import tqdm
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController
 from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
-from ewh_control.learning.env import EWHVecEnv, new_trace, record_step, run_controllers
+from ewh_control.learning.env import EWHVecEnv, actor_input, new_trace, record_step, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
-from ewh_control.learning.rollout import RolloutBuilder
+from ewh_control.learning.rollout import RolloutBuilder, agent_view
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffMeter
@@ -231,6 +233,25 @@ def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
     return Phase("test", ppo, env, total, trace=new_trace(env.n, total)), agents
 
 
+def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[dict],
+                  pretrained: dict[str, torch.Tensor], n_steps: int) -> dict[str, np.ndarray]:
+    """TRACE_FIELDS (N envs, n_steps) of every test agent's pre-trained actor acting greedily (the
+    likelier action, behind the backup H) on its test house without learning, as the agent node
+    runs a checkpoint: the deterministic counterpart of the stochastic online test year."""
+    env = EWHVecEnv(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), band=band)
+    ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
+    rows = torch.tensor([a["pretrained_agent"] for a in agents])
+    ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
+                            if k.startswith("model.")}, weights_only=True)
+    trace = new_trace(env.n, n_steps)
+    for k in range(n_steps):
+        t_backup_c = env.tank.t_backup_c
+        x = agent_view(actor_input(env.state(), band), ppo.n_agents)
+        out = env.step(ppo.act(x, greedy=True).reshape(-1).numpy().astype(np.int8))
+        record_step(trace, k, t_backup_c, out)
+    return trace
+
+
 def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
     """Tariff monitor figures (Eq. 1-3, 6) and mean reward (Eq. 4) of one env's run."""
     n = p_ewh_w.size
@@ -246,9 +267,11 @@ def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
             "ewh_kwh": meter.ewh_kwh, "self_consumption_ratio": meter.self_consumption_ratio}
 
 
-def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig) -> dict:
-    """Per agent: its test year and HC's on the same house; pre-training's first and last year,
-    and the mean PPO statistics of pre-training's last year and of the test phase."""
+def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
+             greedy: dict[str, np.ndarray]) -> dict:
+    """Per agent: its (stochastic, online-learning) test year, the greedy pre-trained actor's and
+    HC's on the same house; pre-training's first and last year, and the mean PPO statistics of
+    pre-training's last year and of the test phase."""
     env = test.env
     e = cfg.envs_per_agent
     hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)["p_ewh_w"]
@@ -256,6 +279,7 @@ def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig) -
     for j, agent in enumerate(agents):
         row = j * e  # the agent's first env
         out.append({**agent, "ppo": _metrics(env, row, test.trace["p_ewh_w"][row]),
+                    "ppo_greedy": _metrics(env, row, greedy["p_ewh_w"][row]),
                     "hc": _metrics(env, row, hc[row])})
     history = np.array(pretrain.reward_history)
     per_year = max(1, -(-test.env.n_steps // cfg.rollout_steps))
@@ -304,8 +328,11 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
         test.restore(*stored)
     if not _run_phase(test, cfg, run, band, test_agents, progress, budget):
         return None
-    save_checkpoint(run_dir / FINAL, test.tensors(), _meta(test, cfg, run, band, test_agents))
-    results = _results(test, test_agents, pretrain, cfg)
+    greedy = greedy_traces(cfg, run, band, test_agents, pre_weights, test.total_steps)
+    save_checkpoint(run_dir / FINAL, {**test.tensors(),
+                                      **{f"greedy.{k}": torch.from_numpy(v) for k, v in greedy.items()}},
+                    _meta(test, cfg, run, band, test_agents))
+    results = _results(test, test_agents, pretrain, cfg, greedy)
     write_atomically(run_dir / RESULTS, json.dumps(results, indent=1))
     return results
 
@@ -351,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"done in {time.perf_counter() - t0:.0f} s; results in {Path(args.run_dir) / RESULTS}")
     for a in results["agents"]:
-        print(f"seed {a['seed']} {a['house']}: bill PPO {a['ppo']['bill_eur']:.2f} EUR vs HC "
+        print(f"seed {a['seed']} {a['house']}: bill PPO {a['ppo']['bill_eur']:.2f} EUR "
+              f"(greedy {a['ppo_greedy']['bill_eur']:.2f}) vs HC "
               f"{a['hc']['bill_eur']:.2f}, MMP {a['ppo']['mmp_kw']:.2f} vs {a['hc']['mmp_kw']:.2f} kW, "
               f"mean reward {a['ppo']['mean_reward_kw']:+.3f} vs {a['hc']['mean_reward_kw']:+.3f} kW")
     return 0
