@@ -398,7 +398,7 @@ def curves_figure(path: Path, curves: dict[str, dict[str, np.ndarray]]) -> None:
             ax_r.plot(years, smooth[:, seed], color=COLORS[c], lw=0.8, alpha=0.8, label=label)
             ax_e.plot(years, curve["entropy"][:, seed], color=COLORS[c], lw=0.6, alpha=0.6, label=label)
     ax_r.set_ylabel("mean reward [kW]\n(running mean over 1 year)")
-    ax_e.set_ylabel("policy entropy [nat]")
+    ax_e.set_ylabel("policy entropy [nat]\n(expert: 0 where H forces u)")
     ax_e.set_xlabel("simulated pre-training years")
     ax_r.legend(fontsize=7)
     fig.suptitle("pre-training learning curves (one line per seed)", fontsize=10)
