@@ -136,9 +136,14 @@ class ExpertActor(nn.Module):
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
         super().__init__()
         self.band, self.blend = band, cfg.expert_blend_hours
+        self.trunk, self.time_input = cfg.expert_trunk, cfg.expert_time_input
         shape = (n_agents, N_HOURS)
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        self.layers = _two_hidden_layers(shape, 4, f, h, 0.01)
+        n_in = 5 if self.time_input else 4
+        self.layers = _two_hidden_layers(shape, n_in, f, h, 0.01)
+        if self.trunk:  # shared layers 1-2 (agent-stacked only), hourly output layer
+            self.layers[0] = StackedLinear((n_agents,), n_in, f, math.sqrt(2))
+            self.layers[1] = StackedLinear((n_agents,), f, h, math.sqrt(2))
         quarter = torch.arange(N_HOURS * QUARTERS_PER_HOUR, dtype=torch.float32)
         if self.blend:
             # Hour centres sit at quarter 4h + 1.5; s is the position between two centres.
@@ -160,9 +165,16 @@ class ExpertActor(nn.Module):
         quarter = x_actor[..., 4].long()
         rows = self.rows.gather(1, quarter.unsqueeze(-1).expand(-1, -1, self.rows.shape[-1]))
         mix = self.mix[quarter]
-        x = _actor_features(x_actor, self.band).unsqueeze(2).expand(-1, -1, rows.shape[-1], -1)
-        x = F.relu(self.layers[0](x, rows))
-        x = F.relu(self.layers[1](x, rows))
+        x = _actor_features(x_actor, self.band)
+        if self.time_input:
+            x = torch.cat([x, x_actor[..., 4:5] / 96.0], dim=-1)
+        if self.trunk:
+            x = F.relu(self.layers[1](F.relu(self.layers[0](x))))
+            x = x.unsqueeze(2).expand(-1, -1, rows.shape[-1], -1)
+        else:
+            x = x.unsqueeze(2).expand(-1, -1, rows.shape[-1], -1)
+            x = F.relu(self.layers[0](x, rows))
+            x = F.relu(self.layers[1](x, rows))
         logit = (self.layers[2](x, rows).squeeze(-1) * mix).sum(-1)
         t_b = x_actor[..., 0]  # the backup neuron, Eq. 10
         forced = torch.where(t_b <= self.band.t_min_c, 1.0,
