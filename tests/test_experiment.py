@@ -108,6 +108,9 @@ def test_comfort_violations_in_runs_csv_are_each_traces_cold_draws(grid):
             run = PRESET.seeds.index(agent["seed"])
             cold = (draws[agent["house"]] > 0) & (outlet[j * per_agent] < t_min)
             expected[(agent["house"], controller, str(run))] = int(cold.sum())
+            greedy = tensors["greedy.t_outlet_c"].numpy()[j * per_agent]   # the *_greedy rows
+            cold = (draws[agent["house"]] > 0) & (greedy < t_min)
+            expected[(agent["house"], f"{controller}_greedy", str(run))] = int(cold.sum())
     got = {(r["house"], r["controller"], r["run"]): int(r["comfort_violations"]) for r in rows}
     assert got == expected
     assert any(expected.values()), "no cold draw anywhere: this test could not fail"

@@ -139,7 +139,8 @@ def header_config(path: str | Path, meta: dict) -> tuple[PPOConfig, ComfortBand]
         band = ComfortBand(**meta["band"])
     except (TypeError, ValueError) as err:
         raise CheckpointError(f"{path}: header config or band unusable: {err}") from None
-    if cfg.architecture() != stated:
+    # a file written before an architecture option existed states no value for it: the default
+    if any(cfg.architecture().get(k) != v for k, v in stated.items()):
         raise CheckpointError(f"{path}: header architecture {stated} disagrees with its config "
                               f"{cfg.architecture()}")
     return cfg, band
