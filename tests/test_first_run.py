@@ -12,7 +12,9 @@ import subprocess
 import sys
 import threading
 import time
+from datetime import datetime
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 import numpy as np
 import pandas as pd
@@ -54,6 +56,8 @@ class Output:
             time.sleep(0.05)
         raise AssertionError(f"timed out waiting for {what}; output so far:\n{self.text[-3000:]}")
 
+BRUSSELS = ZoneInfo("Europe/Brussels")
+
 
 def _measured_csv(path: Path, quarters: int, drop: range = range(0)) -> Path:
     """A plausible measured file: `quarters` 15-min rows from 1 October 2021, local time."""
@@ -87,7 +91,8 @@ def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(ros_domai
             return lines[-1] if lines else None
 
         seen = err.wait_for(progressed, 180, "100 steps on the progress bar")
-        assert int(seen.group(2)) == 365 * 96 and seen.group(3).startswith("2021-10-0")
+        reached = datetime.fromtimestamp(default_house().start_s + 900 * int(seen.group(1)), BRUSSELS)
+        assert int(seen.group(2)) == 365 * 96 and seen.group(3) == f"{reached:%Y-%m-%d %H:%M}", seen.group(0)
         assert "recording to " in out.text
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C at a terminal sends
         proc.wait(timeout=120)
