@@ -403,6 +403,12 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                 if stop is not None and stop.is_set():
                     k = leading_complete_steps(collector)
                     wall_s = time.monotonic() - collector.first_wall if collector.first_wall else 0.0
+                    recorder = started.get("recorder")
+                    catch_up = time.monotonic() + RECORDER_NOTE_S  # an in-process recorder records
+                    while (recorder is not None and not recorder.failure   # the steps that ran
+                           and any(recorder.recorded(t) < k for t in recorder.steps)
+                           and time.monotonic() < catch_up):
+                        executor.spin_once(timeout_sec=0.05)
                     raise RunInterrupted(trace_head(collector.trace, k), wall_s)
                 executor.spin_once(timeout_sec=0.1)
                 if progress:
