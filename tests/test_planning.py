@@ -165,6 +165,19 @@ def test_warm_started_lp_gives_the_cold_lp_optimum_over_rolling_windows():
     assert warm.warm_starts >= 90
 
 
+def test_mip_solves_keep_highs_c_prints_off_stdout_and_restore_it(capfd):
+    """HiGHS's stray C-level line during MIP solves goes nowhere; stdout works again after."""
+    import os
+
+    from ewh_control.planning.highs import c_stdout_silenced
+
+    with c_stdout_silenced():
+        os.write(1, b"HighsMipSolverData::transformNewIntegerFeasibleSolution tmpSolver.run();\n")
+    os.write(1, b"after\n")
+    print("python print after")
+    assert capfd.readouterr().out == "after\npython print after\n"
+
+
 def test_the_optimum_is_cached_by_a_hash_of_its_inputs(tmp_path, monkeypatch):
     from ewh_control.planning import optimum
 

@@ -9,6 +9,11 @@ programme moved along by one step, so its old basis is nearly optimal.
 
 from __future__ import annotations
 
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 from scipy.optimize._highspy import _core as highs
 from scipy.sparse import csr_matrix
@@ -71,3 +76,21 @@ def _shift(status: list, blocks: list[tuple[int, int]]) -> list:
         if hi - lo > 1:
             out[lo:hi] = status[lo + 1:hi] + status[lo:lo + 1]
     return out
+
+
+@contextmanager
+def c_stdout_silenced() -> Iterator[None]:
+    """fd 1 to /dev/null for the block: the HiGHS in scipy prints
+    "HighsMipSolverData::transformNewIntegerFeasibleSolution tmpSolver.run();" to C stdout during
+    MIP solves whatever its output options say (ERGO-Code/HiGHS#2783, fixed upstream after the
+    release scipy bundles). Process-wide, so only around a solve."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import coo_matrix, csr_matrix
 
-from ewh_control.planning.highs import WarmLP
+from ewh_control.planning.highs import WarmLP, c_stdout_silenced
 from ewh_control.planning.model import TankModel
 from ewh_sim.comfort import ComfortBand
 from tariff_monitor.tariff import TariffParams
@@ -239,8 +239,10 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
         res = None
         if left > 0:
             n_int = n if integer_steps is None else min(int(integer_steps), n)
-            res = milp(prog.cost, integrality=np.r_[np.ones(n_int), np.zeros(nv - n_int)], bounds=bounds,
-                       constraints=constraints, options={"time_limit": left, "mip_rel_gap": mip_rel_gap})
+            with c_stdout_silenced():
+                res = milp(prog.cost, integrality=np.r_[np.ones(n_int), np.zeros(nv - n_int)],
+                           bounds=bounds, constraints=constraints,
+                           options={"time_limit": left, "mip_rel_gap": mip_rel_gap})
         if res is not None and res.x is not None:
             x = res.x
             status = "optimal" if res.status == 0 else "time limit"
