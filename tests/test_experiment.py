@@ -54,6 +54,8 @@ def test_report_files_exist_and_are_linked(grid):
         assert png.startswith(b"\x89PNG") and len(png) < 150_000, name
     assert "preset `quick`" in report and "wall time" in report
     assert json.loads((out / "config.json").read_text())["preset"] == "quick"
+    versions = json.loads((out / "versions.json").read_text())   # what a re-run is compared on
+    assert {"cpu", "cpu_simd", "numpy", "torch", "git_commit"} <= versions.keys()
 
 
 def test_controllers_and_runs_as_the_preset_says(grid):

@@ -308,12 +308,25 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     write_atomically(path, buf.getvalue())
 
 
+def cpu_model() -> dict:
+    """The CPU's name and vector extensions: OpenBLAS picks its kernels by them, and another
+    kernel rounds a product differently, so two machines can part ways on one float's last bit."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return {"cpu": platform.processor() or None, "cpu_simd": None}
+    info = dict(line.split(":", 1) for line in lines if ":" in line)
+    flags = {k.strip(): v.split() for k, v in info.items()}.get("flags", [])
+    model = next((v.strip() for k, v in info.items() if k.strip() == "model name"), None)
+    return {"cpu": model, "cpu_simd": [f for f in ("avx512f", "avx2", "fma") if f in flags]}
+
+
 def software_versions() -> dict:
     """Python, platform, the pinned packages that shape the numbers, and the git commit."""
     packages = ("numpy", "torch", "pvlib", "pandas", "demandlib", "matplotlib", "safetensors",
                 "ros-jazzy-rclpy")
     out = {"python": sys.version.split()[0], "platform": platform.platform(),
-           "cpu_count": os.cpu_count()}
+           "cpu_count": os.cpu_count(), **cpu_model()}
     for p in packages:
         try:
             out[p] = metadata.version(p)
