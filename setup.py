@@ -9,7 +9,7 @@ setup(
     packages=["ewh_control", "ewh_control.control", "ewh_control.learning", "ewh_control.hardware",
               "ewh_control.recording", "ewh_control.experiment", "ewh_control.planning", "ewh_sim", "tariff_monitor", "msg_schemas"],
     package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control.hardware": ["config/*.yaml"],
-                  "ewh_control.learning": ["policies/*.safetensors"]},
+                  "ewh_control.learning": ["policies/*.safetensors"], "msg_schemas": ["fastdds.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

@@ -2,20 +2,22 @@
 
 A step is complete with its household inputs, state and power, and its command unless the
 plant's backup decided it (the power record says so): a gone agent sends none.
+The collector is off the loop's critical path: it takes what has arrived every POLL_S
+(rosnode.PolledRecords), not a wake-up per record, so it spends less of the machine the loop
+runs on. Its wall times are when DDS received the records, so batching does not shift them.
 """
 
 from __future__ import annotations
-
-import time
 
 from rclpy.node import Node
 
 from ewh_control.simulation import Trace
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
 from msg_schemas.lockstep import StepTally, step_index
-from msg_schemas.rosnode import record_subscription
+from msg_schemas.rosnode import PolledRecords
 
 STEP_RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER)
+POLL_S = 0.02  # wall seconds between takes of the records that arrived
 
 
 class Collector(Node):
@@ -28,27 +30,32 @@ class Collector(Node):
         self.tally = StepTally(r.topic for r in STEP_RECORDS)
         self.seen = self.tally.seen   # topic -> step indices
         self.tariff_last: dict | None = None
-        self.first_wall = self.last_wall = None
-        self.subs = [record_subscription(self, r, lambda v, r=r: self.on_record(r, v))
-                     for r in STEP_RECORDS]
-        self.subs.append(record_subscription(self, TARIFF, self.on_tariff))
+        self.first_wall = self.last_wall = None  # epoch s: the first record, the last tariff received
+        self.records = PolledRecords(self, POLL_S)
+        for r in STEP_RECORDS:
+            self.records.add(r, lambda v, received_ns, r=r: self.on_record(r, v, received_ns))
+        self.records.add(TARIFF, self.on_tariff)
 
     def step_index(self, stamp_s: float) -> int | None:
         return step_index(stamp_s, self.start_s, self.step_s, self.n_steps)
 
-    def on_record(self, record, values: dict) -> None:
+    def on_record(self, record, values: dict, received_ns: int) -> None:
         k = self.step_index(values["stamp_s"])
         if k is None:
             return
-        if self.first_wall is None:
-            self.first_wall = time.monotonic()
+        if self.first_wall is None or received_ns * 1e-9 < self.first_wall:
+            self.first_wall = received_ns * 1e-9
         self.trace.set_step(k, values)
         self.tally.add(record.topic, k, values.get("decided_by"))
 
-    def on_tariff(self, values: dict) -> None:
+    def on_tariff(self, values: dict, received_ns: int) -> None:
         if self.step_index(values["stamp_s"]) == self.n_steps - 1:
             self.tariff_last = values
-            self.last_wall = time.monotonic()
+            self.last_wall = received_ns * 1e-9
+
+    def destroy_node(self) -> None:
+        self.records.destroy()
+        super().destroy_node()
 
     def counts(self) -> str:
         """Steps seen per topic, for error messages."""

@@ -466,8 +466,9 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
         with bar:
             while not collector.done:
                 if stop is not None and stop.is_set():
+                    collector.records.drain()
                     k = leading_complete_steps(collector)
-                    wall_s = time.monotonic() - collector.first_wall if collector.first_wall else 0.0
+                    wall_s = time.time() - collector.first_wall if collector.first_wall else 0.0
                     recorder = started.get("recorder")
                     catch_up = time.monotonic() + RECORDER_NOTE_S  # an in-process recorder records
                     while (recorder is not None and not recorder.failure   # the steps that ran

@@ -32,6 +32,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
@@ -56,9 +58,15 @@ class _ParametersListed(Exception):
         self.node = node
 
 
+FASTDDS_PROFILES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fastdds.xml")
+"""The stack's Fast DDS defaults (see the file); FASTRTPS_DEFAULT_PROFILES_FILE set by the user wins."""
+
+
 def init(args: list[str] | None = None, **kwargs) -> None:
-    """rclpy.init with the stack's one global rule: rclpy's time source follows the clock of the
-    node's namespace (contract.CLOCK_REMAP), so `use_sim_time` works in a namespaced loop."""
+    """rclpy.init with the stack's global rules: rclpy's time source follows the clock of the
+    node's namespace (contract.CLOCK_REMAP), so `use_sim_time` works in a namespaced loop; Fast
+    DDS takes FASTDDS_PROFILES (fewer wake-ups per sample) unless the user names a profile file."""
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", FASTDDS_PROFILES)
     argv = list(sys.argv if args is None else args) or ["ewh_control"]
     rclpy.init(args=[*argv, *CLOCK_REMAP], **kwargs)
 
@@ -90,6 +98,46 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
 
     return node.create_subscription(Float64MultiArray, record.topic, receive, qos_profile(record.qos),
                                     raw=True)
+
+
+class PolledRecords:
+    """Record subscriptions of an observer off the loop's critical path, read in batches.
+
+    A callback per delivery wakes the node's thread for every record (a context switch each,
+    most of a delivery's cost here); these subscriptions live on a hidden node that no executor
+    spins, and a timer of `node` takes what has arrived every `period_s`. Nothing is lost
+    meanwhile: the contract's QoS is reliable and deep. `add(record, callback)` subscribes;
+    `callback(values, received_ns)` gets each record in arrival order per topic, with the time
+    DDS received it (epoch ns), and a foreign message is logged and dropped, as
+    record_subscription does. `drain()` takes everything now.
+    """
+
+    def __init__(self, node: Node, period_s: float):
+        self.node = node
+        self.reader = Node(f"_{node.get_name()}_records", namespace=node.get_namespace(),
+                           context=node.context)
+        self.subs: list[tuple[Record, object, Callable[[dict, int], None]]] = []
+        self.timer = node.create_timer(period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+    def add(self, record: Record, callback: Callable[[dict, int], None]) -> None:
+        sub = self.reader.create_subscription(Float64MultiArray, record.topic, lambda data: None,
+                                              qos_profile(record.qos), raw=True)
+        self.subs.append((record, sub, callback))
+
+    def drain(self) -> None:
+        for record, sub, callback in self.subs:
+            with sub.handle:
+                while (taken := sub.handle.take_message(Float64MultiArray, True)) is not None:
+                    try:
+                        values = from_cdr(record, taken[0])
+                    except SchemaError as err:
+                        self.node.get_logger().error(str(err))
+                        continue
+                    callback(values, taken[1]["received_timestamp"])
+
+    def destroy(self) -> None:
+        self.node.destroy_timer(self.timer)
+        self.reader.destroy_node()
 
 
 def clock_publisher(node: Node):

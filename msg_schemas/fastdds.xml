@@ -1,0 +1,17 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!-- Fast DDS defaults for the stack's nodes (msg_schemas.rosnode.init loads it unless
+     FASTRTPS_DEFAULT_PROFILES_FILE names another file). QoS stays the contract's: rmw_fastrtps
+     applies each endpoint's ROS QoS over these defaults.
+
+     nackSupressionDuration: Fast DDS's default (0) arms a timer per matched reader after every
+     sample sent, which wakes the writer's event thread once per sample and reader (12 wake-ups a
+     control step, about a tenth of the loop's CPU). With 50 ms the timer stays armed while a
+     step runs, so it fires 20 times a second instead. Delivery is as reliable as before: a
+     reader's NACK for a sample sent in the last 50 ms is answered once that time is over. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="ewh_default_writer" is_default_profile="true">
+    <times>
+      <nackSupressionDuration><sec>0</sec><nanosec>50000000</nanosec></nackSupressionDuration>
+    </times>
+  </data_writer>
+</profiles>
