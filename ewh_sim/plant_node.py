@@ -62,7 +62,7 @@ class PlantNode(Node):
         self.first_tick_ns: int | None = None  # wall time (epoch ns) this plant wrote its first tick
         self.clock_reader = Node("_ewh_plant_clock_reader", namespace=self.get_namespace(),
                                  context=self.context)
-        self.clock_sub = clock_subscription(self.clock_reader, lambda msg: None)
+        self.clock_sub = clock_subscription(self.clock_reader, lambda stamp_s: None)
         self.pubs = {"state": (EWH_STATE, record_publisher(self, EWH_STATE)),
                      "power": (EWH_POWER, record_publisher(self, EWH_POWER))}
         self.household_sub = record_subscription(
@@ -80,7 +80,7 @@ class PlantNode(Node):
     def read_clock(self) -> None:
         """Hand the loop every /clock tick received since the last look, with its write time."""
         with self.clock_sub.handle:
-            while (taken := self.clock_sub.handle.take_message(Clock, False)) is not None:
+            while (taken := self.clock_sub.handle.take_message(Clock, True)) is not None:  # raw: only its info
                 self.send(self.loop.on_clock(taken[1]["source_timestamp"], self.first_tick_ns))
 
     def on_watchdog(self) -> None:

@@ -13,7 +13,7 @@ from rclpy.node import Node
 from ewh_sim.forecast import house_forecast_features
 from ewh_sim.importer import load_house
 from msg_schemas.contract import HOUSEHOLD
-from msg_schemas.convert import clock_seconds, to_cdr
+from msg_schemas.convert import to_cdr
 from msg_schemas.lockstep import step_index
 from msg_schemas.rosnode import (
     clock_subscription,
@@ -41,8 +41,7 @@ class PlaybackNode(Node):
         self.household_pub = record_publisher(self, HOUSEHOLD)
         self.clock_sub = clock_subscription(self, self.on_clock)
 
-    def on_clock(self, msg) -> None:
-        stamp = clock_seconds(msg)
+    def on_clock(self, stamp: float) -> None:
         k = step_index(stamp, self.data.start_s, self.data.step_s, len(self.data))
         if k is None:
             self.get_logger().error(

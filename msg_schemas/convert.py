@@ -17,6 +17,7 @@ from msg_schemas.contract import QosSpec, Record
 
 
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: plain CDR, little endian
+_CLOCK_CDR = struct.Struct("<iI")  # a Clock's sec, nanosec after the header
 
 
 class SchemaError(ValueError):
@@ -117,8 +118,18 @@ def clock_msg(stamp_s: float) -> Clock:
 def clock_cdr(stamp_s: float) -> bytes:
     """clock_msg(stamp_s) as the bytes DDS carries (see to_cdr)."""
     sec = math.floor(stamp_s)
-    return _CDR_LE + struct.pack("<iI", int(sec), int(round((stamp_s - sec) * 1e9)))
+    return _CDR_LE + _CLOCK_CDR.pack(int(sec), int(round((stamp_s - sec) * 1e9)))
 
 
 def clock_seconds(msg: Clock) -> float:
     return msg.clock.sec + msg.clock.nanosec * 1e-9
+
+
+
+def clock_from_cdr(data: bytes) -> float:
+    """clock_seconds of a serialized Clock, read in place when it has clock_cdr's layout; any
+    other (another byte order) is deserialized."""
+    if len(data) == 4 + _CLOCK_CDR.size and data[:4] == _CDR_LE:
+        sec, nanosec = _CLOCK_CDR.unpack_from(data, 4)
+        return sec + nanosec * 1e-9
+    return clock_seconds(deserialize_message(data, Clock))

@@ -40,7 +40,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from msg_schemas.contract import CLOCK, CLOCK_REMAP, Record
-from msg_schemas.convert import SchemaError, from_cdr, qos_profile
+from msg_schemas.convert import SchemaError, clock_from_cdr, from_cdr, qos_profile
 
 HELP_FLAGS = ("-h", "--help")
 # Set by the launcher for the nodes it starts: a node whose launcher is gone (killed, its terminal
@@ -144,10 +144,11 @@ def clock_publisher(node: Node):
     return node.create_publisher(Clock, CLOCK.topic, qos_profile(CLOCK.qos))
 
 
-def clock_subscription(node: Node, callback: Callable):
-    """Subscribe to /clock; a two-argument `callback(msg, info)` also gets the message info
-    (`info["source_timestamp"]`: when the publisher wrote it, epoch ns)."""
-    return node.create_subscription(Clock, CLOCK.topic, callback, qos_profile(CLOCK.qos))
+def clock_subscription(node: Node, callback: Callable[[float], None]):
+    """Subscribe to /clock; `callback` gets each tick's simulated time (s). The tick is taken
+    serialized and read by clock_from_cdr (no Python message per tick)."""
+    return node.create_subscription(Clock, CLOCK.topic, lambda data: callback(clock_from_cdr(data)),
+                                    qos_profile(CLOCK.qos), raw=True)
 
 
 INT_MAX = 2**63 - 1  # int64: an integer range without an upper end

@@ -14,6 +14,7 @@ from msg_schemas.hardware import GRID, HEATER
 from msg_schemas.convert import (
     SchemaError,
     clock_cdr,
+    clock_from_cdr,
     clock_msg,
     clock_seconds,
     from_cdr,
@@ -53,6 +54,16 @@ def test_foreign_schema_is_refused():
 def test_clock_conversion():
     assert clock_seconds(clock_msg(1633039200.25)) == 1633039200.25
     assert clock_cdr(1633039200.25) == serialize_message(clock_msg(1633039200.25))
+
+
+@pytest.mark.parametrize("stamp_s", [1633039200.0, 1633039200.25, 1633039200.123456789, 0.5])
+def test_a_serialized_tick_reads_as_its_message(stamp_s):
+    """clock_from_cdr reads rclpy's bytes as clock_seconds reads the message, to the bit; bytes
+    of another byte order (big-endian CDR) are deserialized."""
+    msg = clock_msg(stamp_s)
+    assert clock_from_cdr(serialize_message(msg)) == clock_seconds(msg)
+    big_endian = b"\x00\x00\x00\x00" + msg.clock.sec.to_bytes(4, "big") + msg.clock.nanosec.to_bytes(4, "big")
+    assert clock_from_cdr(big_endian) == clock_seconds(msg)
 
 
 @pytest.mark.parametrize("record", RECORDS + (HEATER, GRID), ids=lambda r: r.topic)

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from ewh_control.recording.bag import RecordingError
 from ewh_control.recording.replay_core import household_inputs
 from msg_schemas.contract import HOUSEHOLD
-from msg_schemas.convert import clock_seconds, to_msg
+from msg_schemas.convert import to_msg
 from msg_schemas.rosnode import clock_subscription, declare, parameters_declared, record_publisher, run
 
 
@@ -37,8 +37,7 @@ class LogPlaybackNode(Node):
         self.household_pub = record_publisher(self, HOUSEHOLD)
         self.clock_sub = clock_subscription(self, self.on_clock)
 
-    def on_clock(self, msg) -> None:
-        stamp = clock_seconds(msg)
+    def on_clock(self, stamp: float) -> None:
         values = self.inputs.get(stamp)
         if values is None:
             self.get_logger().error(f"/clock {stamp:.3f}: no household inputs recorded for this step",
