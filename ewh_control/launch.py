@@ -64,6 +64,7 @@ NODES = {  # node name -> (module whose main() runs it, its Node class)
 }
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
 FOXGLOVE = ("ewh_control.foxglove_node", "FoxgloveNode")  # started with --foxglove PORT
+LOOK_S = 0.05  # wall seconds between the run's looks at its nodes and progress
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 INTERRUPTED = 130  # exit status of a run stopped by SIGINT/SIGTERM (128 + SIGINT, as shells report)
 LOCAL_TZ = ZoneInfo("Europe/Brussels")  # the progress bar's simulated date
@@ -463,6 +464,7 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
             children = start_processes(params, log_level, nodes, namespace)
         deadline = None if timeout is None else time.monotonic() + timeout
         bar = progress_bar(scenario) if progress else nullcontext()
+        next_look = 0.0
         with bar:
             while not collector.done:
                 if stop is not None and stop.is_set():
@@ -477,6 +479,10 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                         executor.spin_once(timeout_sec=0.05)
                     raise RunInterrupted(trace_head(collector.trace, k), wall_s)
                 executor.spin_once(timeout_sec=0.1)
+                now = time.monotonic()
+                if now < next_look:  # one process: a step is many events; look at the rest less often
+                    continue
+                next_look = now + LOOK_S
                 if progress:
                     show_progress(bar, scenario, collector.complete_steps)
                 failed = {n: c.returncode for n, c in children.items() if c.poll() is not None

@@ -23,17 +23,18 @@ import signal
 import sys
 import textwrap
 import threading
+import time
 import tokenize
 from collections.abc import Callable
 from contextlib import contextmanager
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
@@ -46,6 +47,7 @@ HELP_FLAGS = ("-h", "--help")
 # Set by the launcher for the nodes it starts: a node whose launcher is gone (killed, its terminal
 # closed) stops by itself instead of waiting for a loop that will never run again.
 LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
+CHECK_S = 0.2  # wall seconds between a spinning node's looks at rclpy.ok() and its launcher
 _ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
 _listing = False  # true while `--help` constructs a node only to list its parameters
 
@@ -353,8 +355,17 @@ def run(node_factory: Callable[[], Node], args=None,
             # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
             # (Its spin_until_future_complete with a timeout does not return either while events
             # keep coming, as they do all through a run.)
-            while not stop.is_set() and rclpy.ok() and not done(node):
-                executor.spin_once(timeout_sec=0.2)
+            # rclpy.ok() and the launcher are looked at every CHECK_S, not after every event: a
+            # step is several events, and those looks (a syscall each) cost as much as a callback.
+            next_check = 0.0
+            while not stop.is_set() and not done(node):
+                executor.spin_once(timeout_sec=CHECK_S)
+                now = time.monotonic()
+                if now < next_check:
+                    continue
+                next_check = now + CHECK_S
+                if not rclpy.ok():
+                    break
                 if launcher and os.getppid() != launcher:
                     node.get_logger().warning(f"the launcher (pid {launcher}) is gone; stopping")
                     break
