@@ -4,8 +4,8 @@
 
 A round trip is what one hop of the closed loop costs twice: publish() of a contract record
 (Float64MultiArray, the lockstep's reliable, transient-local QoS), its delivery to the other
-process, that process's EventsExecutor callback and its publish() of the reply. Both sides spin
-as the nodes do (msg_schemas.rosnode.run: spin_once). Prints round trips/s (wall) and the CPU
+process, that process's EventsExecutor callback and its publish() of the reply. Both sides start
+and spin as the nodes do (msg_schemas.rosnode: init, with its Fast DDS profile; run: spin_once). Prints round trips/s (wall) and the CPU
 seconds of both processes per round trip. `round_trips()` is what bench/closed_loop_speed.py
 measures beside the loop.
 """
@@ -32,8 +32,9 @@ from rclpy.node import Node
 from msg_schemas.contract import EWH_STATE
 from msg_schemas.convert import qos_profile, to_msg
 from std_msgs.msg import Float64MultiArray
+from msg_schemas.rosnode import init
 role, n = sys.argv[2], int(sys.argv[3])
-rclpy.init()
+init()  # as the nodes: rclpy.init with the stack's Fast DDS profile
 node = Node("bench_" + role)
 qos = qos_profile(EWH_STATE.qos)
 out_topic, in_topic = ("/bench/ping", "/bench/pong") if role == "ping" else ("/bench/pong", "/bench/ping")
