@@ -28,6 +28,7 @@ from ewh_sim.tank import TankParams
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD
 from msg_schemas.convert import clock_cdr, to_cdr
 from msg_schemas.rosnode import (
+    PolledRecords,
     clock_publisher,
     clock_subscription,
     dataclass_from_params,
@@ -65,10 +66,11 @@ class PlantNode(Node):
         self.clock_sub = clock_subscription(self.clock_reader, lambda stamp_s: None)
         self.pubs = {"state": (EWH_STATE, record_publisher(self, EWH_STATE)),
                      "power": (EWH_POWER, record_publisher(self, EWH_POWER))}
-        self.household_sub = record_subscription(
-            self, HOUSEHOLD, lambda v: self.send(self.loop.on_record("household", v, time.monotonic())))
-        self.command_sub = record_subscription(
-            self, EWH_COMMAND, lambda v: self.send(self.loop.on_record("command", v, time.monotonic())))
+        # the household inputs arrive before the command they lead to: taken when a command
+        # comes (and at each watchdog tick), they cost no wake-up of their own
+        self.household = PolledRecords(self, None)
+        self.household.add(HOUSEHOLD, lambda v, _: self.send(self.loop.on_record("household", v, time.monotonic())))
+        self.command_sub = record_subscription(self, EWH_COMMAND, self.on_command)
         self.watchdog = self.create_timer(WATCHDOG_PERIOD_S, self.on_watchdog,
                                           clock=WallClock(clock_type=ClockType.STEADY_TIME))
 
@@ -83,13 +85,19 @@ class PlantNode(Node):
             while (taken := self.clock_sub.handle.take_message(Clock, True)) is not None:  # raw: only its info
                 self.send(self.loop.on_clock(taken[1]["source_timestamp"], self.first_tick_ns))
 
+    def on_command(self, values: dict) -> None:
+        self.household.drain()
+        self.send(self.loop.on_record("command", values, time.monotonic()))
+
     def on_watchdog(self) -> None:
+        self.household.drain()
         self.read_clock()
         self.send(self.loop.on_tick(time.monotonic(), self.peers))
         if self.loop.finished or self.loop.failure is not None:
             self.watchdog.cancel()
 
     def destroy_node(self) -> None:
+        self.household.destroy()
         self.clock_reader.destroy_node()
         super().destroy_node()
 

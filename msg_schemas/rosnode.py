@@ -103,23 +103,27 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
 
 
 class PolledRecords:
-    """Record subscriptions of an observer off the loop's critical path, read in batches.
+    """Record subscriptions read in batches, or when the node needs them, not as they arrive.
 
     A callback per delivery wakes the node's thread for every record (a context switch each,
     most of a delivery's cost here); these subscriptions live on a hidden node that no executor
-    spins, and a timer of `node` takes what has arrived every `period_s`. Nothing is lost
-    meanwhile: the contract's QoS is reliable and deep. `add(record, callback)` subscribes;
-    `callback(values, received_ns)` gets each record in arrival order per topic, with the time
-    DDS received it (epoch ns), and a foreign message is logged and dropped, as
-    record_subscription does. `drain()` takes everything now.
+    spins, and the node takes what has arrived with `drain()`: a timer of `node` every
+    `period_s` (observers off the loop's critical path), and for a record the node needs before
+    it can act, just before acting (e.g. the plant's household inputs, which arrive before the
+    command that completes a step). Nothing is lost meanwhile: the contract's QoS is reliable
+    and deep. `add(record, callback)` subscribes; `callback(values, received_ns)` gets each
+    record in arrival order per topic, with the time DDS received it (epoch ns), and a foreign
+    message is logged and dropped, as record_subscription does. With `period_s` None there is
+    no timer: the node drains on its own ticks.
     """
 
-    def __init__(self, node: Node, period_s: float):
+    def __init__(self, node: Node, period_s: float | None):
         self.node = node
         self.reader = Node(f"_{node.get_name()}_records", namespace=node.get_namespace(),
                            context=node.context)
         self.subs: list[tuple[Record, object, Callable[[dict, int], None]]] = []
-        self.timer = node.create_timer(period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        self.timer = (None if period_s is None else
+                      node.create_timer(period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME)))
 
     def add(self, record: Record, callback: Callable[[dict, int], None]) -> None:
         sub = self.reader.create_subscription(Float64MultiArray, record.topic, lambda data: None,
@@ -138,7 +142,8 @@ class PolledRecords:
                     callback(values, taken[1]["received_timestamp"])
 
     def destroy(self) -> None:
-        self.node.destroy_timer(self.timer)
+        if self.timer is not None:
+            self.node.destroy_timer(self.timer)
         self.reader.destroy_node()
 
 
