@@ -5,9 +5,9 @@
 A round trip is what one hop of the closed loop costs twice: publish() of a contract record
 (Float64MultiArray, the lockstep's reliable, transient-local QoS), its delivery to the other
 process, that process's EventsExecutor callback and its publish() of the reply. Both sides start
-and spin as the nodes do (msg_schemas.rosnode: init, with its Fast DDS profile; run: spin_once). Prints round trips/s (wall) and the CPU
-seconds of both processes per round trip. `round_trips()` is what bench/closed_loop_speed.py
-measures beside the loop.
+and spin as the nodes do (msg_schemas.rosnode: init, with its Fast DDS profile; run:
+spin_once). Prints round trips/s (wall) and the CPU seconds of both processes per round trip.
+`round_trips()` is what bench/closed_loop_speed.py measures beside the loop.
 """
 
 from __future__ import annotations

@@ -69,7 +69,8 @@ class PlantNode(Node):
         # the household inputs arrive before the command they lead to: taken when a command
         # comes (and at each watchdog tick), they cost no wake-up of their own
         self.household = PolledRecords(self, None)
-        self.household.add(HOUSEHOLD, lambda v, _: self.send(self.loop.on_record("household", v, time.monotonic())))
+        self.household.add(HOUSEHOLD, lambda v, _: self.send(
+            self.loop.on_record("household", v, time.monotonic())))
         self.command_sub = record_subscription(self, EWH_COMMAND, self.on_command)
         self.watchdog = self.create_timer(WATCHDOG_PERIOD_S, self.on_watchdog,
                                           clock=WallClock(clock_type=ClockType.STEADY_TIME))
@@ -82,7 +83,8 @@ class PlantNode(Node):
     def read_clock(self) -> None:
         """Hand the loop every /clock tick received since the last look, with its write time."""
         with self.clock_sub.handle:
-            while (taken := self.clock_sub.handle.take_message(Clock, True)) is not None:  # raw: only its info
+            # raw: only its info is read
+            while (taken := self.clock_sub.handle.take_message(Clock, True)) is not None:
                 self.send(self.loop.on_clock(taken[1]["source_timestamp"], self.first_tick_ns))
 
     def on_command(self, values: dict) -> None:

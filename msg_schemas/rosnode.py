@@ -122,8 +122,8 @@ class PolledRecords:
         self.reader = Node(f"_{node.get_name()}_records", namespace=node.get_namespace(),
                            context=node.context)
         self.subs: list[tuple[Record, object, Callable[[dict, int], None]]] = []
-        self.timer = (None if period_s is None else
-                      node.create_timer(period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME)))
+        self.timer = None if period_s is None else node.create_timer(
+            period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
     def add(self, record: Record, callback: Callable[[dict, int], None]) -> None:
         sub = self.reader.create_subscription(Float64MultiArray, record.topic, lambda data: None,

@@ -1,10 +1,11 @@
 """Tariff monitor node: meters each step (Eq. 5, 6) and publishes month peak, MMP and bill (Eq. 1-3).
 
-`clock_mode: sim` (default) meters the lockstep records of each step; off the loop's critical path,
-it takes them in batches (rosnode.PolledRecords, every POLL_S) instead of waking for each. `clock_mode: wall` (a real
-house) meters each local period of `step_s` (quarter hours of the tariff's time zone) when it
-ends, from the latest P1 telegrams and heater power (tariff_monitor.live); values older than
-`stale_s` do not count, and a period neither covers is logged as a metering gap. When a step is
+`clock_mode: sim` (default) meters the lockstep records of each step; off the loop's critical
+path, it takes them in batches (rosnode.PolledRecords, every POLL_S) instead of waking for each.
+`clock_mode: wall` (a real house) meters each local period of `step_s` (quarter hours of the
+tariff's time zone) when it ends, from the latest P1 telegrams and heater power
+(tariff_monitor.live); values older than `stale_s` do not count, and a period neither covers is
+logged as a metering gap. When a step is
 metered is tariff_monitor.metering's; this node is the ROS wiring.
 """
 

@@ -62,7 +62,8 @@ def test_a_serialized_tick_reads_as_its_message(stamp_s):
     of another byte order (big-endian CDR) are deserialized."""
     msg = clock_msg(stamp_s)
     assert clock_from_cdr(serialize_message(msg)) == clock_seconds(msg)
-    big_endian = b"\x00\x00\x00\x00" + msg.clock.sec.to_bytes(4, "big") + msg.clock.nanosec.to_bytes(4, "big")
+    big_endian = (b"\x00\x00\x00\x00" + msg.clock.sec.to_bytes(4, "big")
+                  + msg.clock.nanosec.to_bytes(4, "big"))
     assert clock_from_cdr(big_endian) == clock_seconds(msg)
 
 
