@@ -28,6 +28,7 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
     site = next(install.glob("lib/python3*/site-packages"))
     assert (site / "ewh_sim" / "data" / "house1.npz").is_file()        # shipped datasets
     assert (site / "ewh_control" / "hardware" / "config" / "shelly_plus_1pm.yaml").is_file()
+    assert (site / "msg_schemas" / "fastdds.xml").is_file()             # the nodes' Fast DDS profile
     for name in ("config/simulation.yaml", "config/real_heater.yaml", "launch/simulation.launch.py"):
         assert (install / "share" / "ewh_control" / name).is_file(), name
     for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader", "foxglove"):
