@@ -23,12 +23,15 @@ import signal
 import sys
 import textwrap
 import threading
+import time
 import tokenize
 from collections.abc import Callable
 from contextlib import contextmanager
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -38,12 +41,13 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from msg_schemas.contract import CLOCK, CLOCK_REMAP, Record
-from msg_schemas.convert import SchemaError, from_cdr, qos_profile
+from msg_schemas.convert import SchemaError, clock_from_cdr, from_cdr, qos_profile
 
 HELP_FLAGS = ("-h", "--help")
 # Set by the launcher for the nodes it starts: a node whose launcher is gone (killed, its terminal
 # closed) stops by itself instead of waiting for a loop that will never run again.
 LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
+CHECK_S = 0.2  # wall seconds between a spinning node's looks at rclpy.ok() and its launcher
 _ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
 _listing = False  # true while `--help` constructs a node only to list its parameters
 
@@ -56,9 +60,15 @@ class _ParametersListed(Exception):
         self.node = node
 
 
+FASTDDS_PROFILES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fastdds.xml")
+"""The stack's Fast DDS defaults (see the file); FASTRTPS_DEFAULT_PROFILES_FILE set by the user wins."""
+
+
 def init(args: list[str] | None = None, **kwargs) -> None:
-    """rclpy.init with the stack's one global rule: rclpy's time source follows the clock of the
-    node's namespace (contract.CLOCK_REMAP), so `use_sim_time` works in a namespaced loop."""
+    """rclpy.init with the stack's global rules: rclpy's time source follows the clock of the
+    node's namespace (contract.CLOCK_REMAP), so `use_sim_time` works in a namespaced loop; Fast
+    DDS takes FASTDDS_PROFILES (fewer wake-ups per sample) unless the user names a profile file."""
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", FASTDDS_PROFILES)
     argv = list(sys.argv if args is None else args) or ["ewh_control"]
     rclpy.init(args=[*argv, *CLOCK_REMAP], **kwargs)
 
@@ -92,14 +102,60 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
                                     raw=True)
 
 
+class PolledRecords:
+    """Record subscriptions read in batches, or when the node needs them, not as they arrive.
+
+    A callback per delivery wakes the node's thread for every record (a context switch each,
+    most of a delivery's cost here); these subscriptions live on a hidden node that no executor
+    spins, and the node takes what has arrived with `drain()`: a timer of `node` every
+    `period_s` (observers off the loop's critical path), and for a record the node needs before
+    it can act, just before acting (e.g. the plant's household inputs, which arrive before the
+    command that completes a step). Nothing is lost meanwhile: the contract's QoS is reliable
+    and deep. `add(record, callback)` subscribes; `callback(values, received_ns)` gets each
+    record in arrival order per topic, with the time DDS received it (epoch ns), and a foreign
+    message is logged and dropped, as record_subscription does. With `period_s` None there is
+    no timer: the node drains on its own ticks.
+    """
+
+    def __init__(self, node: Node, period_s: float | None):
+        self.node = node
+        self.reader = Node(f"_{node.get_name()}_records", namespace=node.get_namespace(),
+                           context=node.context)
+        self.subs: list[tuple[Record, object, Callable[[dict, int], None]]] = []
+        self.timer = None if period_s is None else node.create_timer(
+            period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME))
+
+    def add(self, record: Record, callback: Callable[[dict, int], None]) -> None:
+        sub = self.reader.create_subscription(Float64MultiArray, record.topic, lambda data: None,
+                                              qos_profile(record.qos), raw=True)
+        self.subs.append((record, sub, callback))
+
+    def drain(self) -> None:
+        for record, sub, callback in self.subs:
+            with sub.handle:
+                while (taken := sub.handle.take_message(Float64MultiArray, True)) is not None:
+                    try:
+                        values = from_cdr(record, taken[0])
+                    except SchemaError as err:
+                        self.node.get_logger().error(str(err))
+                        continue
+                    callback(values, taken[1]["received_timestamp"])
+
+    def destroy(self) -> None:
+        if self.timer is not None:
+            self.node.destroy_timer(self.timer)
+        self.reader.destroy_node()
+
+
 def clock_publisher(node: Node):
     return node.create_publisher(Clock, CLOCK.topic, qos_profile(CLOCK.qos))
 
 
-def clock_subscription(node: Node, callback: Callable):
-    """Subscribe to /clock; a two-argument `callback(msg, info)` also gets the message info
-    (`info["source_timestamp"]`: when the publisher wrote it, epoch ns)."""
-    return node.create_subscription(Clock, CLOCK.topic, callback, qos_profile(CLOCK.qos))
+def clock_subscription(node: Node, callback: Callable[[float], None]):
+    """Subscribe to /clock; `callback` gets each tick's simulated time (s). The tick is taken
+    serialized and read by clock_from_cdr (no Python message per tick)."""
+    return node.create_subscription(Clock, CLOCK.topic, lambda data: callback(clock_from_cdr(data)),
+                                    qos_profile(CLOCK.qos), raw=True)
 
 
 INT_MAX = 2**63 - 1  # int64: an integer range without an upper end
@@ -304,8 +360,17 @@ def run(node_factory: Callable[[], Node], args=None,
             # EventsExecutor.spin() neither yields to signals nor sleeps; spin_once does both.
             # (Its spin_until_future_complete with a timeout does not return either while events
             # keep coming, as they do all through a run.)
-            while not stop.is_set() and rclpy.ok() and not done(node):
-                executor.spin_once(timeout_sec=0.2)
+            # rclpy.ok() and the launcher are looked at every CHECK_S, not after every event: a
+            # step is several events, and those looks (a syscall each) cost as much as a callback.
+            next_check = 0.0
+            while not stop.is_set() and not done(node):
+                executor.spin_once(timeout_sec=CHECK_S)
+                now = time.monotonic()
+                if now < next_check:
+                    continue
+                next_check = now + CHECK_S
+                if not rclpy.ok():
+                    break
                 if launcher and os.getppid() != launcher:
                     node.get_logger().warning(f"the launcher (pid {launcher}) is gone; stopping")
                     break
