@@ -1,13 +1,16 @@
 """A real heater's chain on wall-clock time, through a real mosquitto on 127.0.0.1.
 
 The heater is the plant simulator behind a Shelly Plus 1PM's MQTT interface (the shipped
-config), stepping on wall time 450x faster than real (a 2 s control period is one paper step).
+config), stepping on wall time 450x faster than real (a 2 s control period is one paper step),
+but never faster than the bridge takes its readings: on a busy machine the tank's clock slows
+down with its fail-safe, as a real tank's second is nothing to a bridge stalled for one.
 Chain: heater -> mosquitto -> bridge -> agent -> bridge -> mosquitto -> relay. The test kills the
 agent (SIGKILL) and restarts it, then stops and restarts the broker, and checks that the backup
 temperature never leaves the comfort band and that control returns each time.
 """
 
 import json
+import math
 import os
 import pwd
 import shutil
@@ -34,6 +37,7 @@ PREFIX = "shellyplus1pm-ewh"   # the topic prefix of ewh_control/hardware/config
 USER, PASSWORD = "ewh", "heater-test-pw"
 SPEEDUP = 450.0                # simulated seconds per wall second
 T_MIN, T_MAX, TOLERANCE = 45.0, 55.0, 0.6   # one heater step + one bridge tick of overshoot
+OUTAGE_STEPS = 30              # a broker outage lasts 15 simulated minutes (MqttHeater)
 
 pytestmark = pytest.mark.skipif(not Path(MOSQUITTO).exists(), reason="mosquitto is not installed")
 
@@ -81,25 +85,46 @@ class Broker:
 
 class MqttHeater:
     """The plant on wall time behind a Shelly Gen2 relay and add-on probe: obeys
-    <prefix>/command/switch:0, publishes <prefix>/status/switch:0 and temperature:100."""
+    <prefix>/command/switch:0, publishes <prefix>/status/switch:0 and temperature:100.
 
-    def __init__(self, port: int, draw_l_per_h: float = 40.0, t_init_c: float = 50.0):
+    `paced`: the tank's clock runs in its own simulated time, one step at most per reading the
+    bridge has taken (`on_bridge_state`, the bridge's /ewh/state carrying the reading just
+    published); until then the same status goes out again each step period. A real tank runs
+    in real time, where a bridge stalled for a second by a busy machine misses nothing; at 450x a
+    second would be 7.5 simulated minutes without a fail-safe. So the tank waits for its
+    fail-safe (and, at the start, for the bridge to come up). Cut from the broker, nothing can
+    read or switch it: it runs on unpaced for OUTAGE_STEPS (an outage of that simulated length,
+    however long the machine takes to restore it), then stands still until it is back."""
+
+    def __init__(self, port: int, draw_l_per_h: float = 40.0, t_init_c: float = 50.0, paced: bool = False):
         self.params = TankParams(step_s=30.0, substep_s=30.0)
         self.plant = Plant(self.params, t_init_c=t_init_c)
         self.draw_l = draw_l_per_h * self.params.step_s / 3600.0
         self.relay = 0
         self.commands = 0
-        self.log: list[tuple[float, float, int]] = []   # (monotonic s, T_b, relay)
+        self.log: list[tuple[float, float, int]] = []   # (monotonic s, T_b, relay), one per step
+        self.paced = paced
+        self.published_c = math.nan   # the reading last published (as the bridge parses it)
+        self.taken = threading.Event()
+        self.outage_left = 0          # unpaced steps left while cut from the broker
         self.stop = threading.Event()
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-heater")
         self.client.username_pw_set(USER, PASSWORD)
         self.client.reconnect_delay_set(0.1, 0.5)
-        self.client.on_connect = lambda c, u, f, rc, p: c.subscribe(f"{PREFIX}/command/switch:0", qos=1)
+        self.client.on_connect = self.on_connect
+        self.client.on_disconnect = self.on_disconnect
         self.client.on_message = self.on_message
         self.client.connect_async("127.0.0.1", port, keepalive=5)
         self.client.loop_start()
         self.thread = threading.Thread(target=self.run, daemon=True)
         self.thread.start()
+
+    def on_connect(self, client, userdata, flags, reason, properties):
+        self.outage_left = 0
+        client.subscribe(f"{PREFIX}/command/switch:0", qos=1)
+
+    def on_disconnect(self, client, userdata, flags, reason, properties):
+        self.outage_left = OUTAGE_STEPS
 
     def on_message(self, client, userdata, msg):
         word = msg.payload.decode()
@@ -107,22 +132,34 @@ class MqttHeater:
             self.relay = int(word == "on")
             self.commands += 1
 
+    def on_bridge_state(self, values: dict) -> None:
+        """The bridge's /ewh/state record: it has taken the reading published last."""
+        if values["t_backup_c"] == self.published_c:
+            self.taken.set()
+
     def run(self):
         dt = self.params.step_s / SPEEDUP
         next_t = time.monotonic()
+        power = 0.0
+        t_b = self.plant.readings(0.0)["t_backup_c"]
+        self.published_c = round(t_b, 2)
         while not self.stop.is_set():
-            # never catch up in a burst after a stall: the tank's clock just runs slower then,
-            # instead of heating for minutes of simulated time without a chance to be switched
+            cut = self.outage_left > 0
+            if not self.paced or self.taken.is_set() or cut:
+                self.outage_left -= cut
+                relay = self.relay
+                power = self.plant.step(0.0, relay, self.draw_l)["p_ewh_w"]
+                t_b = self.plant.readings(0.0)["t_backup_c"]
+                self.log.append((time.monotonic(), t_b, relay))
+                self.published_c = round(t_b, 2)
+                self.taken.clear()   # after the new reading is set: a late record of the last one is no match
+            self.client.publish(f"{PREFIX}/status/temperature:100",
+                                json.dumps({"id": 100, "tC": self.published_c, "tF": round(t_b * 1.8 + 32, 2)}))
+            self.client.publish(f"{PREFIX}/status/switch:0", json.dumps(
+                {"id": 0, "source": "MQTT", "output": bool(self.relay), "apower": round(power, 1)}))
+            # never catch up in a burst after a stall: the tank's clock just runs slower then
             next_t = max(next_t + dt, time.monotonic())
             self.stop.wait(max(0.0, next_t - time.monotonic()))
-            relay = self.relay
-            power = self.plant.step(0.0, relay, self.draw_l)["p_ewh_w"]
-            t_b = self.plant.readings(0.0)["t_backup_c"]
-            self.log.append((time.monotonic(), t_b, relay))
-            self.client.publish(f"{PREFIX}/status/temperature:100",
-                                json.dumps({"id": 100, "tC": round(t_b, 2), "tF": round(t_b * 1.8 + 32, 2)}))
-            self.client.publish(f"{PREFIX}/status/switch:0", json.dumps(
-                {"id": 0, "source": "MQTT", "output": bool(relay), "apower": round(power, 1)}))
 
     def close(self):
         self.stop.set()
@@ -171,7 +208,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
 
-    from msg_schemas.contract import EWH_COMMAND
+    from msg_schemas.contract import EWH_COMMAND, EWH_STATE
     from msg_schemas.hardware import FALLBACK, live
     from msg_schemas.rosnode import record_subscription
 
@@ -182,7 +219,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     agent_params = ("clock_mode:=wall", "period_s:=2.0", "stale_s:=1.0",
                     f"state_file:={tmp_path / 'agent.state'}")
     broker.start()
-    heater = MqttHeater(broker.port)
+    heater = MqttHeater(broker.port, paced=True)
     procs = {"bridge": node("ewh_control.hardware.mqtt_bridge", bridge_log, f"config:={config}",
                             "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=1.0"),
              "agent": node("ewh_control.agent_node", agent_log, *agent_params)}
@@ -190,7 +227,8 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     probe = Node("probe")
     events, commands = [], []   # (monotonic s, record)
     probe.subs = [record_subscription(probe, FALLBACK, lambda v: events.append((time.monotonic(), v))),
-                  record_subscription(probe, live(EWH_COMMAND), lambda v: commands.append((time.monotonic(), v)))]
+                  record_subscription(probe, live(EWH_COMMAND), lambda v: commands.append((time.monotonic(), v))),
+                  record_subscription(probe, live(EWH_STATE), heater.on_bridge_state)]
     executor = EventsExecutor()
     executor.add_node(probe)
 
@@ -205,7 +243,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
 
     try:
         t0 = time.monotonic()
-        wait_for("the agent's commands to rule", lambda: Mode.AGENT in mode_since(t0) and commands, 20)
+        wait_for("the agent's commands to rule", lambda: Mode.AGENT in mode_since(t0) and commands, 90)
         wait_for("a few control periods", lambda: len(commands) >= 3, 60)
 
         procs["agent"].send_signal(signal.SIGKILL)
@@ -249,8 +287,8 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     (tmp_path / "trace.json").write_text(json.dumps({"heater": heater.log, "t0": t0, "t_end": t_end,
                                                      "events": events, "commands": commands}))
     temps = [t_b for t, t_b, _ in heater.log if t0 < t < t_end]
-    print(f"T_b within [{min(temps):.2f}, {max(temps):.2f}] C over {t_end - t0:.0f} s "
-          f"({(t_end - t0) * SPEEDUP / 3600:.1f} simulated hours)")
+    print(f"T_b within [{min(temps):.2f}, {max(temps):.2f}] C over {len(temps)} tank steps "
+          f"({len(temps) * heater.params.step_s / 3600:.1f} simulated hours) in {t_end - t0:.0f} s")
     assert T_MIN - TOLERANCE <= min(temps) and max(temps) <= T_MAX + TOLERANCE, (min(temps), max(temps))
     assert heater.switches_since(t0) >= 4
     # counted in the tank's own 30 s steps (its clock slows when the machine stalls, wall time does not)
