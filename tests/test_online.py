@@ -2,6 +2,7 @@
 process alike, and a learner state on disk that survives restarts and refuses what does not fit."""
 
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -127,7 +128,40 @@ def test_ros_loop_with_online_learning_equals_the_in_process_run(ros_domain, tra
     assert expected.controller._learner.updates == 1
 
 
-def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, trained, tmp_path):
+# The plant takes a node for gone when DDS drops it from the graph: a SIGKILLed participant after
+# its lease (Fast DDS: 20 s), sooner than an agent restarts on a busy machine (its interpreter and
+# imports alone took 29 s beside two CPU hogs). A lease this long keeps the killed agent on the
+# graph until its successor is up, so the plant waits for the restart as for a slow agent.
+LONG_LEASE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="long_lease" is_default_profile="true">
+    <rtps><builtin><discovery_config>
+      <leaseDuration><sec>600</sec></leaseDuration>
+    </discovery_config></builtin></rtps>
+  </participant>
+</profiles>
+"""
+
+
+def standby_agent(params: dict) -> subprocess.Popen:
+    """The agent node's process, its modules imported, that starts the node once it reads a line
+    (as launch.start_processes would run it): a restart with its interpreter start-up done, so the
+    plant waits seconds for it, not the LONG_WAIT_S after which it publishes the step again."""
+    from ewh_control.launch import NODES, ros_args
+    from msg_schemas.rosnode import LAUNCHER_PID_ENV
+
+    module = NODES["agent"][0]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p),
+           LAUNCHER_PID_ENV: str(os.getpid())}
+    code = (f"import sys, torch, {module} as node\n"
+            "sys.stdin.readline()\n"
+            "node.main(sys.argv)")
+    return subprocess.Popen([sys.executable, "-c", code, *ros_args(params, "error")], env=env,
+                            stdin=subprocess.PIPE, process_group=0)
+
+
+def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, trained, tmp_path,
+                                                  monkeypatch):
     """The agent, its own process, is SIGKILLed after the first update and restarted from its
     state file; the plant waits for it. Every decision on the wire was on disk, and the whole run
     equals an uninterrupted in-process run, trace and learner."""
@@ -135,9 +169,12 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
     from rclpy.experimental import EventsExecutor
 
     from ewh_control.collector import Collector
-    from ewh_control.launch import NODES, node_parameters, start_processes, stop_processes
+    from ewh_control.launch import node_parameters, start_processes, stop_processes
     from msg_schemas.contract import EWH_COMMAND
 
+    profile = tmp_path / "long_lease.xml"
+    profile.write_text(LONG_LEASE_XML)
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
     scenario = make_scenario(days=2, controller="ppo", controller_params=learning(trained))
     args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=2.0, step_timeout=0.5)
     params = node_parameters(scenario, args)
@@ -155,6 +192,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
             assert time.monotonic() < deadline, f"timed out waiting for {what} ({collector.counts()})"
             executor.spin_once(timeout_sec=0.05)
 
+    standby = standby_agent(params["agent"])
     children = start_processes(params, "error")
     try:
         spin_until("120 decisions", lambda: decided() >= 120, 300)  # guards only: hangs
@@ -165,11 +203,12 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
         # in flight, checked by the whole run below) was on disk
         assert int(saved["controller/counters"][0]) >= decided() > 96
         assert decided() < scenario.n_steps, "the run ended before the agent was killed"
-        children["agent"] = start_processes({"agent": params["agent"]}, "error",
-                                            {"agent": NODES["agent"]})["agent"]
+        children["agent"] = standby
+        standby.stdin.write(b"start\n")
+        standby.stdin.close()
         spin_until("the whole run", lambda: collector.done, 300)
     finally:
-        stop_processes(children)
+        stop_processes(children if children["agent"] is standby else {**children, "standby": standby})
         executor.remove_node(collector)
         collector.destroy_node()
         executor.shutdown()
