@@ -130,7 +130,7 @@ def test_ros_loop_with_online_learning_equals_the_in_process_run(ros_domain, tra
 
 # The plant takes a node for gone when DDS drops it from the graph: a SIGKILLed participant after
 # its lease (Fast DDS: 20 s), sooner than an agent restarts on a busy machine (its interpreter and
-# imports alone took 29 s beside two CPU hogs). A lease this long keeps the killed agent on the
+# imports alone took 29 s at load 14, beside two CPU hogs). A lease this long keeps the killed agent on the
 # graph until its successor is up, so the plant waits for the restart as for a slow agent.
 LONG_LEASE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -170,7 +170,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
 
     from ewh_control.collector import Collector
     from ewh_control.launch import node_parameters, start_processes, stop_processes
-    from msg_schemas.contract import EWH_COMMAND
+    from msg_schemas.contract import EWH_COMMAND, DecidedBy
 
     profile = tmp_path / "long_lease.xml"
     profile.write_text(LONG_LEASE_XML)
@@ -198,6 +198,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
         spin_until("120 decisions", lambda: decided() >= 120, 300)  # guards only: hangs
         children["agent"].send_signal(signal.SIGKILL)
         children["agent"].wait(timeout=10)
+        killed_at = decided()
         saved = state_store.load(state_file)[0]
         # each command is saved before it is sent: whatever has arrived by now (and whatever is still
         # in flight, checked by the whole run below) was on disk
@@ -214,9 +215,18 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
         executor.shutdown()
         rclpy.try_shutdown()
     expected = run_in_process(scenario)
+    # A restart slower than the plant's LONG_WAIT_S (seen with the agent reniced to 19) has the
+    # plant publish the one step it waits on again: said in decided_by, every value the same. That
+    # step is the first one whose command the collector lacked at the kill, or the one before (a
+    # SIGKILL can cut a command's delivery after the collector got it, before the plant did).
+    decided_by = collector.trace.decided_by
+    asked = np.flatnonzero(decided_by == DecidedBy.ASKED_AGAIN)
+    assert len(asked) <= 1 and all(k >= killed_at - 1 for k in asked), (asked, killed_at)
     for name in Trace.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(collector.trace, name), getattr(expected.trace, name),
-                                      err_msg=name)
+        actual = getattr(collector.trace, name)
+        if name == "decided_by":
+            actual = np.where(decided_by == DecidedBy.ASKED_AGAIN, float(DecidedBy.AGENT), decided_by)
+        np.testing.assert_array_equal(actual, getattr(expected.trace, name), err_msg=name)
     final = learner_arrays(state_store.load(state_file)[0], "controller/")
     assert_same_arrays(final, expected.controller.state_arrays(), only="ppo.")
     assert int(final["counters"][0]) == scenario.n_steps
