@@ -132,15 +132,22 @@ def test_ros_loop_with_online_learning_equals_the_in_process_run(ros_domain, tra
 # its lease (Fast DDS: 20 s), sooner than an agent restarts on a busy machine (its interpreter and
 # imports alone took 29 s at load 14, beside two CPU hogs). A lease this long keeps the killed agent on the
 # graph until its successor is up, so the plant waits for the restart as for a slow agent.
-LONG_LEASE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <participant profile_name="long_lease" is_default_profile="true">
+LONG_LEASE_PARTICIPANT = """  <participant profile_name="long_lease" is_default_profile="true">
     <rtps><builtin><discovery_config>
       <leaseDuration><sec>600</sec></leaseDuration>
     </discovery_config></builtin></rtps>
   </participant>
-</profiles>
 """
+
+
+def long_lease_profiles() -> str:
+    """The stack's own Fast DDS profile file (msg_schemas/fastdds.xml) with the long lease added,
+    so the test's nodes run the transport the launcher's do."""
+    from msg_schemas.rosnode import FASTDDS_PROFILES
+
+    stack = Path(FASTDDS_PROFILES).read_text()
+    assert stack.count("</profiles>") == 1, FASTDDS_PROFILES
+    return stack.replace("</profiles>", LONG_LEASE_PARTICIPANT + "</profiles>")
 
 
 def standby_agent(params: dict) -> subprocess.Popen:
@@ -173,7 +180,7 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
     from msg_schemas.contract import EWH_COMMAND, DecidedBy
 
     profile = tmp_path / "long_lease.xml"
-    profile.write_text(LONG_LEASE_XML)
+    profile.write_text(long_lease_profiles())
     monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
     scenario = make_scenario(days=2, controller="ppo", controller_params=learning(trained))
     args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=2.0, step_timeout=0.5)
