@@ -138,6 +138,24 @@ def test_ppo_improves_the_mean_reward():
     assert last > first + 0.005, (per_loop[0], per_loop[-4:])
 
 
+def test_a_shared_head_trains_one_output_layer_for_all_hours():
+    """While shared (pre-training), the 24 hourly output layers start and stay equal (and learn);
+    afterwards (online) each hour learns its own from there."""
+    cfg = PPOConfig(rollout_steps=96, update_epochs=2, minibatches=2)
+    ppo, env = PPO(cfg, BAND, seeds=[4, 5]), _summer_env(2, 2)
+    head = ppo.model.actor.layers[2]
+    start = head.weight.detach().clone()
+    assert torch.equal(start, start[:, :1].expand_as(start))
+    ppo.share_hour_heads = True
+    ppo.update(*collect(ppo, env, 96)[:2])
+    w = head.weight.detach()
+    assert torch.equal(w, w[:, :1].expand_as(w)) and not torch.equal(w, start)
+    assert torch.equal(head.bias.detach(), head.bias.detach()[:, :1].expand_as(head.bias))
+    ppo.share_hour_heads = False
+    ppo.update(*collect(ppo, env, 96)[:2])
+    assert not torch.equal(head.weight.detach(), head.weight.detach()[:, :1].expand_as(w))
+
+
 def test_several_envs_per_agent_share_one_agent():
     cfg = PPOConfig(rollout_steps=48, envs_per_agent=2, update_epochs=1)
     ppo, env = PPO(cfg, BAND, seeds=[1, 2]), _summer_env(4, 1)

@@ -40,6 +40,10 @@ class PPOConfig:
     expert_feature_width: int = 8     # expert layer 1, shared by the hours: feature extraction (ours)
     expert_hidden_width: int = 8      # expert layer 2, shared (ours); layer 3, the logit, is hourly
     expert_blend_hours: bool = True   # blend the two nearest hours' logits linearly in time
+    # Expert: pre-training trains one output layer for all hours (equal at init, gradients
+    # averaged over the hours); from it every hour learns its own online (the test phase). Ours:
+    # separate hourly layers from the start learn a time table that ignores PV (docs/learning.md).
+    expert_pretrain_shared_head: bool = True
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:

@@ -131,8 +131,11 @@ class ExpertActor(nn.Module):
     weights of its one or two hours; hours and blend weights are tabled per quarter t (a whole
     quarter 0..95, as the env gives). The final neuron is Eq. 10 applied to the probability:
     P(u=1) = H(T_b, sigmoid(z)), so P(u=1) = 1 at T_b <= T_min and 0 at T_b >= T_max; `forced`
-    carries that decision. Issue #15's ablation (docs/learning.md): separate hourly layers 1-2
-    without t, each learning from its own hour's samples only, lost to this layout over seeds.
+    carries that decision. Issue #15's ablations (docs/learning.md): separate hourly layers 1-2
+    without t, each learning from its own hour's samples only, lost to this layout over seeds;
+    hourly output layers learned from the start settle on a time table that ignores PV, so with
+    PPOConfig.expert_pretrain_shared_head pre-training keeps the 24 output layers equal (PPO
+    averages their gradients, `PPO.share_hour_heads`) and each hour specialises online.
     """
 
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
@@ -207,6 +210,10 @@ class ActorCritic(nn.Module):
             g = torch.Generator().manual_seed(int(seed))
             for layer in [*self.actor.layers, *self.critic.layers]:
                 layer.init_agent(a, g)
+        if cfg.actor == "expert" and cfg.expert_pretrain_shared_head:  # every hour starts as hour 0
+            head = self.actor.layers[2]
+            head.weight.data[:] = head.weight.data[:, :1]
+            head.bias.data[:] = head.bias.data[:, :1]
 
 
 # --- Rollout, GAE (Eq. 14-15) and the PPO update (Eq. 11-13) --------------------------------
@@ -262,6 +269,7 @@ class PPO:
                                           eps=cfg.adam_eps)
         # Seeded apart from the weight init stream, so sampling is independent of initial weights.
         self.generators = [torch.Generator().manual_seed(int(s) + 1_000_003) for s in self.seeds]
+        self.share_hour_heads = False  # expert: the trainer sets it in pre-training (one output layer)
 
     def sample_uniforms(self, n_steps: int, n_envs: int) -> torch.Tensor:
         """U(0, 1) for a rollout's action sampling, (n_steps, A, E): one draw per agent and rollout."""
@@ -354,6 +362,9 @@ class PPO:
                     free_count += free.sum(1).double()
                 self.optimizer.zero_grad(set_to_none=False)
                 loss.backward()
+                if self.share_hour_heads:  # one output layer for all hours: average their gradients
+                    for p in self.model.actor.layers[2].parameters():
+                        p.grad[:] = p.grad.mean(1, keepdim=True)
                 self._clip_grad_per_agent()
                 self.optimizer.step()
         stats = {k: (v / (cfg.update_epochs * cfg.minibatches)).numpy() for k, v in sums.items()}

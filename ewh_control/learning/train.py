@@ -199,6 +199,8 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
+            phase.ppo.share_hour_heads = (cfg.actor == "expert" and phase.name == "pretrain"
+                                          and cfg.expert_pretrain_shared_head)
             rollout, next_value, trace = collect(phase.ppo, phase.env, n)
             stats = phase.ppo.update(rollout, next_value)
             phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
