@@ -67,6 +67,11 @@ def _f(value: float, decimals: int = 1, signed: bool = False) -> str:
     return "–" if value is None or np.isnan(value) else f"{value:{'+' if signed else ''}.{decimals}f}"
 
 
+TRIED = ("What was tried towards these goals, with ablations over seeds (kept and not kept): "
+         "[learning.md](../learning.md#expert-actor-ablations-issue-15) and "
+         "[its shared output layer](../learning.md#shared-output-layer-in-pre-training-issue-15-departure-from-the-paper).")
+
+
 def goal_section(frame: pd.DataFrame, houses: list[str]) -> str:
     """Markdown: the per-house goal table and the status of goals G1-G4 (module docstring)."""
     frame = frame[frame.controller != "optimum_bound"]
@@ -98,7 +103,8 @@ def goal_section(frame: pd.DataFrame, houses: list[str]) -> str:
         means.append(f"| {LABELS.get(key, key.upper())} | {_f(_nan_mean(s['bill']))} | "
                      f"{_f(_nan_mean(s['mmp']))} |")
     return "\n\n".join(["## Issue #15 goals", "\n".join(lines), "\n".join(means),
-                        "\n".join(f"- {s}" for s in goal_status(per_house, shares, comfort))])
+                        "\n".join(f"- {s}" for s in goal_status(per_house, shares, comfort)),
+                        TRIED])
 
 
 def _nan_mean(values: list[float]) -> float:
