@@ -27,13 +27,14 @@ from matplotlib.ticker import MaxNLocator
 from PIL import Image
 
 from ewh_control.atomic import write_atomically
+from ewh_control.experiment.goals import LABELS as GOAL_LABELS
 from ewh_control.experiment.goals import FAMILIES, best_variant, captured_pct, goal_section
 from ewh_sim.household import HouseholdData
 from ewh_sim.load import LOCAL_TZ
 from tariff_monitor.tariff import ewh_self_consumption_w
 
 MAIN = ("hc", "rbc", "ppo", "expert_ppo")  # "rbc" is each house's best t_RBC
-LABELS = {"hc": "HC", "rbc": "RBC", "ppo": "PPO", "expert_ppo": "expert PPO"}
+LABELS = {**GOAL_LABELS, "rbc": "RBC"}  # goals' names; "rbc" here is the best t_RBC row
 COLORS = {"hc": "tab:blue", "rbc": "tab:orange", "ppo": "tab:green", "expert_ppo": "tab:red"}
 # column -> (heading, scale to the shown unit, decimals)
 METRICS = {"mmp_kw": ("MMP [kW]", 1.0, 3),
