@@ -2,7 +2,7 @@
 
 A step is complete with its household inputs, state and power, and its command unless the
 plant's backup decided it (the power record says so): a gone agent sends none.
-The collector is off the loop's critical path: it takes what has arrived every POLL_S
+The collector is off the loop's critical path: it takes what has arrived in batches
 (rosnode.PolledRecords), not a wake-up per record, so it spends less of the machine the loop
 runs on. Its wall times are when DDS received the records, so batching does not shift them.
 """
@@ -17,7 +17,6 @@ from msg_schemas.lockstep import StepTally, step_index
 from msg_schemas.rosnode import PolledRecords
 
 STEP_RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER)
-POLL_S = 0.02  # wall seconds between takes of the records that arrived
 
 
 class Collector(Node):
@@ -31,7 +30,7 @@ class Collector(Node):
         self.seen = self.tally.seen   # topic -> step indices
         self.tariff_last: dict | None = None
         self.first_wall = self.last_wall = None  # epoch s: the first record, the last tariff received
-        self.records = PolledRecords(self, POLL_S)
+        self.records = PolledRecords(self)
         for r in STEP_RECORDS:
             self.records.add(r, lambda v, received_ns, r=r: self.on_record(r, v, received_ns))
         self.records.add(TARIFF, self.on_tariff)

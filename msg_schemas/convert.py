@@ -125,7 +125,6 @@ def clock_seconds(msg: Clock) -> float:
     return msg.clock.sec + msg.clock.nanosec * 1e-9
 
 
-
 def clock_from_cdr(data: bytes) -> float:
     """clock_seconds of a serialized Clock, read in place when it has clock_cdr's layout; any
     other (another byte order) is deserialized."""

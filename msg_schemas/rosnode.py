@@ -40,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from msg_schemas.contract import CLOCK, CLOCK_REMAP, Record
+from msg_schemas.contract import CLOCK, CLOCK_REMAP, QosSpec, Record
 from msg_schemas.convert import SchemaError, clock_from_cdr, from_cdr, qos_profile
 
 HELP_FLAGS = ("-h", "--help")
@@ -102,44 +102,55 @@ def record_subscription(node: Node, record: Record, callback: Callable[[dict], N
                                     raw=True)
 
 
-class PolledRecords:
-    """Record subscriptions read in batches, or when the node needs them, not as they arrive.
+OBSERVER_POLL_S = 0.02  # wall seconds between an observer's takes of what arrived (PolledRecords)
 
-    A callback per delivery wakes the node's thread for every record (a context switch each,
+
+class PolledRecords:
+    """Subscriptions read in batches, or when the node needs them, not as messages arrive.
+
+    A callback per delivery wakes the node's thread for every message (a context switch each,
     most of a delivery's cost here); these subscriptions live on a hidden node that no executor
     spins, and the node takes what has arrived with `drain()`: a timer of `node` every
-    `period_s` (observers off the loop's critical path), and for a record the node needs before
-    it can act, just before acting (e.g. the plant's household inputs, which arrive before the
-    command that completes a step). Nothing is lost meanwhile: the contract's QoS is reliable
-    and deep. `add(record, callback)` subscribes; `callback(values, received_ns)` gets each
-    record in arrival order per topic, with the time DDS received it (epoch ns), and a foreign
-    message is logged and dropped, as record_subscription does. With `period_s` None there is
-    no timer: the node drains on its own ticks.
+    `period_s` (observers off the loop's critical path: collector, tariff monitor, recorder), and
+    for a record the node needs before it can act, just before acting (e.g. the plant's household
+    inputs, which arrive before the command that completes a step). Nothing is lost meanwhile:
+    the contract's QoS is reliable and deep. `add(record, callback)` subscribes to a record;
+    `callback(values, received_ns)` gets each in arrival order per topic, with the time DDS
+    received it (epoch ns), and a foreign message is logged and dropped, as record_subscription
+    does. `add_raw` hands over the serialized bytes instead (the recorder). With `period_s` None
+    there is no timer: the node drains on its own ticks.
     """
 
-    def __init__(self, node: Node, period_s: float | None):
+    def __init__(self, node: Node, period_s: float | None = OBSERVER_POLL_S):
         self.node = node
         self.reader = Node(f"_{node.get_name()}_records", namespace=node.get_namespace(),
                            context=node.context)
-        self.subs: list[tuple[Record, object, Callable[[dict, int], None]]] = []
+        self.subs: list[tuple[type, object, Callable[[bytes, int], None]]] = []
         self.timer = None if period_s is None else node.create_timer(
             period_s, self.drain, clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
+    def add_raw(self, topic: str, msg_class: type, qos: QosSpec,
+                callback: Callable[[bytes, int], None]) -> None:
+        sub = self.reader.create_subscription(msg_class, topic, lambda data: None, qos_profile(qos),
+                                              raw=True)
+        self.subs.append((msg_class, sub, callback))
+
     def add(self, record: Record, callback: Callable[[dict, int], None]) -> None:
-        sub = self.reader.create_subscription(Float64MultiArray, record.topic, lambda data: None,
-                                              qos_profile(record.qos), raw=True)
-        self.subs.append((record, sub, callback))
+        def decoded(data: bytes, received_ns: int) -> None:
+            try:
+                values = from_cdr(record, data)
+            except SchemaError as err:
+                self.node.get_logger().error(str(err))
+                return
+            callback(values, received_ns)
+
+        self.add_raw(record.topic, Float64MultiArray, record.qos, decoded)
 
     def drain(self) -> None:
-        for record, sub, callback in self.subs:
+        for msg_class, sub, callback in self.subs:
             with sub.handle:
-                while (taken := sub.handle.take_message(Float64MultiArray, True)) is not None:
-                    try:
-                        values = from_cdr(record, taken[0])
-                    except SchemaError as err:
-                        self.node.get_logger().error(str(err))
-                        continue
-                    callback(values, taken[1]["received_timestamp"])
+                while (taken := sub.handle.take_message(msg_class, True)) is not None:
+                    callback(taken[0], taken[1]["received_timestamp"])
 
     def destroy(self) -> None:
         if self.timer is not None:

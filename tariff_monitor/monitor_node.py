@@ -1,7 +1,7 @@
 """Tariff monitor node: meters each step (Eq. 5, 6) and publishes month peak, MMP and bill (Eq. 1-3).
 
 `clock_mode: sim` (default) meters the lockstep records of each step; off the loop's critical
-path, it takes them in batches (rosnode.PolledRecords, every POLL_S) instead of waking for each.
+path, it takes them in batches (rosnode.PolledRecords) instead of waking for each.
 `clock_mode: wall` (a real house) meters each local period of `step_s` (quarter hours of the
 tariff's time zone) when it ends, from the latest P1 telegrams and heater power
 (tariff_monitor.live); values older than `stale_s` do not count, and a period neither covers is
@@ -31,8 +31,6 @@ from msg_schemas.wallclock import check_period
 from tariff_monitor.metering import LockstepMetering, PeriodMetering
 from tariff_monitor.tariff import TariffMeter, TariffParams
 
-POLL_S = 0.02  # sim mode: wall seconds between takes of the records that arrived
-
 
 class TariffMonitorNode(Node):
     def __init__(self, **kwargs):
@@ -46,7 +44,7 @@ class TariffMonitorNode(Node):
                              "each local quarter hour of real time, from /grid and /ewh/heater")
         if clock_mode == "sim":
             self.metering = metering = LockstepMetering(meter, step_s)
-            self.records = PolledRecords(self, POLL_S)
+            self.records = PolledRecords(self)
             self.records.add(HOUSEHOLD, lambda v, _: self.send(metering.on_record("household", v)))
             self.records.add(EWH_POWER, lambda v, _: self.send(metering.on_record("power", v)))
         elif clock_mode == "wall":

@@ -1,9 +1,9 @@
 """Recorder node: writes every contract topic (or the `topics` subset) to a rosbag2-style MCAP.
 
 Raw subscriptions hand over the CDR bytes as they came off the wire, so recording costs no
-decoding. The recorder is off the loop's critical path: it takes what has arrived every POLL_S
-(from subscriptions on a hidden node, as rosnode.PolledRecords) instead of waking for each
-message, and logs each at the time DDS received it. Every topic, /clock included, is subscribed with the contract's QoS: reliable and
+decoding. The recorder is off the loop's critical path: it takes what has arrived in batches
+(rosnode.PolledRecords) instead of waking for each message, and logs each at the time DDS
+received it. Every topic, /clock included, is subscribed with the contract's QoS: reliable and
 transient-local as deep as its publisher, so a late or slow recorder (reniced, on a busy machine)
 loses nothing; it is waited for, not hurried.
 
@@ -20,8 +20,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rclpy.clock import Clock as SteadyClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
@@ -35,11 +33,10 @@ from ewh_control.recording.bag import (
     qos_dict,
 )
 from msg_schemas.contract import EWH_POWER
-from msg_schemas.convert import SchemaError, from_cdr, qos_profile
+from msg_schemas.convert import SchemaError, from_cdr
 from msg_schemas.lockstep import StepTally
-from msg_schemas.rosnode import declare, parameters_declared, resolved, run
+from msg_schemas.rosnode import PolledRecords, declare, parameters_declared, resolved, run
 
-POLL_S = 0.02  # wall seconds between takes of the messages that arrived
 MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
 
 
@@ -78,22 +75,13 @@ class RecorderNode(Node):
         self.steps = self.tally.seen
         self.full = {t: resolved(self, t) for t in topics}  # the names in the recording
         self.complete = False
-        self.reader = Node("_recorder_records", namespace=self.get_namespace(), context=self.context)
-        self.subs = []
+        self.records = PolledRecords(self)
         # power last: the plant starts once it counts enough power subscribers, by then the rest is up
         for topic in sorted(topics, key=lambda t: t == EWH_POWER.topic):
             spec = topics[topic]
             self.recording.declare(self.full[topic], spec.msg_type, [contract_qos_dict(spec.qos)])
-            self.subs.append((topic, MSG_CLASSES[spec.msg_type], self.reader.create_subscription(
-                MSG_CLASSES[spec.msg_type], topic, lambda data: None, qos_profile(spec.qos), raw=True)))
-        self.timer = self.create_timer(POLL_S, self.drain, clock=SteadyClock(clock_type=ClockType.STEADY_TIME))
-
-    def drain(self) -> None:
-        """Record every message that has arrived."""
-        for topic, msg_class, sub in self.subs:
-            with sub.handle:
-                while (taken := sub.handle.take_message(msg_class, True)) is not None:
-                    self.on_message(topic, taken[0], taken[1]["received_timestamp"])
+            self.records.add_raw(topic, MSG_CLASSES[spec.msg_type], spec.qos,
+                                 lambda data, received_ns, t=topic: self.on_message(t, data, received_ns))
 
     def on_message(self, topic: str, data: bytes, received_ns: int) -> None:
         if self.failure or self.recording.closed:  # stopped early, or a callback racing the shutdown
@@ -125,7 +113,7 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         """Finish the recording before the node goes, and say what it holds (once)."""
         if not self.recording.closed:
-            self.drain()
+            self.records.drain()
             try:
                 self.recording.close()
             except RecordingError as err:
@@ -133,7 +121,7 @@ class RecorderNode(Node):
             counts = self.recording.counts()
             print(f"recorder: {sum(counts.values())} messages received into {self.recording.path}: "
                   + ", ".join(f"{t} {n}" for t, n in counts.items()), flush=True)
-        self.reader.destroy_node()
+        self.records.destroy()
         super().destroy_node()
 
     def _fail(self, err: RecordingError) -> None:
