@@ -258,3 +258,13 @@ def test_greedy_row_is_the_pretrained_actor_as_the_agent_node_runs_it(reference)
     np.testing.assert_array_equal(trace["p_ewh_w"], tensors["greedy.p_ewh_w"].numpy())
     for a in results["agents"]:
         assert a["ppo_greedy"]["bill_eur"] > 0 and a["ppo_greedy"] != a["ppo"]
+
+
+def test_pretraining_keeps_the_expert_hours_one_output_layer_and_the_test_year_parts_them(reference):
+    """PPOConfig.expert_pretrain_shared_head: the trainer shares the 24 hourly output layers in
+    pre-training only; in the online test year each hour learns its own."""
+    run_dir, _ = reference
+    assert CFG.actor == "expert" and CFG.expert_pretrain_shared_head
+    for name, shared in ((PRETRAINED, True), (FINAL, False)):
+        w = load_file(run_dir / name)["ppo.model.actor.layers.2.weight"]  # (agent, hour, in, 1)
+        assert torch.equal(w, w[:, :1].expand_as(w)) == shared, name

@@ -199,8 +199,6 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
-            phase.ppo.share_hour_heads = (cfg.actor == "expert" and phase.name == "pretrain"
-                                          and cfg.expert_pretrain_shared_head)
             rollout, next_value, trace = collect(phase.ppo, phase.env, n)
             stats = phase.ppo.update(rollout, next_value)
             phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
@@ -227,8 +225,9 @@ def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Ph
     houses = _houses([run.train_house] * len(run.seeds), run.days, cfg.envs_per_agent)
     env = EWHVecEnv(houses, band=band)
     agents = [{"seed": s, "house": run.train_house} for s in run.seeds]
-    phase = Phase("pretrain", PPO(cfg, band, list(run.seeds)), env,
-                  int(round(cfg.pretrain_years * env.n_steps)))
+    ppo = PPO(cfg, band, list(run.seeds))
+    ppo.share_hour_heads = cfg.actor == "expert" and cfg.expert_pretrain_shared_head  # pre-training only
+    phase = Phase("pretrain", ppo, env, int(round(cfg.pretrain_years * env.n_steps)))
     return phase, agents
 
 
