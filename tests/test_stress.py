@@ -22,7 +22,7 @@ from ewh_control.agent_node import AgentNode
 from ewh_control.recording.analyze import STEP_RECORDS, RunLog
 from ewh_control.recording.bag import recorded_steps
 from ewh_control.simulation import Trace, make_scenario, run_in_process
-from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, RECORDS, DecidedBy
+from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, RECORDS, DecidedBy
 
 ROOT = Path(__file__).resolve().parents[1]
 DAYS = 2
@@ -205,21 +205,26 @@ def test_an_agent_stopped_for_10_s_is_waited_for_not_replaced(ros_domain, hogs, 
 
 
 def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tmp_path):
-    """The first run is held (its agent stopped) while a second starts on its domain: the second
-    is refused, naming the domain; the first then finishes as if alone."""
+    """The first run is held at its start (its agent stopped before it joins the graph, so no
+    step can run) while a second starts on its domain: the second is refused, naming the domain;
+    the first then runs as if alone. Held at the start, not mid-run: a 2-day run may finish
+    between any step the probe sees and the stop."""
     first_runs, second_runs = tmp_path / "first", tmp_path / "second"
     first_runs.mkdir()
     second_runs.mkdir()
     first = launch(ros_domain, first_runs)
-    probe.spin_until("the first steps", lambda: len(probe.powers) >= 10, first)
-    agent = child(first, "ewh_control.agent_node")
+    agent = started_child(first, "ewh_control.agent_node")
     os.kill(agent, signal.SIGSTOP)
     try:
+        # the first run's other nodes are on the graph: a second run has something to see
+        probe.spin_until("the first run's plant and playback", lambda: all(
+            probe.node.count_publishers(t) for t in (EWH_STATE.topic, HOUSEHOLD.topic)), first)
         code, out, _ = finish(launch(ros_domain, second_runs, "--no-record"), second_runs)
+        assert not probe.powers, "the first run stepped without its agent"
     finally:
         os.kill(agent, signal.SIGCONT)
     # refused by the launcher (it saw the first run's nodes) or, had discovery been slower, by
-    # the second run's plant (at its start-up, or on the first run's older /clock ticks)
+    # the second run's plant at its start-up
     assert code == 1 and "another simulation runs on" in out and "Traceback" not in out, out
     assert run_problems(first_runs, first) == []
 
