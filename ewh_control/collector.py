@@ -29,6 +29,7 @@ class Collector(Node):
         self.tally = StepTally(r.topic for r in STEP_RECORDS)
         self.seen = self.tally.seen   # topic -> step indices
         self.tariff_last: dict | None = None
+        self.tariff_seen: set[int] = set()  # steps the tariff monitor has summed up
         self.first_wall = self.last_wall = None  # epoch s: the first record, the last tariff received
         self.records = PolledRecords(self)
         for r in STEP_RECORDS:
@@ -48,7 +49,11 @@ class Collector(Node):
         self.tally.add(record.topic, k, values.get("decided_by"))
 
     def on_tariff(self, values: dict, received_ns: int) -> None:
-        if self.step_index(values["stamp_s"]) == self.n_steps - 1:
+        k = self.step_index(values["stamp_s"])
+        if k is None:
+            return
+        self.tariff_seen.add(k)
+        if k == self.n_steps - 1:
             self.tariff_last = values
             self.last_wall = received_ns * 1e-9
 

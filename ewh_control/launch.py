@@ -548,8 +548,9 @@ def show_progress(bar, scenario: Scenario, done: int) -> None:
 
 
 def leading_complete_steps(collector) -> int:
-    """How many steps from the first one every record topic holds (the part of a run that ran)."""
-    k, seen = 0, list(collector.seen.values())
+    """How many steps from the first one every record topic holds, the tariff monitor's summary
+    included (the part of a run that ran, all of it published)."""
+    k, seen = 0, [*collector.seen.values(), collector.tariff_seen]
     while k < collector.n_steps and all(k in s for s in seen):
         k += 1
     return k

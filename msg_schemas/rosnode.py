@@ -48,6 +48,9 @@ HELP_FLAGS = ("-h", "--help")
 # closed) stops by itself instead of waiting for a loop that will never run again.
 LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
 CHECK_S = 0.2  # wall seconds between a spinning node's looks at rclpy.ok() and its launcher
+# A node that stops waits up to this long for its subscribers to acknowledge what it published:
+# a message still on its way when the process exits is lost (a recorder behind at a Ctrl-C).
+ACKED_S = 5.0
 _ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
 _listing = False  # true while `--help` constructs a node only to list its parameters
 
@@ -389,6 +392,21 @@ def run(node_factory: Callable[[], Node], args=None,
             pass
         finally:
             executor.shutdown()
+            wait_for_acks(node)
             node.destroy_node()
             rclpy.try_shutdown()
     return node
+
+
+def wait_for_acks(node: Node, timeout_s: float = ACKED_S) -> bool:
+    """Wait (at most `timeout_s` in all) until every subscriber has acknowledged every message
+    `node`'s reliable publishers sent, so none is lost when the node goes; say so if not."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    late = [pub.topic_name for pub in node.publishers if rclpy.ok(context=node.context) and not
+            pub.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))]
+    if late:
+        node.get_logger().warning(f"stopping with messages on {', '.join(late)} that a subscriber "
+                                  f"has not acknowledged within {timeout_s:g} s (behind, or gone)")
+    return not late

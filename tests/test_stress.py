@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 
 from ewh_control.agent_node import AgentNode
+from ewh_control.launch import INTERRUPTED
 from ewh_control.recording.analyze import STEP_RECORDS, RunLog
 from ewh_control.recording.bag import recorded_steps
 from ewh_control.simulation import Trace, make_scenario, run_in_process
 from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, RECORDS, DecidedBy
+from test_first_run import PROGRESS, Output
 
 ROOT = Path(__file__).resolve().parents[1]
 DAYS = 2
@@ -91,12 +93,15 @@ def probe(ros_domain):
         probe.close()
 
 
-def launch(domain, runs: Path, *extra, days=DAYS) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
-         "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
-         "--timeout", str(HANG_GUARD_S), *extra],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def launch(domain, runs: Path, *extra, days=DAYS, popen=True):
+    """Start the launcher (hc, `days` days, recorded into `runs` unless told otherwise), its
+    output merged; with popen=False, return only its command."""
+    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
+           "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
+           "--timeout", str(HANG_GUARD_S), *extra]
+    if not popen:
+        return cmd
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def child(parent: subprocess.Popen, module: str) -> int:
@@ -227,6 +232,45 @@ def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tm
     # the second run's plant at its start-up
     assert code == 1 and "another simulation runs on" in out and "Traceback" not in out, out
     assert run_problems(first_runs, first) == []
+
+
+def test_ctrl_c_while_the_recorder_is_behind_records_every_step_that_ran(ros_domain, tmp_path):
+    """The recorder stopped (SIGSTOP) while the loop runs on, resumed, and the launcher
+    interrupted at once: each node waits for its messages to be acknowledged before it goes, so
+    the recording holds every step of every topic that the summary reports."""
+    cmd = launch(ros_domain, tmp_path, days=365, popen=False)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    out = Output(proc.stdout)
+    try:
+        def steps_shown(text, at_least):
+            shown = [int(m.group(1)) for m in PROGRESS.finditer(text)]
+            return shown[-1] if shown and shown[-1] >= at_least else None
+
+        # the launcher shows steps once it has them all: its own subscriptions are matched
+        shown = out.wait_for(lambda text: steps_shown(text, 100), HANG_GUARD_S, "100 steps shown")
+        recorder = child(proc, "ewh_control.recording.recorder_node")
+        os.kill(recorder, signal.SIGSTOP)
+        try:
+            out.wait_for(lambda text: steps_shown(text, shown + 500), HANG_GUARD_S, "500 more steps")
+        finally:
+            os.kill(recorder, signal.SIGCONT)
+        proc.send_signal(signal.SIGINT)  # the launcher only, as Ctrl-C reaches it (nodes: own group)
+        proc.wait(timeout=HANG_GUARD_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out.thread.join(10)
+    assert proc.returncode == INTERRUPTED, out.text
+    steps = json.loads((tmp_path / "summary.json").read_text())["steps"]
+    assert shown + 500 <= steps < 365 * 96, out.text
+    assert f"every topic has all {steps} steps" in out.text and "WARNING" not in out.text, out.text
+    scenario = make_scenario(days=365, controller="hc")
+    wanted = {round(scenario.house.stamp_s(k) * 1e9) for k in range(steps)}
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    recorded = recorded_steps(next(folder.glob("*.mcap")))
+    for topic in [CLOCK.topic, *(r.topic for r in RECORDS)]:
+        assert wanted <= recorded[topic], f"{topic}: {len(wanted - recorded[topic])} steps missing"
 
 
 LEAVE_AFTER = 60
