@@ -294,8 +294,12 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         wait_for("the restarted bridge online and still paused", lambda: (
             (ha.bridge_availability(conf), "online") in home.history[n:]
             and (ha.state_topic(conf, "command_reason"), "paused") in home.history[n:]))
-        t_back = time.monotonic()
-        wait_for("a few agent commands", lambda: time.monotonic() - t_back > 1.0)
+        # the restarted bridge has taken the agent's command (u = 0) and still keeps the relay on
+        wait_for("the agent's command at the restarted bridge", lambda: {
+            (ha.agent_availability(conf), "online"), (ha.state_topic(conf, "agent_command"), "OFF")}
+            <= set(home.history[n:]))
+        relay_states = [p for t, p in home.history[n:] if t == ha.state_topic(conf, "relay_command")]
+        assert relay_states and set(relay_states) == {"ON"}, relay_states
         assert heater.relay == 1 and state("agent_paused") == "ON"
 
         n = len(home.history)

@@ -24,6 +24,7 @@ from ewh_control.recording.bag import (
     RecordingError,
     contract_qos_dict,
     read_log,
+    recover,
     stamp_ns,
 )
 from msg_schemas.contract import CLOCK, EWH_POWER, HOUSEHOLD, RECORDS, TARIFF, resolve
@@ -177,6 +178,17 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     from msg_schemas.rosnode import record_publisher
 
     n, path = 3000, tmp_path / "bag" / "bag_0.mcap"
+    record = 31 + len(serialize_message(to_msg(HOUSEHOLD, {name: 0.0 for name in HOUSEHOLD.fields})))
+    per_chunk = CHUNK_SIZE // record + 1   # Message records a chunk holds, at most
+
+    def saved_so_far() -> int:
+        """Messages in the complete chunks of the file being written."""
+        try:
+            counts, _ = recover(path, tmp_path / "probe" / "probe_0.mcap")
+        except RecordingError:  # not even the header yet
+            return 0
+        return sum(counts.values())
+
     rclpy.init()
     node = Node("flood")
     pub = record_publisher(node, HOUSEHOLD)
@@ -192,11 +204,10 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         for values in sent:
             pub.publish(to_msg(HOUSEHOLD, values))
         assert pub.wait_for_all_acked(Duration(seconds=20))
-        size, stable_since = -1, time.monotonic()
-        while time.monotonic() - stable_since < 0.5:  # the recorder has written what it will
-            time.sleep(0.05)
-            if path.stat().st_size != size:
-                size, stable_since = path.stat().st_size, time.monotonic()
+        written_by = time.monotonic() + 60  # a guard against a hang, not a time the test expects
+        while saved_so_far() < n - per_chunk:  # the recorder has written all but its open chunk
+            assert time.monotonic() < written_by, f"{saved_so_far()} of {n} messages in whole chunks"
+            time.sleep(0.1)
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -221,8 +232,6 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     assert out.returncode == 0, out.stderr
     got = [m.value for m in read_log(saved)]
     assert f"recovered {len(got)} messages" in out.stdout
-    record = 31 + len(serialize_message(to_msg(HOUSEHOLD, sent[0])))  # bytes of a Message record
-    per_chunk = CHUNK_SIZE // record + 1
     assert n - per_chunk <= len(got) <= n, (len(got), per_chunk)
     assert got == sent[:len(got)]
     assert yaml.safe_load((saved.parent / "metadata.yaml").read_text())[
@@ -267,8 +276,6 @@ def test_recover_refuses_an_output_that_is_the_input_under_another_name(tmp_path
 
 
 def test_recover_writes_the_output_whole_or_not_at_all(tmp_path):
-    from ewh_control.recording.bag import recover
-
     broken = tmp_path / "broken_0.mcap"
     data = _killed_recording(broken)
     out = tmp_path / "saved" / "saved_0.mcap"

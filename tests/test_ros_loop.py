@@ -148,7 +148,9 @@ def test_lost_messages_never_deadlock_the_loop(ros_domain):
         while len(nodes[3].powers) < n and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         assert len(nodes[3].powers) == n, f"{len(nodes[3].powers)}/{n} steps"
-        assert nodes[2].asked[3] == 3 and nodes[2].asked[7] == 2   # asked again, as configured
+        # asked again, as configured: step 3 never answered (1 + max_retries asks), step 7 only
+        # the second time (a third ask only if that answer took longer than timeout_s)
+        assert nodes[2].asked[3] == 3 and nodes[2].asked[7] >= 2
         assert all(math.isfinite(p) for p in nodes[3].powers.values())
     finally:
         for node in nodes:
