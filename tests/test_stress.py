@@ -315,3 +315,51 @@ def test_an_agent_that_leaves_is_replaced_by_the_backup_counted_and_the_exit_sta
         np.testing.assert_array_equal(getattr(trace, name), getattr(expected, name), err_msg=name)
     steps = recorded_steps(next(folder.glob("*.mcap")))
     assert len(steps[EWH_COMMAND.topic]) == LEAVE_AFTER
+
+
+UNANSWERED = {10, 40, 41}  # steps whose first ask the agent lets pass
+
+
+class HardOfHearingAgent(AgentNode):
+    """The real agent, whose command for each step in UNANSWERED goes out only when the plant
+    asks again (its first answer is lost, as over a lossy link)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.start_s = make_scenario(days=1, controller="hc").house.start_s
+        self.let_pass = set(UNANSWERED)
+
+    def publish(self, commands: list[dict]) -> None:
+        for command in commands:
+            k = round((command["stamp_s"] - self.start_s) / 900.0)
+            if k in self.let_pass:
+                self.let_pass.discard(k)
+            else:
+                super().publish([command])
+
+
+def test_steps_decided_on_a_second_ask_are_counted_and_the_exit_status_says_so(ros_domain, tmp_path, capfd):
+    from ewh_control.launch import NODES, simulate
+
+    scenario = make_scenario(days=1, controller="hc")
+    # asked again after 2 s without an answer (an opt-in of the plant): long enough that only
+    # the lost answers are asked for again, not a slow one
+    args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=1.0, step_timeout=2.0,
+                           timeout=HANG_GUARD_S, one_process=True, log_level="error", record=True,
+                           runs_dir=tmp_path, json=tmp_path / "summary.json",
+                           node_params={"plant": {"max_retries": 2}})
+    nodes = {**NODES, "agent": ("test_stress", "HardOfHearingAgent")}
+    assert simulate(scenario, args, "default", nodes) == 1
+    out = capfd.readouterr().out
+    assert f"{len(UNANSWERED)} step(s) decided only after the plant published them again" in out, out
+    assert "WARNING" in out and "recording complete" in out, out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["asked_again_steps"] == len(UNANSWERED) and summary["backup_steps"] == 0
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    trace = recorded_trace(folder, scenario)
+    asked_again = np.flatnonzero(trace.decided_by == DecidedBy.ASKED_AGAIN)
+    assert set(asked_again) == UNANSWERED
+    assert (np.delete(trace.decided_by, asked_again) == DecidedBy.AGENT).all()
+    expected = run_in_process(scenario).trace   # the same decisions, only later
+    for name in ("u", "u_applied", "p_ewh_w", "t_mean_c", "draw_l"):
+        np.testing.assert_array_equal(getattr(trace, name), getattr(expected, name), err_msg=name)
