@@ -93,15 +93,16 @@ def probe(ros_domain):
         probe.close()
 
 
-def launch(domain, runs: Path, *extra, days=DAYS, popen=True):
-    """Start the launcher (hc, `days` days, recorded into `runs` unless told otherwise), its
-    output merged; with popen=False, return only its command."""
-    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
-           "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
-           "--timeout", str(HANG_GUARD_S), *extra]
-    if not popen:
-        return cmd
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def launch_command(domain, runs: Path, *extra, days=DAYS) -> list[str]:
+    """The launcher: hc, `days` days, recorded into `runs` unless told otherwise."""
+    return [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
+            "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
+            "--timeout", str(HANG_GUARD_S), *extra]
+
+
+def launch(domain, runs: Path, *extra, days=DAYS) -> subprocess.Popen:
+    return subprocess.Popen(launch_command(domain, runs, *extra, days=days), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def child(parent: subprocess.Popen, module: str) -> int:
@@ -238,8 +239,8 @@ def test_ctrl_c_while_the_recorder_is_behind_records_every_step_that_ran(ros_dom
     """The recorder stopped (SIGSTOP) while the loop runs on, resumed, and the launcher
     interrupted at once: each node waits for its messages to be acknowledged before it goes, so
     the recording holds every step of every topic that the summary reports."""
-    cmd = launch(ros_domain, tmp_path, days=365, popen=False)
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(launch_command(ros_domain, tmp_path, days=365), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)   # bytes, for Output
     out = Output(proc.stdout)
     try:
         def steps_shown(text, at_least):
