@@ -2,29 +2,37 @@
 
 Each is a frozen dataclass whose fields are its ROS parameters and whose `act(Observation)`
 proposes u; `ewh_control.control.decision.decide` puts the backup H (Eq. 10) on top.
+
+Names resolve lazily: a thermostat's agent never imports torch (the PPO actor) nor scipy and the
+planner (MPC), so it starts fast and runs where those are not installed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
-from ewh_control.control.rules import HysteresisController, RuleBasedController
-from ewh_control.learning.policy import PPOController
-from ewh_control.planning.mpc import MPCController
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 
-CONTROLLERS = {c.name: c for c in (HysteresisController, RuleBasedController, PPOController, MPCController)}
+# name (the `controller` ROS parameter) -> "module:class"
+CONTROLLERS = {
+    "hc": "ewh_control.control.rules:HysteresisController",
+    "rbc": "ewh_control.control.rules:RuleBasedController",
+    "ppo": "ewh_control.learning.policy:PPOController",
+    "mpc": "ewh_control.planning.mpc:MPCController",
+}
 
 
 def controller_class(name: str):
-    """The controller class behind a ROS-parameter name."""
+    """The controller class behind a ROS-parameter name, imported on first use."""
     try:
-        return CONTROLLERS[name]
+        module, cls = CONTROLLERS[name].split(":")
     except KeyError:
         raise ValueError(
             f"parameter controller: unknown controller {name!r}, choose one of {sorted(CONTROLLERS)}"
         ) from None
+    return getattr(importlib.import_module(module), cls)
 
 
 def plant_fields(cls, band: ComfortBand | None = None, tank: TankParams | None = None) -> dict:

@@ -1,13 +1,15 @@
 """Backup controller (Eq. 10), hysteresis controller, and the safe action on bad readings."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from ewh_control.control.decision import Observation, decide
 from ewh_control.control.rules import HysteresisController
-from ewh_control.controllers import make_controller
+from ewh_control.controllers import CONTROLLERS, controller_class, make_controller
 from ewh_sim.comfort import ComfortBand, backup_action
 
 BAND = ComfortBand()
@@ -124,3 +126,19 @@ def test_ppo_controller_names_a_bad_checkpoint(tmp_path):
     broken.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="broken.safetensors"):
         make_controller("ppo", checkpoint=str(broken))
+
+
+def test_a_thermostat_agent_imports_neither_torch_scipy_nor_the_planner():
+    """The registry resolves names lazily: the agent node running hc loads only what hc needs."""
+    probe = ("import sys; import ewh_control.agent_node; "
+             "from ewh_control.controllers import make_controller; make_controller('hc'); "
+             "heavy = ('torch', 'scipy', 'ewh_control.planning', 'ewh_control.learning'); "
+             "print(sorted({m for m in sys.modules if m.startswith(heavy)}))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
+                         check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_every_registered_name_resolves_to_its_controller():
+    for name in CONTROLLERS:
+        assert controller_class(name).name == name
