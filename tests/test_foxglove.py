@@ -1,4 +1,5 @@
-"""Foxglove: the shipped layout names real fields, and the live view serves a run on 127.0.0.1."""
+"""Foxglove: the shipped layout plots real fields against the simulated stamp, and the live view
+serves a run on 127.0.0.1."""
 
 import asyncio
 import json
@@ -9,7 +10,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-
 
 from ewh_control.recording import foxglove_layout
 from msg_schemas import hardware
@@ -28,34 +28,76 @@ def mosaic_leaves(node) -> list[str]:
     return mosaic_leaves(node["first"]) + mosaic_leaves(node["second"])
 
 
-def test_shipped_layout_is_current_and_every_series_names_a_contract_field():
-    assert foxglove_layout.main(["--out", str(LAYOUT), "--check"]) == 0
-    layout = json.loads(LAYOUT.read_text())
-    assert sorted(mosaic_leaves(layout["layout"])) == sorted(layout["configById"])
-    outputs = {}
+def scripts_of(layout: dict) -> dict[str, tuple[list[str], str]]:
+    """output topic -> (input topics, source) of the layout's user scripts."""
+    out = {}
     for script in layout["userNodes"].values():
         source = script["sourceCode"]
-        outputs[re.search(r'export const output = "([^"]+)"', source).group(1)] = source
-        inputs = json.loads(re.search(r"export const inputs = (\[[^\]]*\])", source).group(1))
+        output = re.search(r'export const output = "([^"]+)"', source).group(1)
+        out[output] = (json.loads(re.search(r"export const inputs = (\[[^\]]*\])", source).group(1)), source)
+    return out
+
+
+def named_field(value: str, scripts: dict) -> tuple[str, str]:
+    """(topic, field) a message path of the layout names: a record's data[i], or a script's output field."""
+    m = re.fullmatch(r"(/[a-z0-9_/]+)\.data\[(\d+)\]", value)
+    if m is not None:
+        return m.group(1), RECORD_BY_TOPIC[m.group(1)].fields[int(m.group(2))]
+    topic, field = value.rsplit(".", 1)
+    assert topic in scripts and f"{field}: number" in scripts[topic][1], value
+    return topic, field
+
+
+def test_shipped_layout_is_current_and_every_series_names_a_contract_field(tmp_path):
+    assert foxglove_layout.main(["--out", str(LAYOUT), "--check"]) == 0
+    stale = tmp_path / "layout.json"
+    stale.write_text(LAYOUT.read_text().replace('"custom"', '"timestamp"'))
+    assert foxglove_layout.main(["--out", str(stale), "--check"]) == 1
+    layout = json.loads(LAYOUT.read_text())
+    assert sorted(mosaic_leaves(layout["layout"])) == sorted(layout["configById"])
+    scripts = scripts_of(layout)
+    for inputs, _ in scripts.values():
         assert set(inputs) <= set(RECORD_BY_TOPIC), inputs
     plotted = set()
     for panel in layout["configById"].values():
         assert panel["foxglovePanelTitle"] and panel["paths"]
         for s in panel["paths"]:
-            m = re.fullmatch(r"(/[a-z0-9_/]+)\.data\[(\d+)\]", s["value"])
-            if m is None:                                   # a user script's output field
-                topic, field = s["value"].rsplit(".", 1)
-                assert topic in outputs and f"{field}:" in outputs[topic], s["value"]
-                continue
-            record = RECORD_BY_TOPIC[m.group(1)]
-            field = record.fields[int(m.group(2))]
-            assert field in s["label"], (s["value"], field, s["label"])   # data[i] is the labelled field
-            plotted.add((m.group(1), field))
-    for wanted in [("/ewh/state", "t_backup_c"), ("/ewh/power", "p_ewh_w"), ("/tariff/summary", "month_peak_kw"),
-                   ("/tariff/summary", "mmp_kw"), ("/tariff/summary", "bill_eur")]:
+            topic, field = named_field(s["value"], scripts)
+            if topic in RECORD_BY_TOPIC:
+                assert field in s["label"], (s["value"], field, s["label"])   # data[i] is the labelled field
+            plotted.add((topic, field))
+    for wanted in [("/ewh/state", "t_backup_c"), ("/tariff/summary", "mmp_kw"), ("/tariff/summary", "bill_eur"),
+                   (foxglove_layout.ELEMENT_TOPIC, "p_ewh_w"), (foxglove_layout.NET_TOPIC, "month_peak_kw")]:
         assert wanted in plotted, wanted
-    band = outputs[foxglove_layout.BAND_TOPIC]
+    band = scripts[foxglove_layout.BAND_TOPIC][1]
     assert "t_min_c: 45" in band and "t_max_c: 55" in band              # the shipped band (Eq. 10)
+    element = scripts[foxglove_layout.ELEMENT_TOPIC][1]                 # simulation and real heater
+    for record in (foxglove_layout.EWH_POWER, foxglove_layout.HEATER):
+        assert f"p_ewh_w: d[{record.fields.index('p_ewh_w')}]" in element
+
+
+def test_every_plot_runs_against_the_simulated_stamp_not_the_receive_time():
+    """A recording's log time is wall time (three simulated days in a few seconds): each plot is an
+    XY plot whose x is a stamp_s, and since Foxglove pairs x and y values by their order, each
+    series comes from the x-axis topic's messages or from a script answering each of them once."""
+    layout = foxglove_layout.layout()
+    scripts = scripts_of(layout)
+    for title, panel in layout["configById"].items():
+        assert panel["xAxisVal"] == "custom" and panel["xAxisPath"]["enabled"], title
+        x_topic, x_field = named_field(panel["xAxisPath"]["value"], scripts)
+        assert x_field == "stamp_s", title
+        for s in panel["paths"]:
+            assert s.get("timestampMethod") is None, (title, s["value"])
+            topic, _ = named_field(s["value"], scripts)
+            if topic != x_topic:
+                inputs, source = scripts[topic]
+                assert inputs == [x_topic] and "undefined" not in source, (title, s["value"])
+    for output, (inputs, source) in scripts.items():   # a script's stamp_s is its inputs' stamp_s
+        taken = {int(i) for i in re.findall(r"stamp_s(?::|\s*=)\s*d\[(\d+)\]", source)}
+        assert taken <= {RECORD_BY_TOPIC[t].fields.index("stamp_s") for t in inputs}, output
+        assert taken or "stamp_s" not in source, output
+    ns = foxglove_layout.layout(ns="/heater2")["configById"]["Plot!mmp"]["xAxisPath"]["value"]
+    assert ns == "/heater2/tariff/summary.data[0]"
 
 
 def free_port() -> int:

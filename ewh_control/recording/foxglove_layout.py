@@ -7,8 +7,15 @@ Plots of a recording or of the live view (ewh_control.foxglove_node): tank tempe
 comfort band, element power, net power (Eq. 5) with the month peak, MMP (Eq. 1) and bill to date
 (Eq. 3). A record is a Float64MultiArray, so a field is `data[i]` at its index in the contract
 (msg_schemas.contract); building the paths from the contract keeps them right when it changes.
-Two user scripts derive what no topic carries: the comfort band (the shipped defaults, Eq. 10;
-edit the script if you run another band) and the net power of each step, joined by stamp_s.
+Three user scripts derive what no topic carries: the comfort band (the shipped defaults, Eq. 10;
+edit the script if you run another band), the element power of the simulation or the real heater,
+and the net power of each step with the month peak, joined by stamp_s.
+
+Every plot's x-axis is the simulated stamp_s [s] of the messages (an XY plot, "custom" x-axis),
+not the time a message was received or recorded: a recording's log_time is wall time, so three
+simulated days run at full speed would fill a few seconds. Foxglove pairs a plot's x and y values
+by their order, so every series of a panel comes from the x-axis' topic, or from a script that
+answers each of that topic's messages once.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from msg_schemas.hardware import HEATER
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove" / "ewh_layout.json"
 BAND_TOPIC = "/studio_script/comfort_band"
+ELEMENT_TOPIC = "/studio_script/element_power"
 NET_TOPIC = "/studio_script/net_power"
 
 
@@ -32,17 +40,23 @@ def path(record: Record, field: str, ns: str = "/") -> str:
     return f"{resolve(record.topic, ns)}.data[{record.fields.index(field)}]"
 
 
+def stamp(record: Record, ns: str = "/") -> str:
+    return path(record, "stamp_s", ns)
+
+
 def series(value: str, label: str, color: str, thin: bool = False) -> dict:
-    out = {"value": value, "enabled": True, "timestampMethod": "receiveTime", "label": label, "color": color}
+    out = {"value": value, "enabled": True, "label": label, "color": color}
     if thin:
         out["lineSize"] = 1
     return out
 
 
-def plot(title: str, paths: list[dict], y_label: str) -> dict:
+def plot(title: str, x_value: str, paths: list[dict], y_label: str) -> dict:
+    """An XY plot of `paths` against the message path `x_value` (a stamp_s) over the whole run."""
     return {"foxglovePanelTitle": title, "paths": paths, "showLegend": True, "legendDisplay": "top",
             "showPlotValuesInLegend": True, "showXAxisLabels": True, "showYAxisLabels": True,
-            "isSynced": True, "xAxisVal": "timestamp", "yAxisLabel": y_label, "sidebarDimension": 240}
+            "isSynced": False, "xAxisVal": "custom", "xAxisPath": {"value": x_value, "enabled": True},
+            "yAxisLabel": y_label, "sidebarDimension": 240}
 
 
 def band_script(band: ComfortBand, ns: str = "/") -> str:
@@ -61,32 +75,66 @@ export default function script(event: Input<"{state}">): Output {{
 """
 
 
-def net_script(ns: str = "/") -> str:
-    household, power = resolve(HOUSEHOLD.topic, ns), resolve(EWH_POWER.topic, ns)
-    h, p = HOUSEHOLD.fields, EWH_POWER.fields
-    return f"""// Net power of each step, P_net = P_EWH + P_D - P_PV (Eq. 5) [kW], joining the step's records by stamp_s.
+def element_script(ns: str = "/") -> str:
+    power, heater = resolve(EWH_POWER.topic, ns), resolve(HEATER.topic, ns)
+    p, h = EWH_POWER.fields, HEATER.fields
+    return f"""// Element power [W] with its stamp_s: the step's mean of a simulation, or what a real heater measured.
 import {{ Input }} from "./types";
 
-export const inputs = ["{household}", "{power}"];
+export const inputs = ["{power}", "{heater}"];
+export const output = "{ELEMENT_TOPIC}";
+
+type Output = {{ stamp_s: number; p_ewh_w: number }};
+
+export default function script(event: Input<"{power}"> | Input<"{heater}">): Output {{
+  const d = event.message.data;
+  if (event.topic === "{power}") {{
+    return {{ stamp_s: d[{p.index("stamp_s")}], p_ewh_w: d[{p.index("p_ewh_w")}] }};
+  }}
+  return {{ stamp_s: d[{h.index("stamp_s")}], p_ewh_w: d[{h.index("p_ewh_w")}] }};
+}}
+"""
+
+
+def net_script(ns: str = "/") -> str:
+    household, power, tariff = (resolve(r.topic, ns) for r in (HOUSEHOLD, EWH_POWER, TARIFF))
+    h, p, t = HOUSEHOLD.fields, EWH_POWER.fields, TARIFF.fields
+    return f"""// Net power of each step, P_net = P_EWH + P_D - P_PV (Eq. 5) [kW], and the month peak after it [kW],
+// joining the step's three records by stamp_s (once all three are in, whatever their order).
+import {{ Input }} from "./types";
+
+export const inputs = ["{household}", "{power}", "{tariff}"];
 export const output = "{NET_TOPIC}";
 
-type Output = {{ stamp_s: number; net_kw: number }};
-const household = new Map<number, {{ pv_w: number; load_w: number }}>();
+type Output = {{ stamp_s: number; net_kw: number; month_peak_kw: number }};
+type Step = {{ load_minus_pv_w?: number; p_ewh_w?: number; month_peak_kw?: number }};
+const steps = new Map<number, Step>();
 
 export default function script(
-  event: Input<"{household}"> | Input<"{power}">,
+  event: Input<"{household}"> | Input<"{power}"> | Input<"{tariff}">,
 ): Output | undefined {{
   const d = event.message.data;
+  let stamp_s: number;
+  let step: Step;
   if (event.topic === "{household}") {{
-    household.set(d[{h.index("stamp_s")}], {{ pv_w: d[{h.index("pv_w")}], load_w: d[{h.index("load_w")}] }});
+    stamp_s = d[{h.index("stamp_s")}];
+    step = steps.get(stamp_s) ?? {{}};
+    step.load_minus_pv_w = d[{h.index("load_w")}] - d[{h.index("pv_w")}];
+  }} else if (event.topic === "{power}") {{
+    stamp_s = d[{p.index("stamp_s")}];
+    step = steps.get(stamp_s) ?? {{}};
+    step.p_ewh_w = d[{p.index("p_ewh_w")}];
+  }} else {{
+    stamp_s = d[{t.index("stamp_s")}];
+    step = steps.get(stamp_s) ?? {{}};
+    step.month_peak_kw = d[{t.index("month_peak_kw")}];
+  }}
+  if (step.load_minus_pv_w === undefined || step.p_ewh_w === undefined || step.month_peak_kw === undefined) {{
+    steps.set(stamp_s, step);
     return undefined;
   }}
-  const step = household.get(d[{p.index("stamp_s")}]);
-  if (step === undefined) {{
-    return undefined;
-  }}
-  household.delete(d[{p.index("stamp_s")}]);
-  return {{ stamp_s: d[{p.index("stamp_s")}], net_kw: (d[{p.index("p_ewh_w")}] + step.load_w - step.pv_w) / 1000 }};
+  steps.delete(stamp_s);
+  return {{ stamp_s, net_kw: (step.p_ewh_w + step.load_minus_pv_w) / 1000, month_peak_kw: step.month_peak_kw }};
 }}
 """
 
@@ -95,25 +143,25 @@ def layout(band: ComfortBand = ComfortBand(), ns: str = "/") -> dict:
     """The layout as Foxglove's "Export layout" writes it (configById, userNodes, mosaic), for
     the topics in namespace `ns`."""
     panels = {
-        "Plot!temperatures": plot("Tank temperatures with the comfort band [C]", [
+        "Plot!temperatures": plot("Tank temperatures with the comfort band [C]", stamp(EWH_STATE, ns), [
             series(path(EWH_STATE, "t_top_c", ns), "top layer t_top_c", "#e8590c"),
             series(path(EWH_STATE, "t_bottom_c", ns), "bottom layer t_bottom_c", "#1c7ed6"),
             series(path(EWH_STATE, "t_backup_c", ns), "backup sensor T_b t_backup_c (Eq. 10)", "#2f9e44"),
             series(f"{BAND_TOPIC}.t_min_c", f"T_min {band.t_min_c:g} C", "#868e96", thin=True),
             series(f"{BAND_TOPIC}.t_max_c", f"T_max {band.t_max_c:g} C", "#495057", thin=True),
         ], "C"),
-        "Plot!element_power": plot("Element power [W]", [
-            series(path(EWH_POWER, "p_ewh_w", ns), "mean of the step p_ewh_w (simulation)", "#d6336c"),
-            series(path(HEATER, "p_ewh_w", ns), "measured p_ewh_w (real heater)", "#ae3ec9"),
+        "Plot!element_power": plot("Element power [W]", f"{ELEMENT_TOPIC}.stamp_s", [
+            series(f"{ELEMENT_TOPIC}.p_ewh_w", "p_ewh_w (simulation: mean of the step; real heater: measured)",
+                   "#d6336c"),
         ], "W"),
-        "Plot!net_power": plot("Net power and the month peak [kW]", [
+        "Plot!net_power": plot("Net power and the month peak [kW]", f"{NET_TOPIC}.stamp_s", [
             series(f"{NET_TOPIC}.net_kw", "net power of the step (Eq. 5)", "#1c7ed6"),
-            series(path(TARIFF, "month_peak_kw", ns), "month peak month_peak_kw", "#e03131"),
+            series(f"{NET_TOPIC}.month_peak_kw", "month peak month_peak_kw", "#e03131"),
         ], "kW"),
-        "Plot!mmp": plot("Mean monthly peak MMP [kW] (Eq. 1)", [
+        "Plot!mmp": plot("Mean monthly peak MMP [kW] (Eq. 1)", stamp(TARIFF, ns), [
             series(path(TARIFF, "mmp_kw", ns), "MMP mmp_kw", "#f08c00"),
         ], "kW"),
-        "Plot!bill": plot("Bill to date [EUR] (Eq. 3)", [
+        "Plot!bill": plot("Bill to date [EUR] (Eq. 3)", stamp(TARIFF, ns), [
             series(path(TARIFF, "bill_eur", ns), "bill to date bill_eur", "#2f9e44"),
         ], "EUR"),
     }
@@ -123,6 +171,7 @@ def layout(band: ComfortBand = ComfortBand(), ns: str = "/") -> dict:
                          "second": {"direction": "row", "first": "Plot!mmp", "second": "Plot!bill"}}}
     return {"configById": panels, "globalVariables": {},
             "userNodes": {"comfort-band": {"name": "comfort band (Eq. 10)", "sourceCode": band_script(band, ns)},
+                          "element-power": {"name": "element power", "sourceCode": element_script(ns)},
                           "net-power": {"name": "net power (Eq. 5)", "sourceCode": net_script(ns)}},
             "playbackConfig": {"speed": 1}, "layout": mosaic}
 
