@@ -1,8 +1,9 @@
 """Foxglove: the shipped layout plots real fields against the simulated stamp, and the live view
-serves a run on 127.0.0.1."""
+serves a run on 127.0.0.1 to clients of both WebSocket subprotocols on one port."""
 
 import asyncio
 import json
+import math
 import re
 import socket
 import struct
@@ -11,6 +12,9 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from ewh_control import foxglove_v1
 from ewh_control.recording import foxglove_layout
 from msg_schemas import hardware
 from msg_schemas.contract import CLOCK, RECORDS, resolve
@@ -19,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove" / "ewh_layout.json"
 RECORD_BY_TOPIC = {resolve(r.topic): r for r in RECORDS + hardware.RECORDS}   # root namespace
 CLOCK_TOPIC = resolve(CLOCK.topic)
-SUBPROTOCOL = "foxglove.sdk.v1"   # what foxglove-sdk's server speaks (the app's current protocol)
+SUBPROTOCOLS = (foxglove_v1.SDK, foxglove_v1.V1)   # the Foxglove app's; Lichtblick's and ws-protocol's
 
 
 def mosaic_leaves(node) -> list[str]:
@@ -100,34 +104,74 @@ def test_every_plot_runs_against_the_simulated_stamp_not_the_receive_time():
     assert ns == "/heater2/tariff/summary.data[0]"
 
 
+def handshake(*lines: str) -> bytes:
+    return ("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            + "".join(f"{line}\r\n" for line in lines) + "\r\n").encode()
+
+
+def test_the_router_gives_each_handshake_to_the_server_of_its_subprotocol():
+    sdk, v1 = foxglove_v1.SDK, foxglove_v1.V1
+    assert foxglove_v1.backend_for(handshake("Sec-WebSocket-Protocol: foxglove.websocket.v1")) == v1
+    assert foxglove_v1.backend_for(handshake("sec-websocket-protocol:foxglove.websocket.v1 , x")) == v1
+    assert foxglove_v1.backend_for(handshake("Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1")) == sdk
+    assert foxglove_v1.backend_for(handshake("Sec-WebSocket-Protocol: foxglove.websocket.v1",
+                                             "Sec-WebSocket-Protocol: foxglove.sdk.v1")) == sdk
+    assert foxglove_v1.backend_for(handshake()) == sdk                  # the SDK refuses it, as alone
+    assert foxglove_v1.backend_for(handshake("Sec-WebSocket-Protocol: foxglove.websocket.v10")) == sdk
+    assert foxglove_v1.backend_for(handshake("X-Sec-WebSocket-Protocol: foxglove.websocket.v1")) == sdk
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-async def watch(port: int, proc: subprocess.Popen, timeout_s: float) -> tuple[dict, dict, list]:
-    """Connect as the Foxglove app does, subscribe to every channel, collect until the run ends."""
+def decoder_for(channel: dict):
+    """Decode a channel's messages as a client does: with the schema the server advertised."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg", channel
+    schema = Schema(id=1, name=channel["schemaName"], encoding="ros2msg", data=channel["schema"].encode())
+    return DecoderFactory().decoder_for("cdr", schema)
+
+
+async def connect(port: int, subprotocol: str, proc: subprocess.Popen, timeout_s: float):
     import websockets
 
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
-            break
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol], max_size=None)
         except OSError:
             assert proc.poll() is None and time.monotonic() < deadline, "no Foxglove server came up"
             await asyncio.sleep(0.05)
-    info, channels, messages = None, {}, []
+
+
+async def advertised(ws, wanted: int) -> tuple[dict, dict]:
+    """serverInfo and the channels by id, once `wanted` channels are advertised."""
+    info, channels = None, {}
+    while info is None or len(channels) < wanted:
+        frame = json.loads(await asyncio.wait_for(ws.recv(), 20))
+        if frame["op"] == "serverInfo":
+            info = frame
+        elif frame["op"] == "advertise":
+            channels.update({c["id"]: c for c in frame["channels"]})
+    return info, channels
+
+
+async def watch(port: int, subprotocol: str, proc: subprocess.Popen, timeout_s: float) -> dict:
+    """Connect with `subprotocol`, subscribe to every channel, collect until the run ends."""
+    import websockets
+
+    deadline = time.monotonic() + timeout_s
+    ws = await connect(port, subprotocol, proc, timeout_s)
+    messages = []
     async with ws:
-        while info is None or len(channels) < len(RECORD_BY_TOPIC) + 1:
-            frame = json.loads(await asyncio.wait_for(ws.recv(), 10))
-            if frame["op"] == "serverInfo":
-                info = frame
-            elif frame["op"] == "advertise":
-                channels.update({c["id"]: c for c in frame["channels"]})
+        info, channels = await advertised(ws, len(RECORD_BY_TOPIC) + 1)
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": cid, "channelId": cid} for cid in channels]}))
+            {"id": 100 + cid, "channelId": cid} for cid in channels]}))
         while proc.poll() is None and time.monotonic() < deadline:
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.5)
@@ -137,50 +181,100 @@ async def watch(port: int, proc: subprocess.Popen, timeout_s: float) -> tuple[di
                 break
             if isinstance(frame, bytes) and frame[0] == 0x01:     # messageData
                 sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                messages.append((channels[sub_id]["topic"], log_time, frame[13:]))
-    return info, channels, messages
+                messages.append((channels[sub_id - 100], log_time, frame[13:]))
+    return {"subprotocol": ws.subprotocol, "info": info, "channels": channels, "messages": messages}
 
 
-def test_launcher_serves_a_run_to_a_foxglove_client_on_localhost(ros_domain):
-    from rclpy.serialization import deserialize_message
-    from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import Float64MultiArray
+def key(values) -> tuple:
+    return tuple("nan" if math.isnan(v) else v for v in values)
+
+
+def test_one_port_serves_a_run_to_clients_of_both_subprotocols(ros_domain, tmp_path):
+    """A foxglove.sdk.v1 client (the Foxglove app) and a foxglove.websocket.v1 client (Lichtblick)
+    on the same port at once: each decodes, with the advertised schemas, the values the loop
+    published (the run's recording holds them)."""
+    from ewh_control.recording.bag import read_log
 
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "ewh_control.launch", "--days", "10", "--controller", "hc",
-                             "--no-record", "--foxglove", str(port)], cwd=ROOT,
+                             "--runs-dir", str(tmp_path), "--no-progress", "--foxglove", str(port)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    async def both():
+        return await asyncio.gather(*(watch(port, sp, proc, timeout_s=240) for sp in SUBPROTOCOLS))
+
     try:
-        info, channels, messages = asyncio.run(watch(port, proc, timeout_s=240))
+        seen = asyncio.run(both())
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 0, out + err
-    assert info["name"] == "ewh_control"
-    topics = {c["topic"]: c for c in channels.values()}
-    assert set(topics) == set(RECORD_BY_TOPIC) | {CLOCK_TOPIC}
-    assert all(c["encoding"] == "cdr" and c["schemaEncoding"] == "ros2msg" and "float64[]" in c["schema"]
-               for t, c in topics.items() if t != CLOCK_TOPIC)
-    stamps: dict[str, list[float]] = {}
-    for topic, _, payload in messages:
-        if topic == CLOCK_TOPIC:
-            deserialize_message(payload, Clock)
+    assert proc.returncode == 0 and "Traceback" not in err, out + err
+    (mcap,) = tmp_path.glob("*/*.mcap")
+    published: dict[tuple[str, float], set] = {}
+    clock = []
+    for logged in read_log(mcap):
+        assert logged.problem is None, logged
+        if logged.topic == CLOCK.topic:
+            clock.append(logged.value)
             continue
-        msg = deserialize_message(payload, Float64MultiArray)
-        assert msg.layout.dim[0].label == RECORD_BY_TOPIC[topic].label
-        stamps.setdefault(topic, []).append(msg.data[0])
-    for record in RECORDS:                       # every record of the loop came through, in order
-        assert stamps.get(resolve(record.topic)), f"no message on {record.topic}"
-        assert stamps[resolve(record.topic)] == sorted(stamps[resolve(record.topic)])
-    assert len(stamps["/ewh/state"]) >= 96       # at least a simulated day reached the client
-    print(f"Foxglove client: {len(messages)} messages, {len(stamps['/ewh/state'])} of 960 tank states")
+        record = RECORD_BY_TOPIC[resolve(logged.topic)]
+        published.setdefault((resolve(logged.topic), logged.value["stamp_s"]), set()).add(
+            key(logged.value[f] for f in record.fields))
+    for client, subprotocol in zip(seen, SUBPROTOCOLS):
+        assert client["subprotocol"] == subprotocol
+        assert client["info"]["name"] == "ewh_control"
+        topics = {c["topic"]: c for c in client["channels"].values()}
+        assert set(topics) == set(RECORD_BY_TOPIC) | {CLOCK_TOPIC}
+        assert all("float64[]" in c["schema"] for t, c in topics.items() if t != CLOCK_TOPIC)
+        decoders = {cid: decoder_for(c) for cid, c in client["channels"].items()}
+        stamps: dict[str, list[float]] = {}
+        for channel, _, payload in client["messages"]:
+            msg = decoders[channel["id"]](payload)
+            topic = channel["topic"]
+            if topic == CLOCK_TOPIC:
+                assert min(clock) <= msg.clock.sec + msg.clock.nanosec * 1e-9 <= max(clock)
+                continue
+            assert msg.layout.dim[0].label == RECORD_BY_TOPIC[topic].label
+            assert key(msg.data) in published[(topic, msg.data[0])], (subprotocol, topic, msg.data)
+            stamps.setdefault(topic, []).append(msg.data[0])
+        for record in RECORDS:                   # every record of the loop came through, in order
+            assert stamps.get(resolve(record.topic)), f"{subprotocol}: no message on {record.topic}"
+            assert stamps[resolve(record.topic)] == sorted(stamps[resolve(record.topic)])
+        assert len(stamps["/ewh/state"]) >= 96   # at least a simulated day reached the client
+        print(f"{subprotocol} client: {len(client['messages'])} messages, "
+              f"{len(stamps['/ewh/state'])} of 960 tank states")
+
+
+def listening(pid: int) -> list[str]:
+    """host:port of every TCP socket process `pid` listens on (from /proc, as ss -ltnp would)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().name
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for row in Path(table).read_text().splitlines()[1:]:
+            cols = row.split()
+            if cols[3] == "0A" and cols[9] in inodes:          # LISTEN
+                host, port = cols[1].split(":")
+                raw = bytes.fromhex(host)
+                addr = (socket.inet_ntop(socket.AF_INET, raw[::-1]) if len(raw) == 4 else
+                        socket.inet_ntop(socket.AF_INET6, b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))))
+                found.append(f"{addr}:{int(port, 16)}")
+    return found
 
 
 def test_foxglove_node_serves_only_localhost_and_forwards_what_it_receives(ros_domain):
     import rclpy
+    import websockets
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
 
     from ewh_control import foxglove_node
     from msg_schemas.convert import to_msg
@@ -195,36 +289,43 @@ def test_foxglove_node_serves_only_localhost_and_forwards_what_it_receives(ros_d
     probe = Node("probe")
     pub = record_publisher(probe, FALLBACK)
 
-    async def one_fallback_event():
-        import websockets
-
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL]) as ws:
-            channels = {}
-            while resolve(FALLBACK.topic) not in channels:
-                frame = json.loads(await asyncio.wait_for(ws.recv(), 20))
-                if frame["op"] == "advertise":
-                    channels.update({c["topic"]: c["id"] for c in frame["channels"]})
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 7, "channelId": channels[resolve(FALLBACK.topic)]}]}))
+    async def one_fallback_event(subprotocol: str) -> tuple[int, object]:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol]) as ws:
+            assert ws.subprotocol == subprotocol
+            _, channels = await advertised(ws, len(RECORD_BY_TOPIC) + 1)
+            (channel,) = (c for c in channels.values() if c["topic"] == resolve(FALLBACK.topic))
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel["id"]}]}))
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:   # the node spins once it forwards a message
-                pub.publish(to_msg(FALLBACK, {f: 1.0 for f in FALLBACK.fields}))
+                pub.publish(to_msg(FALLBACK, {f: float(i + 1) for i, f in enumerate(FALLBACK.fields)}))
                 try:
                     frame = await asyncio.wait_for(ws.recv(), 0.2)
                 except asyncio.TimeoutError:
                     continue
                 if isinstance(frame, bytes) and frame[0] == 0x01:
-                    return frame
-            raise AssertionError("no message forwarded")
+                    return struct.unpack_from("<I", frame, 1)[0], decoder_for(channel)(frame[13:])
+            raise AssertionError(f"{subprotocol}: no message forwarded")
+
+    async def refused() -> bool:
+        try:
+            async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.other.v9"]):
+                return False
+        except websockets.InvalidHandshake:
+            return True
 
     try:
         line = proc.stdout.readline()
         assert line.strip() == f"foxglove: ws://127.0.0.1:{port}", line + proc.stderr.read()
-        listening = [c for c in subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout.splitlines()
-                     if f":{port} " in c + " "]
-        assert listening and all("127.0.0.1:" in c for c in listening), listening
-        frame = asyncio.run(one_fallback_event())
-        assert struct.unpack_from("<I", frame, 1)[0] == 7
+        sockets = listening(proc.pid)      # the router's port and, behind it, the two libraries'
+        assert f"127.0.0.1:{port}" in sockets and len(sockets) == 3, sockets
+        assert all(s.startswith("127.0.0.1:") for s in sockets), sockets
+        assert asyncio.run(refused())
+        for subprotocol in SUBPROTOCOLS:
+            sub_id, msg = asyncio.run(one_fallback_event(subprotocol))
+            assert sub_id == 7 and list(msg.data) == [float(i + 1) for i in range(len(FALLBACK.fields))]
+            assert msg.layout.dim[0].label == FALLBACK.label
+        with pytest.raises(ValueError, match=f"parameter port: cannot serve Foxglove on 127.0.0.1:{port}"):
+            foxglove_node.FoxgloveNode(parameter_overrides=[Parameter("port", value=port)])   # port in use
     finally:
         probe.destroy_node()
         rclpy.try_shutdown()
