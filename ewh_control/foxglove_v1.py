@@ -28,9 +28,6 @@ with warnings.catch_warnings():
     # websockets 14 and still shipped by the pinned 17.4: the warning is not this project's to fix.
     warnings.simplefilter("ignore", DeprecationWarning)
     from foxglove_websocket.server import FoxgloveServer, FoxgloveServerListener
-# ... and its connection handler takes the request path, which that API warns of when it serves.
-warnings.filterwarnings("ignore", "remove second argument of ws_handler", DeprecationWarning,
-                        r"websockets\.legacy\.server")
 
 SDK = "foxglove.sdk.v1"
 V1 = "foxglove.websocket.v1"

@@ -121,6 +121,49 @@ def test_the_router_gives_each_handshake_to_the_server_of_its_subprotocol():
     assert foxglove_v1.backend_for(handshake("X-Sec-WebSocket-Protocol: foxglove.websocket.v1")) == sdk
 
 
+def test_a_v1_client_gets_the_messages_in_order_and_a_slow_one_loses_the_oldest(monkeypatch):
+    """foxglove_v1 without ROS: what `publish` is given reaches a subscribed v1 client in order,
+    and a backlog beyond BACKLOG drops its oldest messages, counted."""
+    import threading
+
+    import websockets
+
+    monkeypatch.setattr(foxglove_v1, "BACKLOG", 2)
+    channel = {"topic": "/t", "encoding": "cdr", "schemaName": "std_msgs/msg/Empty", "schema": "",
+               "schemaEncoding": "ros2msg"}
+    server = foxglove_v1.DualServer("test", "127.0.0.1", 0, free_port(), {"t": channel})
+
+    async def client() -> list[bytes]:
+        async with websockets.connect(f"ws://127.0.0.1:{server.port}", subprotocols=[foxglove_v1.V1]) as ws:
+            (cid,) = (await advertised(ws, 1))[1]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": cid}]}))
+            while True:                     # until the server forwards: the subscription is in
+                server.publish("t", b"probe")
+                try:
+                    if (await asyncio.wait_for(ws.recv(), 0.2))[13:] == b"probe":
+                        break
+                except asyncio.TimeoutError:
+                    continue
+            gate = threading.Event()        # hold the server's loop: the five arrive at once
+            server._loop.call_soon_threadsafe(gate.wait)
+            for i in range(1, 6):
+                server.publish("t", str(i).encode())
+            gate.set()
+            got = []
+            while b"5" not in got:
+                frame = await asyncio.wait_for(ws.recv(), 20)
+                assert struct.unpack_from("<BI", frame) == (0x01, 3)
+                if frame[13:] != b"probe":
+                    got.append(frame[13:])
+            return got
+
+    try:
+        assert asyncio.run(client()) == [b"4", b"5"]
+        assert server.dropped == 3
+    finally:
+        server.stop()
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
