@@ -24,6 +24,9 @@ as first asked, the recording misses a step, or the tariff monitor disagrees wit
 `--namespace NS` puts the whole loop (its nodes, topics and clock) under the ROS namespace NS;
 `--namespaces A B ...` or `--loops N` runs several such loops side by side on one domain, one
 launcher process each (ewh_control.launch_loops), each with its own summary and run folder.
+
+The run on ROS (collector, progress, waits) is ewh_control.launch_run's; starting and stopping
+the node processes is ewh_control.launch_nodes's.
 """
 
 from __future__ import annotations
@@ -32,21 +35,17 @@ import argparse
 import dataclasses
 import math
 import os
-import signal
-import subprocess
 import sys
-import time
-from contextlib import nullcontext
 from datetime import datetime, timezone
 from pathlib import Path
-from zoneinfo import ZoneInfo
 
 from ewh_control import params_file
 from ewh_control.atomic import write_json_atomically
 from ewh_control.controllers import controller_class, plant_fields
+from ewh_control.launch_nodes import FOXGLOVE, NODES, ros_args, start_processes, stop_processes  # noqa: F401
+from ewh_control.launch_run import RunInterrupted, run_ros
 from ewh_control.simulation import (
     Scenario,
-    Trace,
     format_summary,
     make_scenario,
     meter_trace,
@@ -56,36 +55,7 @@ from ewh_control.simulation import (
 from ewh_sim.importer import GAP_POLICIES, is_household_file
 from msg_schemas.contract import namespace_of
 
-NODES = {  # node name -> (module whose main() runs it, its Node class)
-    "plant": ("ewh_sim.plant_node", "PlantNode"),
-    "playback": ("ewh_sim.playback_node", "PlaybackNode"),
-    "agent": ("ewh_control.agent_node", "AgentNode"),
-    "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
-}
-RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
-FOXGLOVE = ("ewh_control.foxglove_node", "FoxgloveNode")  # started with --foxglove PORT
-LOOK_S = 0.05  # wall seconds between the run's looks at its nodes and progress
-SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
 INTERRUPTED = 130  # exit status of a run stopped by SIGINT/SIGTERM (128 + SIGINT, as shells report)
-LOCAL_TZ = ZoneInfo("Europe/Brussels")  # the progress bar's simulated date
-
-
-class RunInterrupted(Exception):
-    """SIGINT/SIGTERM stopped the run: `trace` holds its leading steps that every topic had."""
-
-    def __init__(self, trace: Trace, wall_s: float):
-        super().__init__(f"interrupted after {len(trace)} steps")
-        self.trace, self.wall_s = trace, wall_s
-# Before starting its nodes the launcher looks for another simulation on its domain (see
-# foreign_publishers): it waits until the ROS graph shows every participant this machine has on
-# the domain, then EDP_SETTLE_S for their endpoints; DISCOVERY_GUARD_S bounds the wait for one
-# that never answers (a stopped process), and DISCOVERY_S is the fixed wait where the machine's
-# participants cannot be counted (not Linux) or discovery reaches beyond this machine.
-DISCOVERY_S = 2.0
-EDP_SETTLE_S = 0.5
-DISCOVERY_GUARD_S = 15.0
-DISCOVERY_NOTE_S = 3.0
-RECORDER_NOTE_S = 10.0  # wall seconds of waiting for the recorder before saying so
 
 
 def node_parameters(scenario: Scenario, args, recording: Path | None = None) -> dict[str, dict]:
@@ -136,17 +106,6 @@ def run_folder(runs_dir: Path, house: str, controller: str, days: float, namespa
         folder = base.with_name(f"{base.name}-{n}")
     folder.mkdir(parents=True)
     return folder
-
-
-def ros_args(params: dict, log_level: str, namespace: str = "/") -> list[str]:
-    out = ["--ros-args", "--log-level", log_level]
-    if namespace != "/":
-        out += ["-r", f"__ns:={namespace}"]
-    for name, value in params.items():
-        text = str(value).lower() if isinstance(value, bool) else repr(value) if isinstance(
-            value, float) else str(value)
-        out += ["-p", f"{name}:={text}"]
-    return out
 
 
 def controller_param(text: str) -> tuple[str, str]:
@@ -245,6 +204,17 @@ def parse_args(argv=None, defaults: dict | None = None):
             args.namespaces = [namespace_of(ns) for ns in args.namespaces]
     except ValueError as err:
         p.error(str(err))
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535 - (
+            len(args.namespaces) - 1 if args.foxglove and args.namespaces else 0):
+        p.error(f"--foxglove {args.foxglove}: a port must be within 0..65535 (0: a free one)"
+                + (", for each loop (PORT + k)" if args.namespaces else ""))
+    if args.namespaces is not None and len(args.namespaces) > 1:
+        from ewh_control.launch_loops import available_memory_mb, loop_limit
+
+        processes = 1 + len(NODES) + args.record + (args.foxglove is not None)  # the launcher's own too
+        limit, why = loop_limit(processes, args.one_process, available_memory_mb())
+        if len(args.namespaces) > limit:
+            p.error(f"{len(args.namespaces)} loops: this machine holds at most {limit} side by side: {why}")
     if args.namespaces is not None:
         if args.namespace != "/":
             p.error("give --namespace or --namespaces/--loops, not both")
@@ -281,6 +251,7 @@ def main(argv=None) -> int:
         if args.params_file is not None:
             file_params = params_file.launcher_params(args.params_file)
             args = parse_args(argv, params_file.launcher_defaults(file_params))
+            file_params = declared_file_params(args, file_params)
             overrides = params_file.scenario_overrides(file_params)
         args.node_params = file_params
         setup_environment(args)
@@ -296,6 +267,29 @@ def main(argv=None) -> int:
         print("interrupted before the run started", file=sys.stderr)
         return INTERRUPTED
     return simulate(scenario, args, house_label(args.house))
+
+
+def declared_file_params(args, file_params: dict[str, dict]) -> dict[str, dict]:
+    """The file's parameters of each node that the node declares with the options' controller;
+    a value its node takes with neither that nor the file's own controller, or under `/**` one
+    no node takes, or a value its node refuses (a wrong type), is a ParamsFileError naming the
+    file, the node and the parameter."""
+    from importlib import import_module
+
+    from msg_schemas.rosnode import declared_parameters
+
+    taken, allowed = {}, {}
+    for node, (module, cls) in NODES.items():
+        values = file_params[node]
+        variants = [values] + ([{**values, "controller": args.controller}] if node == "agent" else [])
+        try:
+            names = [declared_parameters(getattr(import_module(module), cls), v) for v in variants]
+        except ValueError as err:
+            raise params_file.ParamsFileError(f"{args.params_file}: node "
+                                              f"{params_file.NODE_NAMES[node]}: {err}") from None
+        taken[node], allowed[node] = names[-1], set().union(*names)
+    params_file.check_declared(args.params_file, allowed)
+    return {node: {k: v for k, v in values.items() if k in taken[node]} for node, values in file_params.items()}
 
 
 def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
@@ -336,6 +330,8 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
         except RunInterrupted as partial:
             result, interrupted = (partial.trace, None, partial.wall_s), True
     if result is None:
+        if folder:
+            discard_if_empty(folder)
         return 1
     trace, tariff_last, wall_s = result
     if interrupted:
@@ -384,6 +380,25 @@ def simulate(scenario: Scenario, args, house_label: str, nodes: dict = NODES,
     return 0 if agrees and complete and not undecided else 1
 
 
+def discard_if_empty(folder: Path) -> None:
+    """Remove the run folder of a run that failed before anything was recorded (only the
+    recorder's two files, the recording empty), so a failed start leaves no empty run behind; a
+    recording with messages, or one without its metadata (a killed recorder's), stays."""
+    from ewh_control.recording.bag import METADATA_FILE, RecordingError, read_metadata
+
+    files = {p.name for p in folder.iterdir()}
+    try:
+        empty = not files or (files <= {METADATA_FILE, f"{folder.name}_0.mcap"}
+                              and read_metadata(folder)["message_count"] == 0)
+    except (RecordingError, KeyError):
+        return
+    if empty:
+        for name in files:
+            (folder / name).unlink()
+        folder.rmdir()
+        print(f"nothing was recorded: {folder}/ removed", file=sys.stderr)
+
+
 def check_recording(folder: Path, n_steps: int, backup_steps: int = 0, namespace: str = "/") -> bool:
     """Compare the recorded steps per topic with the steps that ran; print any difference.
 
@@ -416,279 +431,6 @@ def check_recording(folder: Path, n_steps: int, backup_steps: int = 0, namespace
         print(f"recording complete: {info['message_count']} messages, every topic has all "
               f"{n_steps} steps")
     return ok
-
-
-def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float, log_level: str,
-            nodes: dict = NODES, stop=None, progress: bool = False, namespace: str = "/"):
-    """Run the nodes until the collector has every step; (trace, last tariff record, wall s), or
-    None after printing why not.
-
-    `nodes` maps node names to (module, class); a recorder runs too when `params` has one, and
-    the run ends only once it has recorded every step. `timeout` (wall s, None: none) guards
-    against a hang; a live node is otherwise waited for. Once `stop` (a threading.Event) is set
-    the nodes are stopped and RunInterrupted carries the steps that ran. `progress` shows a
-    progress bar on stderr. Every node, the collector's too, runs in `namespace`.
-    """
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from ewh_control.collector import Collector
-    from msg_schemas.rosnode import init
-
-    # signals are the caller's (`stop`): rclpy's own handler would raise inside its C++ code
-    init([sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
-    executor = EventsExecutor()
-    collector = Collector(scenario.house.start_s, scenario.house.step_s, scenario.n_steps,
-                          namespace=namespace)
-    executor.add_node(collector)
-    if "recorder" in params:
-        nodes = {"recorder": RECORDER, **nodes}
-    started, children = {}, {}
-    try:
-        foreign = foreign_publishers(executor, collector)
-        if foreign:
-            print(f"error: another simulation runs on ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', 0)}"
-                  f" in namespace {namespace} (publishers on {foreign}); give this run its own "
-                  "--namespace or --domain-id", file=sys.stderr)
-            return None
-        if one_process:
-            try:
-                started = start_in_process(params, log_level, nodes, namespace)
-            except (ValueError, OSError) as err:  # as a node process reports it, and exits 2
-                print(f"error: {err}", file=sys.stderr)
-                return None
-            for node in started.values():
-                executor.add_node(node)
-        else:
-            children = start_processes(params, log_level, nodes, namespace)
-        deadline = None if timeout is None else time.monotonic() + timeout
-        bar = progress_bar(scenario) if progress else nullcontext()
-        next_look = 0.0
-        with bar:
-            while not collector.done:
-                if stop is not None and stop.is_set():
-                    collector.records.drain()
-                    k = leading_complete_steps(collector)
-                    wall_s = time.time() - collector.first_wall if collector.first_wall else 0.0
-                    recorder = started.get("recorder")
-                    catch_up = time.monotonic() + RECORDER_NOTE_S  # an in-process recorder records
-                    while (recorder is not None and not recorder.failure   # the steps that ran
-                           and any(recorder.recorded(t) < k for t in recorder.steps)
-                           and time.monotonic() < catch_up):
-                        executor.spin_once(timeout_sec=0.05)
-                    raise RunInterrupted(trace_head(collector.trace, k), wall_s)
-                executor.spin_once(timeout_sec=0.1)
-                now = time.monotonic()
-                if now < next_look:  # one process: a step is many events; look at the rest less often
-                    continue
-                next_look = now + LOOK_S
-                if progress:
-                    show_progress(bar, scenario, collector.complete_steps)
-                failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
-                          and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
-                recorder = started.get("recorder")
-                if "recorder" in failed or (recorder is not None and recorder.failure):
-                    print("error: the recorder stopped: "
-                          + (recorder.failure if recorder is not None else "see its error above")
-                          + "; the run is stopped", file=sys.stderr)
-                    return None
-                plant = started.get("plant")
-                if plant is not None and plant.loop.failure is not None:
-                    failed["plant"] = plant.loop.failure
-                if failed:
-                    why = " (the plant stopped the run: its error above says why)" if "plant" in failed else ""
-                    print(f"error: node(s) exited early: {failed}{why}", file=sys.stderr)
-                    return None
-                if deadline is not None and time.monotonic() > deadline:
-                    print(f"error: run did not finish within {timeout:.0f} s: "
-                          f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
-                          f"({collector.counts()})", file=sys.stderr)
-                    return None
-        # the monitor's last publish() may still be returning when its record has arrived here
-        time.sleep(SETTLE_S)
-        if not wait_for_recorder(executor, started.get("recorder"), children.get("recorder"), deadline):
-            return None
-        return collector.trace, collector.tariff_last, collector.wall_s
-    finally:
-        recorder = children.pop("recorder", None)
-        stop_processes(children)
-        if recorder:  # last, so it sees everything the others published
-            stop_processes({"recorder": recorder})
-        for node in [*started.values(), collector]:
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
-
-
-def progress_bar(scenario: Scenario):
-    """A tqdm bar over the run's steps on stderr (redrawn in place on a terminal)."""
-    from tqdm import tqdm
-
-    tty = sys.stderr.isatty()
-    return tqdm(total=scenario.n_steps, unit="step", desc="starting the nodes", file=sys.stderr,
-                mininterval=0.2 if tty else 1.0, dynamic_ncols=tty, smoothing=0.1,
-                bar_format="{desc}: {percentage:3.0f}%|{bar:20}| {n_fmt}/{total_fmt} steps"
-                           "{postfix} [{elapsed}<{remaining}, {rate_fmt}]")
-
-
-def show_progress(bar, scenario: Scenario, done: int) -> None:
-    """Advance the bar to `done` steps; its postfix is the simulated local time reached.
-
-    The clock (steps/s, time left) starts at the first step, not while the nodes start up.
-    """
-    if done > 0 and bar.desc == "starting the nodes":
-        bar.reset()
-        bar.set_description_str("simulating", refresh=False)
-    if done > bar.n:
-        when = datetime.fromtimestamp(scenario.house.stamp_s(done), LOCAL_TZ)
-        bar.set_postfix_str(f"at {when:%Y-%m-%d %H:%M}", refresh=False)
-        bar.update(done - bar.n)
-
-
-def leading_complete_steps(collector) -> int:
-    """How many steps from the first one every record topic holds, the tariff monitor's summary
-    included (the part of a run that ran, all of it published)."""
-    k, seen = 0, [*collector.seen.values(), collector.tariff_seen]
-    while k < collector.n_steps and all(k in s for s in seen):
-        k += 1
-    return k
-
-
-def trace_head(trace: Trace, n: int) -> Trace:
-    """The first n steps of a trace."""
-    return Trace(**{name: getattr(trace, name)[:n] for name in Trace.__dataclass_fields__})
-
-
-def foreign_publishers(executor, node) -> str:
-    """Contract topics in `node`'s namespace that another simulation publishes on this domain;
-    "" when there are none (a loop in another namespace does not count: its topics are others).
-
-    Event-driven: it returns as soon as a contract publisher shows, or once the graph holds every
-    DDS participant this machine has on the domain (counted from the UDP ports Fast DDS binds,
-    msg_schemas.discovery) and their endpoints had EDP_SETTLE_S to arrive; at once on an empty
-    domain. A participant that never answers is waited for DISCOVERY_GUARD_S, then the run goes
-    on (its plant still refuses to start beside another simulation's).
-    """
-    from ewh_control.recording.bag import CONTRACT_TOPICS
-    from msg_schemas.discovery import graph_participants, other_participants
-    from msg_schemas.rosnode import resolved
-
-    domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    local_only = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
-    start = time.monotonic()
-    settled_at, noted, found = None, False, {}
-    topics = [resolved(node, t) for t in CONTRACT_TOPICS]
-    while True:
-        executor.spin_once(timeout_sec=0.05)
-        found = {t: infos for t in topics if (infos := node.get_publishers_info_by_topic(t))}
-        now = time.monotonic()
-        others = other_participants(domain)
-        if found or now - start >= DISCOVERY_GUARD_S:
-            if not found and others:
-                print(f"note: {others - len(graph_participants(node))} process(es) on ROS_DOMAIN_ID "
-                      f"{domain} did not answer DDS discovery within {DISCOVERY_GUARD_S:.0f} s; "
-                      "starting anyway", file=sys.stderr)
-            break
-        if others is None or not local_only:
-            if now - start >= DISCOVERY_S:
-                break
-            continue
-        if others == 0:
-            break
-        if len(graph_participants(node)) >= others:
-            settled_at = settled_at or now
-            if now - settled_at >= EDP_SETTLE_S:
-                break
-        else:
-            settled_at = None
-        if not noted and now - start >= DISCOVERY_NOTE_S:
-            noted = True
-            print(f"waiting for DDS discovery of the {others} other process(es) on ROS_DOMAIN_ID "
-                  f"{domain} (another simulation there is refused)", file=sys.stderr)
-    named = {t: sorted({i.node_name for i in infos} - {"_NODE_NAME_UNKNOWN_"}) for t, infos in found.items()}
-    return ", ".join(t + (f" by {', '.join(names)}" if names else "") for t, names in named.items())
-
-
-def wait_for_recorder(executor, node, child: subprocess.Popen | None, deadline: float | None) -> bool:
-    """Wait while the recorder (in-process `node` or process `child`) is alive and recording the
-    rest; False (and why) if it exits with an error or the run's `deadline` passes."""
-    if node is None and child is None:
-        return True
-    note_at = time.monotonic() + RECORDER_NOTE_S
-    while not ((node.complete or node.failure) if node is not None else child.poll() is not None):
-        if deadline is not None and time.monotonic() > deadline:
-            print("error: the recorder had not recorded every step by the run's --timeout",
-                  file=sys.stderr)
-            return False
-        if note_at is not None and time.monotonic() > note_at:
-            note_at = None
-            print("waiting for the recorder to record every step (it is alive, only behind)",
-                  file=sys.stderr)
-        if node is not None:
-            executor.spin_once(timeout_sec=0.05)
-        else:
-            time.sleep(0.05)
-    # the same words as a recorder that stops mid-run: a fast run may end before it fails
-    if node is not None and node.failure:
-        print(f"error: the recorder stopped: {node.failure}; the run is stopped", file=sys.stderr)
-        return False
-    if child is not None and child.returncode != 0:
-        print(f"error: the recorder stopped: exit status {child.returncode} (its error above says "
-              "why); the run is stopped", file=sys.stderr)
-        return False
-    return True
-
-
-def start_in_process(params: dict, log_level: str, nodes: dict = NODES, namespace: str = "/") -> dict:
-    from importlib import import_module
-
-    from rclpy.logging import LoggingSeverity
-    from rclpy.parameter import Parameter
-
-    started = {name: getattr(import_module(module), cls)(
-                   parameter_overrides=[Parameter(k, value=v) for k, v in params[name].items()],
-                   namespace=namespace)
-               for name, (module, cls) in nodes.items()}
-    for node in started.values():
-        node.get_logger().set_level(LoggingSeverity[log_level.upper()])
-    return started
-
-
-def start_processes(params: dict, log_level: str, nodes: dict = NODES,
-                    namespace: str = "/") -> dict[str, subprocess.Popen]:
-    """Start each node with this interpreter and environment (the ROS wheels need both)."""
-    from msg_schemas.rosnode import LAUNCHER_PID_ENV
-
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    env[LAUNCHER_PID_ENV] = str(os.getpid())  # a node outliving this process stops by itself
-    # Own process group: a Ctrl-C at the terminal reaches only the launcher, which stops the
-    # nodes in order (the recorder last, so it has everything the others published). Should the
-    # launcher die without stopping them, they see it (LAUNCHER_PID_ENV) and stop.
-    return {name: subprocess.Popen([sys.executable, "-m", module, *ros_args(params[name], log_level, namespace)],
-                                   env=env, stdin=subprocess.DEVNULL, process_group=0)
-            for name, (module, _) in nodes.items()}
-
-
-def stop_processes(children: dict[str, subprocess.Popen], grace_s: float = 10.0) -> None:
-    """SIGINT every node, so each shuts down cleanly; escalate only for one that hangs."""
-    for child in children.values():
-        if child.poll() is None:
-            child.send_signal(signal.SIGINT)
-    for name, child in children.items():
-        try:
-            child.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            print(f"warning: node {name} ignored SIGINT, terminating", file=sys.stderr)
-            child.terminate()
-            try:
-                child.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                child.kill()
-                child.wait()
 
 
 if __name__ == "__main__":

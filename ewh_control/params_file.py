@@ -18,65 +18,46 @@ and the file's controller, house, seed and plant timeout become those options' d
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import yaml
+from msg_schemas.params import WILDCARD, ParamsFileError, nearest, sections
 
 # launcher node (ewh_control.launch.NODES) -> ROS node name, the key of its section in a file
 NODE_NAMES = {"plant": "ewh_plant", "playback": "household_playback", "agent": "ewh_agent",
               "tariff_monitor": "tariff_monitor"}
-WILDCARD = "/**"
-
-
-class ParamsFileError(ValueError):
-    """A parameter file that is not what rcl reads; the message names the file and the key."""
-
-
-def _flatten(prefix: str, values: dict, origin: str, out: dict) -> None:
-    """Nested mappings are dotted names, as rcl reads them (`a: {b: 1}` is `a.b`)."""
-    for key, value in values.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            _flatten(name + ".", value, origin, out)
-        elif value is None:
-            raise ParamsFileError(f"{origin}: {name}: no value")
-        else:
-            out[name] = value
 
 
 def load(path) -> dict[str, dict]:
     """ROS node name (or `/**`) -> its parameters, from a ROS 2 parameter file."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise ParamsFileError(f"{path}: cannot read the parameter file: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise ParamsFileError(f"{path}: not valid YAML: {err}") from None
-    if not isinstance(data, dict):
-        raise ParamsFileError(f"{path}: expected node names at the top level, got {type(data).__name__}")
-    out = {}
-    for node, section in data.items():
-        name = node if node == WILDCARD else str(node).removeprefix(WILDCARD + "/").lstrip("/")
-        if not isinstance(section, dict) or set(section) != {"ros__parameters"} or \
-                not isinstance(section["ros__parameters"], dict):
-            raise ParamsFileError(f"{path}: {node}: expected a mapping with the one key ros__parameters")
-        params: dict = {}
-        _flatten("", section["ros__parameters"], f"{path}: {node}", params)
-        out[name] = params
-    return out
+    return {node if node == WILDCARD else node.removeprefix(WILDCARD + "/").lstrip("/"): params
+            for node, params in sections(path).items()}
 
 
 def launcher_params(path) -> dict[str, dict]:
     """Launcher node name -> the file's parameters for it (`/**` merged under its own section);
     a section for a node the launcher does not start is refused, so a typo does not go unseen."""
-    sections = load(path)
-    unknown = sorted(set(sections) - set(NODE_NAMES.values()) - {WILDCARD})
+    found = load(path)
+    unknown = sorted(set(found) - set(NODE_NAMES.values()) - {WILDCARD})
     if unknown:
         raise ParamsFileError(f"{path}: no node {unknown} in the simulation; its nodes are "
                               f"{sorted(NODE_NAMES.values())} (or {WILDCARD} for all)")
-    common = sections.get(WILDCARD, {})
-    return {node: {**common, **sections.get(ros_name, {})} for node, ros_name in NODE_NAMES.items()}
+    common = found.get(WILDCARD, {})
+    return {node: {**common, **found.get(ros_name, {})} for node, ros_name in NODE_NAMES.items()}
+
+
+def check_declared(path, declared: dict[str, set]) -> None:
+    """Refuse a value of the file that is no parameter of its node (`declared`: launcher node ->
+    the names it declares with these values), or under `/**` of none of them; one line each,
+    naming the file, the node and the nearest parameter name."""
+    found = load(path)
+    problems = [f"{path}: {ros_name}: {name} is not a parameter of node {ros_name}"
+                f"{nearest(name, declared[node])}"
+                for node, ros_name in NODE_NAMES.items() for name in found.get(ros_name, {})
+                if name not in declared[node]]
+    every = set().union(*declared.values())
+    problems += [f"{path}: {WILDCARD}: {name} is a parameter of none of the nodes "
+                 f"{', '.join(NODE_NAMES.values())}{nearest(name, every)}"
+                 for name in found.get(WILDCARD, {}) if name not in every]
+    if problems:
+        raise ParamsFileError("; ".join(problems))
 
 
 def launcher_defaults(params: dict[str, dict]) -> dict:

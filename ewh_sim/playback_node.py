@@ -8,6 +8,9 @@ a file that cannot be read stops the node at start-up with the importer's messag
 
 from __future__ import annotations
 
+from datetime import datetime
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
 from rclpy.node import Node
 
 from ewh_sim.forecast import house_forecast_features
@@ -34,9 +37,17 @@ class PlaybackNode(Node):
                              "zero (no PV, mean load, no draw) or interpolate")
         timezone = declare(self, "timezone", "Europe/Brussels", "zone of a file's naive timestamps")
         parameters_declared(self)
+        try:
+            zone = ZoneInfo(timezone)
+        except (ZoneInfoNotFoundError, ValueError):
+            raise ValueError(f"parameter timezone: unknown time zone {timezone!r}; use an IANA name "
+                             "such as Europe/Brussels") from None
         self.data = load_house(house, days=days, seed=seed, gap_policy=gap_policy, timezone=timezone)
+        # the house's local time, as the tariff and the progress bar read it; info, as the
+        # start-up line of every node, so --log-level hides or shows both
+        start = datetime.fromtimestamp(self.data.start_s, zone)
         self.get_logger().info(f"household {self.data.name}: {len(self.data)} steps of "
-                               f"{self.data.step_s:g} s from {self.data.start_s:.0f} s")
+                               f"{self.data.step_s:g} s from {start:%Y-%m-%d %H:%M %Z} ({timezone})")
         self.f_e, self.f_p_w = house_forecast_features(self.data)  # perfect day-ahead (paper)
         self.household_pub = record_publisher(self, HOUSEHOLD)
         self.clock_sub = clock_subscription(self, self.on_clock)

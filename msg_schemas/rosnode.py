@@ -35,6 +35,7 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
@@ -42,8 +43,10 @@ from std_msgs.msg import Float64MultiArray
 
 from msg_schemas.contract import CLOCK, CLOCK_REMAP, QosSpec, Record
 from msg_schemas.convert import SchemaError, clock_from_cdr, from_cdr, qos_profile
+from msg_schemas.params import ParamsFileError, ros_arguments, sections, undeclared
 
 HELP_FLAGS = ("-h", "--help")
+RCLError = _rclpy.RCLError  # what rcl raises for a command line or parameter file it refuses
 # Set by the launcher for the nodes it starts: a node whose launcher is gone (killed, its terminal
 # closed) stops by itself instead of waiting for a loop that will never run again.
 LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
@@ -298,27 +301,88 @@ def startup_line(node: Node) -> str:
     return f"started with {values}"
 
 
+def _listed(node_factory: Callable[[], Node]) -> tuple[Node, Callable[[], None]]:
+    """The node as --help builds it (stopped at `parameters_declared`) and how to destroy it;
+    a bad parameter raises the node's own ValueError (or OSError)."""
+    global _listing
+    _listing = True
+    try:
+        node = node_factory()
+        return node, node.destroy_node
+    except _ParametersListed as listed:  # half built: only the base class knows how to go
+        node = listed.node
+        return node, lambda: Node.destroy_node(node)
+    finally:
+        _listing = False
+
+
+def declared_parameters(node_class, values: dict, namespace: str = "/") -> set[str]:
+    """The parameters `node_class` declares when given `values` (which may decide what else it
+    declares, e.g. a controller's), built unseen (no discovery) in a context of its own and not
+    run; ValueError naming a value the node refuses (a wrong type, out of range)."""
+    from rclpy.parameter import Parameter
+
+    overrides = []
+    for name, value in values.items():
+        try:
+            overrides.append(Parameter(name, value=value))
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {name}: {value!r} is no ROS parameter value") from None
+    context = rclpy.Context()
+    saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"   # rcl reads it at init
+    try:
+        rclpy.init(args=["declared_parameters"], context=context)
+    finally:
+        if saved is None:
+            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE")
+        else:
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
+    try:
+        node, destroy = _listed(lambda: node_class(context=context, parameter_overrides=overrides,
+                                                   namespace=namespace))
+        names = set(node.list_parameters([], 0).names)
+        destroy()
+        return names
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def _rcl_message(err: Exception) -> str:
+    """rcl's error as one line, without its source location."""
+    text = " ".join(str(err).split())
+    return re.sub(r"(\. Error: error not set)?,? at /\S+:\d+", "", text)
+
+
+def init_or_exit(args: list[str] | None, **kwargs) -> None:
+    """`init`, or exit 2 with one line for a parameter file that is missing or malformed (named
+    by its path) or a command line rcl refuses, never rcl's traceback."""
+    argv = list(sys.argv if args is None else args)
+    try:
+        for path in ros_arguments(argv)[0]:
+            sections(path)
+        init(argv, **kwargs)
+    except ParamsFileError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    except RCLError as err:
+        print(f"error: ROS refuses the command line: {_rcl_message(err)}", file=sys.stderr)
+        sys.exit(2)
+
+
 def print_help(node_factory: Callable[[], Node], args: list[str] | None) -> int:
     """List the node's parameters (with any `-p` overrides applied) without running it; status."""
-    global _listing
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"  # build the node unseen by any other
     argv = [a for a in (sys.argv if args is None else args) if a not in HELP_FLAGS]
-    init(argv, signal_handler_options=SignalHandlerOptions.NO)
+    init_or_exit(argv, signal_handler_options=SignalHandlerOptions.NO)
     module = sys.modules.get(getattr(node_factory, "__module__", ""), None)
     exe = os.path.basename(sys.argv[0]) or "node"
     summary = ((module.__doc__ or "").strip().splitlines() or [""])[0] if module else ""
-    _listing = True
     node, problem, destroy = None, None, None
     try:
-        node = node_factory()
-        destroy = node.destroy_node
-    except _ParametersListed as listed:  # half built: only the base class knows how to go
-        node = listed.node
-        destroy = lambda: Node.destroy_node(node)
+        node, destroy = _listed(node_factory)
     except (ValueError, OSError) as err:
         problem = str(err)
-    finally:
-        _listing = False
     print(f"usage: {exe} [-h] [--ros-args [--log-level LEVEL] [-p NAME:=VALUE ...]]")
     if summary:
         print(f"\n{summary}")
@@ -359,9 +423,14 @@ def run(node_factory: Callable[[], Node], args=None,
     if wants_help(args):
         sys.exit(print_help(node_factory, args))
     with stop_on_signals() as stop:
-        init(args, signal_handler_options=SignalHandlerOptions.NO)
+        init_or_exit(args, signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = node_factory()
+            problems = undeclared(node.get_fully_qualified_name(), node.list_parameters([], 0).names,
+                                  list(sys.argv if args is None else args))
+            if problems:   # rcl would ignore them: a misspelt name would leave its default unseen
+                node.destroy_node()
+                raise ValueError("; ".join(problems))
         except (ValueError, OSError) as err:
             print(f"error: {err}", file=sys.stderr)
             rclpy.try_shutdown()

@@ -123,6 +123,35 @@ def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(ros_domai
     assert summary["ewh_kwh"] == pytest.approx(sum(ran) * 0.25 / 1000, rel=1e-12)
 
 
+# --- a node that cannot start ------------------------------------------------------------------
+
+
+def test_a_node_that_fails_at_start_shows_only_its_own_error(ros_domain, dds_shm_cleanup, tmp_path):
+    """The Foxglove port is taken: that error, and the launcher's, are all the user reads; the
+    nodes the launcher then stops, some still importing, print no traceback. Nothing was
+    recorded, so no run folder stays. A port out of range is refused before anything starts."""
+    import socket
+
+    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc", "--no-progress",
+           "--runs-dir", str(tmp_path / "runs"), "--domain-id", str(ros_domain)]
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = subprocess.run([*cmd, "--foxglove", str(port)], cwd=ROOT, capture_output=True, text=True,
+                             timeout=300)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert f"error: parameter port: cannot serve Foxglove on 127.0.0.1:{port}" in out.stderr, out.stderr
+    assert "error: node(s) exited early: {'foxglove': 2}" in out.stderr, out.stderr
+    for word in ABORTS + ("ImportError", "Error in atexit"):
+        assert word not in out.stdout + out.stderr, out.stderr
+    assert list((tmp_path / "runs").iterdir()) == []
+    for bad, says in ((["--foxglove", "70000"], "--foxglove 70000: a port must be within 0..65535"),
+                      (["--foxglove", "65535", "--loops", "2"], "for each loop (PORT + k)")):
+        out = subprocess.run([*cmd, *bad], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2 and says in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
 # --- --house FILE ---------------------------------------------------------------------------
 
 
@@ -274,9 +303,28 @@ def test_nodes_log_their_effective_parameters_once_and_stop_cleanly_on_sigint(
     err.thread.join(10)
     assert shown in line.group(1) and "use_sim_time=" in line.group(1)
     assert err.text.count("started with") == 1
+    if exe == "playback":   # the data's first step in the house's local time, not epoch seconds
+        assert "household default: 96 steps of 900 s from 2021-10-01 00:00 CEST (Europe/Brussels)" \
+            in err.text, err.text
     assert proc.returncode == 0, err.text
     for word in ABORTS:
         assert word not in err.text + out.text, err.text
+
+
+def test_in_process_nodes_log_at_the_chosen_level_from_the_start(ros_domain, tmp_path):
+    """--one-process builds the nodes in the launcher: at the default level (warn) none of their
+    start-up lines shows (the playback's used to, built before its level was set); at info each
+    shows, the playback's with the house's local date."""
+    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc", "--no-record",
+           "--one-process", "--no-progress", "--domain-id", str(ros_domain)]
+    quiet = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert quiet.returncode == 0 and "[INFO]" not in quiet.stderr, quiet.stderr
+    told = subprocess.run([*cmd, "--log-level", "info"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert told.returncode == 0, told.stderr
+    assert "[household_playback]: household default: 96 steps of 900 s from 2021-10-01 00:00 CEST " \
+           "(Europe/Brussels)" in told.stderr, told.stderr
+    for node in ("ewh_plant", "household_playback", "ewh_agent", "tariff_monitor"):
+        assert re.search(rf"\[{node}\]: started with ", told.stderr), (node, told.stderr)
 
 
 # --- bootstrap --------------------------------------------------------------------------------

@@ -230,3 +230,32 @@ def test_the_launcher_options_of_each_loop(tmp_path, capsys):
         with pytest.raises(SystemExit):
             parse_args(bad)
         assert says in capsys.readouterr().err, bad
+
+
+def test_more_loops_than_the_machine_holds_are_refused_before_any_starts(tmp_path, capsys, monkeypatch):
+    """`--loops 10000` once started launchers until threads ran out: now it exits 2 naming the
+    limit and why, and no launcher is started (any Popen of the loops fails this test)."""
+    from ewh_control import launch, launch_loops
+    from ewh_control.launch_loops import LOOP_MEMORY_MB, available_memory_mb, loop_limit
+    from msg_schemas.discovery import MAX_PARTICIPANTS
+
+    def started(*args, **kwargs):
+        raise AssertionError(f"a loop was started: {args}")
+
+    monkeypatch.setattr(launch_loops.subprocess, "Popen", started)
+    for argv, processes, one_process in ((["--loops", "10000"], 6, False),
+                                         (["--loops", "500", "--one-process", "--no-record"], 1, True)):
+        with pytest.raises(SystemExit) as exit_:
+            launch.main([*argv, "--runs-dir", str(tmp_path / "runs"), "--days", "1"])
+        limit, why = loop_limit(processes, one_process, available_memory_mb())
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and f"{argv[1]} loops: this machine holds at most {limit} side by side: " \
+               f"{why}" in err, err
+    assert not (tmp_path / "runs").exists()
+    # the limits themselves: participant ids per domain, and memory where it is scarcer
+    assert loop_limit(6, False, None)[0] == MAX_PARTICIPANTS // 6 == 20
+    assert loop_limit(5, False, 10**6)[0] == 24 and "120 participant ids" in loop_limit(5, False, 10**6)[1]
+    assert loop_limit(6, True, None)[0] == 120
+    few = loop_limit(6, False, 3 * LOOP_MEMORY_MB["separate processes"] + 1)
+    assert few[0] == 3 and "MemAvailable" in few[1]
+    assert available_memory_mb() is None or available_memory_mb() > 0

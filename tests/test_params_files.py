@@ -10,6 +10,7 @@
 
 import ast
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -92,6 +93,10 @@ def test_rclpy_loads_every_parameter_of_the_shipped_files(ros_domain, tmp_path, 
             node = getattr(import_module(module), cls)(context=context,
                                                        parameter_overrides=overrides_for(name, tmp_path))
             try:
+                from msg_schemas.params import undeclared
+
+                assert undeclared(node.get_fully_qualified_name(), node.list_parameters([], 0).names,
+                                  ["--ros-args", "--params-file", str(path)]) == []
                 overridden = {p.name for p in overrides_for(name, tmp_path)}
                 for key, value in values.items():
                     assert node.has_parameter(key), f"{file}: {name}.{key} is not a parameter of the node"
@@ -185,14 +190,70 @@ def test_launcher_runs_with_a_parameter_file_and_its_options_win(ros_domain, tmp
 
 
 def test_launcher_refuses_a_bad_parameter_file(tmp_path):
+    """One line, exit 2, naming the file, the node and the parameter (with the nearest name for
+    a misspelt one); a misspelt name used to be ignored and a wrong type a TypeError traceback."""
     bad = tmp_path / "bad.yaml"
-    for text, named in (("ewh_agnet:\n  ros__parameters: {controller: hc}\n", "ewh_agnet"),
-                        ("ewh_agent: {controller: hc}\n", "ros__parameters"),
-                        ("/**:\n  ros__parameters: {t_min_c: 60.0}\n", "t_min_c")):
+    for text, named in (("ewh_agnet:\n  ros__parameters: {controller: hc}\n", ["ewh_agnet"]),
+                        ("ewh_agent: {controller: hc}\n", ["ros__parameters"]),
+                        ("/**:\n  ros__parameters: {t_min_c: 60.0}\n", ["t_min_c"]),
+                        ("/**/ewh_agent:\n  ros__parameters: {controller: rbc, t_rbc: 12.0}\n",
+                         ["ewh_agent: t_rbc is not a parameter of node ewh_agent (did you mean t_rbc_h?)"]),
+                        ("/**:\n  ros__parameters: {t_minn_c: 40.0}\n",
+                         ["/**: t_minn_c is a parameter of none of the nodes", "(did you mean t_min_c?)"]),
+                        ("/**:\n  ros__parameters: {t_min_c: warm}\n",
+                         ["node ewh_plant: parameter t_min_c must be of type float, got 'warm'"])):
         bad.write_text(text)
         out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-record",
                               "--params-file", str(bad)], capture_output=True, text=True, timeout=120, cwd=ROOT)
-        assert out.returncode == 2 and named in out.stderr and "Traceback" not in out.stderr, out.stderr
+        assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1 and str(bad) in out.stderr, out.stderr
+        for words in named:
+            assert words in out.stderr, out.stderr
+
+
+def test_a_node_refuses_what_it_does_not_declare_and_an_unreadable_file_in_one_line(ros_domain, tmp_path):
+    """`NODE --ros-args --params-file FILE` (or -p): a name the node does not declare, in its own
+    section or a file for it alone, is refused with the nearest name; a missing or malformed
+    file is one line too (rcl's was an RCLError traceback). Each exits 2."""
+    files = {"typo.yaml": "/**/ewh_agent:\n  ros__parameters: {controller: rbc, t_rbc: 12.0}\n",
+             "alone.yaml": "/**:\n  ros__parameters: {t_minn_c: 40.0}\n",
+             "malformed.yaml": "/**/ewh_agent:\n  ros__parameters: [1\n"}
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    cases = [("ewh_control.agent_node", ["--params-file", "typo.yaml"],
+              "typo.yaml: /**/ewh_agent: t_rbc is not a parameter of node /ewh_agent (did you mean t_rbc_h?)"),
+             ("ewh_control.agent_node", ["--params-file", "alone.yaml"],
+              "alone.yaml: /**: t_minn_c is not a parameter of node /ewh_agent (did you mean t_min_c?)"),
+             ("ewh_control.agent_node", ["-p", "t_minn_c:=40.0"],
+              "-p t_minn_c: not a parameter of node /ewh_agent (did you mean t_min_c?)"),
+             ("ewh_sim.playback_node", ["--params-file", "missing.yaml"],
+              "missing.yaml: cannot read the parameter file: No such file or directory"),
+             ("ewh_sim.playback_node", ["--params-file", "malformed.yaml"],
+              "malformed.yaml: not valid YAML at line 3, column 1: ")]
+    for module, args, says in cases:
+        out = subprocess.run([sys.executable, "-m", module, "--ros-args", *args], cwd=tmp_path, timeout=120,
+                             capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert out.returncode == 2 and out.stderr.strip().splitlines() == [out.stderr.strip()], out.stderr
+        assert out.stderr.startswith("error: ") and says in out.stderr, out.stderr
+
+
+def test_which_sections_apply_to_a_node_and_what_a_file_for_several_may_hold(tmp_path):
+    """rcl's node name patterns; `/**` of a file for several nodes may hold another node's
+    parameter (the playback declares no comfort band), of a file for one node it may not."""
+    from msg_schemas.params import matches, undeclared
+
+    for pattern, fqn, applies in (("/**", "/heater2/ewh_agent", True), ("/**/ewh_agent", "/ewh_agent", True),
+                                  ("/**/ewh_agent", "/heater2/ewh_agent", True), ("ewh_agent", "/ewh_agent", True),
+                                  ("ewh_agent", "/heater2/ewh_agent", False), ("/*/ewh_agent", "/heater2/ewh_agent", True),
+                                  ("/*/ewh_agent", "/ewh_agent", False), ("/**/ewh_plant", "/ewh_agent", False)):
+        assert matches(pattern, fqn) is applies, (pattern, fqn)
+    playback = {"house", "days", "seed", "gap_policy", "timezone", "use_sim_time"}
+    shipped = ["--ros-args", "--params-file", str(CONFIG / "simulation.yaml")]
+    assert undeclared("/household_playback", playback, shipped) == []
+    (tmp_path / "one.yaml").write_text("/**:\n  ros__parameters: {t_min_c: 45.0, seed: 1}\n")
+    assert undeclared("/household_playback", playback, ["--ros-args", "--params-file", str(tmp_path / "one.yaml")]) \
+        == [f"{tmp_path / 'one.yaml'}: /**: t_min_c is not a parameter of node /household_playback "
+            "(--help lists the node's parameters)"]
 
 
 # --- the ROS 2 launch file, read as source ------------------------------------------------------

@@ -166,6 +166,60 @@ def test_inputs_only_replay_drives_the_loop_to_the_same_run(recorded_week, tmp_p
     assert again["tariff_monitor"] == live["tariff_monitor"] and again["ewh_kwh"] == live["ewh_kwh"]
 
 
+_days = {}
+
+
+def recorded_day(namespace: str, domain: int, tmp_path_factory) -> tuple[Path, dict]:
+    """(recording, summary) of one recorded day of hc in `namespace`, separate processes;
+    recorded once per namespace."""
+    if namespace not in _days:
+        runs = tmp_path_factory.mktemp("day")
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc",
+                              "--namespace", namespace, "--runs-dir", str(runs), "--domain-id", str(domain),
+                              "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+        assert out.returncode == 0, out.stdout + out.stderr
+        (folder,) = runs.iterdir()
+        _days[namespace] = mcap_of(folder), json.loads((folder / "summary.json").read_text())
+    return _days[namespace]
+
+
+@pytest.mark.parametrize("namespace", ["/", "heater1"])
+def test_inputs_only_replay_in_separate_processes_as_the_docs_write_it(ros_domain, dds_shm_cleanup,
+                                                                       tmp_path_factory, namespace):
+    """`replay RUN.mcap --inputs-only --controller hc` (docs/recording.md), every node its own
+    process, of a root and of a namespaced recording: the run the recording holds, again."""
+    mcap, live = recorded_day(namespace, ros_domain, tmp_path_factory)
+    runs = tmp_path_factory.mktemp("replays")
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap), "--inputs-only",
+                          "--controller", "hc", "--runs-dir", str(runs), "--domain-id", str(ros_domain),
+                          "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stdout + out.stderr
+    (run,) = runs.iterdir()
+    again = json.loads((run / "summary.json").read_text())
+    assert again["tariff_monitor"] == live["tariff_monitor"] and again["ewh_kwh"] == live["ewh_kwh"]
+    assert again["steps"] == live["steps"] == 96
+
+
+def test_a_replay_that_fails_to_start_leaves_no_run_folder(ros_domain, dds_shm_cleanup, tmp_path_factory):
+    """A node that cannot start (the Foxglove port is taken) fails the replay before a step ran:
+    its error shows, no traceback, and no empty run folder is left behind."""
+    import socket
+
+    mcap, _ = recorded_day("/", ros_domain, tmp_path_factory)
+    runs = tmp_path_factory.mktemp("failed")
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap), "--inputs-only",
+                              "--controller", "hc", "--runs-dir", str(runs), "--domain-id", str(ros_domain),
+                              "--no-progress", "--foxglove", str(port)],
+                             capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert f"cannot serve Foxglove on 127.0.0.1:{port}" in out.stderr and "Traceback" not in out.stderr, out.stderr
+    assert list(runs.iterdir()) == [] and "nothing was recorded" in out.stderr, out.stderr
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain, dds_shm_cleanup, tmp_path, sig):
     """SIGINT/SIGTERM: a whole file with every message; SIGKILL: recovered, at most a chunk lost."""
