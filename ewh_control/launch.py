@@ -178,7 +178,8 @@ def parse_args(argv=None, defaults: dict | None = None):
                    help="wall seconds before the run is abandoned (default: none; a live run is "
                         "waited for, a node that exits ends it)")
     p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
-    p.add_argument("--log-level", default="warn", help="ROS log level of the nodes")
+    p.add_argument("--log-level", default="warn", type=str.lower,
+                   choices=("debug", "info", "warn", "error", "fatal"), help="ROS log level of the nodes")
     p.add_argument("--no-record", dest="record", action="store_false",
                    help="do not record the run (default: record it to MCAP under --runs-dir)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"),

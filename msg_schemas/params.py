@@ -109,8 +109,11 @@ def undeclared(fqn: str, declared, args: list[str]) -> list[str]:
     another's (the launcher checks such a file against all of its nodes)."""
     declared = set(declared)
     files, names = ros_arguments(args)
-    out = [f"-p {name}: not a parameter of node {fqn}{nearest(name, declared)}"
-           for name in names if name not in declared]
+    out = []
+    for rule in names:   # NAME, or NODE:NAME for one node of the process
+        node, _, name = rule.rpartition(":")
+        if (not node or matches(node, fqn)) and name not in declared:
+            out.append(f"-p {rule}: not a parameter of node {fqn}{nearest(name, declared)}")
     for path in files:
         found = sections(path)
         alone = all(matches(key, fqn) for key in found)

@@ -204,6 +204,9 @@ def test_launcher_help_names_house_name_or_file_and_the_gap_policy(capsys):
     text = capsys.readouterr().out
     assert "--house NAME|FILE" in text and "--gap-policy {refuse,zero,interpolate}" in text
     assert "--no-progress" in text
+    with pytest.raises(SystemExit):   # rcl would refuse it with a traceback, nodes started
+        launch.parse_args(["--log-level", "loud"])
+    assert "argument --log-level: invalid choice: 'loud'" in capsys.readouterr().err
 
 
 # --- the default house ------------------------------------------------------------------------

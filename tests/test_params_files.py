@@ -248,6 +248,9 @@ def test_which_sections_apply_to_a_node_and_what_a_file_for_several_may_hold(tmp
                                   ("/*/ewh_agent", "/ewh_agent", False), ("/**/ewh_plant", "/ewh_agent", False)):
         assert matches(pattern, fqn) is applies, (pattern, fqn)
     playback = {"house", "days", "seed", "gap_policy", "timezone", "use_sim_time"}
+    assert undeclared("/household_playback", playback, ["--ros-args", "-p", "ewh_agent:t_rbc_h:=3", "-p",
+                                                         "household_playback:sed:=1"]) == [
+        "-p household_playback:sed: not a parameter of node /household_playback (did you mean seed?)"]
     shipped = ["--ros-args", "--params-file", str(CONFIG / "simulation.yaml")]
     assert undeclared("/household_playback", playback, shipped) == []
     (tmp_path / "one.yaml").write_text("/**:\n  ros__parameters: {t_min_c: 45.0, seed: 1}\n")
