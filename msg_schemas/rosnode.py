@@ -5,9 +5,11 @@ and validation live once, in the core), create their endpoints from the contract
 each message to one core call.
 
 `run` is every node executable's main loop: `--help` lists the node's parameters (name, type,
-value, description) and exits; otherwise the node logs one start-up line with its effective
-parameters, and SIGINT/SIGTERM stop it cleanly (a flag the loop checks, never a
-KeyboardInterrupt raised inside rclpy's C++ code, which aborts the process).
+value, description) and exits; a `-p` or parameter file value the node does not declare, a
+missing or malformed parameter file, or a bad value stops it with one line (exit 2); otherwise
+the node logs one start-up line with its effective parameters, and SIGINT/SIGTERM stop it
+cleanly (a flag the loop checks, never a KeyboardInterrupt raised inside rclpy's C++ code, which
+aborts the process).
 """
 
 from __future__ import annotations
