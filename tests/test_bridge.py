@@ -10,15 +10,10 @@ temperature never leaves the comfort band and that control returns each time.
 """
 
 import json
-import math
-import os
-import pwd
 import shutil
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,182 +23,14 @@ import pytest
 import yaml
 
 from ewh_control.hardware.failsafe import Mode
-from ewh_sim.plant import Plant
-from ewh_sim.tank import TankParams
 
 ROOT = Path(__file__).resolve().parents[1]
-MOSQUITTO = "/usr/sbin/mosquitto"
-PREFIX = "shellyplus1pm-ewh"   # the topic prefix of ewh_control/hardware/config/shelly_plus_1pm.yaml
-USER, PASSWORD = "ewh", "heater-test-pw"
-SPEEDUP = 450.0                # simulated seconds per wall second
+SHELLY = ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml"
 T_MIN, T_MAX, TOLERANCE = 45.0, 55.0, 0.6   # one heater step + one bridge tick of overshoot
-OUTAGE_STEPS = 30              # a broker outage lasts 15 simulated minutes (MqttHeater)
-
-pytestmark = pytest.mark.skipif(not Path(MOSQUITTO).exists(), reason="mosquitto is not installed")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Broker:
-    """mosquitto on 127.0.0.1 only, with a password file; stop() and start() cut and restore it."""
-
-    def __init__(self, tmp_path: Path, tls: dict | None = None):
-        self.port = free_port()
-        passwords = tmp_path / "mosquitto.passwd"
-        subprocess.run(["mosquitto_passwd", "-c", "-b", str(passwords), USER, PASSWORD], check=True,
-                       capture_output=True)
-        self.conf = tmp_path / "mosquitto.conf"
-        # `user`: run as whoever runs the tests (as root mosquitto would switch to user
-        # mosquitto, which cannot read pytest's private tmp_path)
-        self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous false\n"
-                             f"password_file {passwords}\npersistence false\n"
-                             f"user {pwd.getpwuid(os.getuid()).pw_name}\n"
-                             + "".join(f"{key} {value}\n" for key, value in (tls or {}).items()))
-        self.log = open(tmp_path / "mosquitto.log", "ab")
-        self.proc = None
-
-    def start(self):
-        self.proc = subprocess.Popen([MOSQUITTO, "-c", str(self.conf)], stdout=self.log, stderr=self.log)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
-                return
-            except OSError:
-                time.sleep(0.05)
-        raise RuntimeError("mosquitto did not start")
-
-    def stop(self):
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(timeout=10)
-
-
-class MqttHeater:
-    """The plant on wall time behind a Shelly Gen2 relay and add-on probe: obeys
-    <prefix>/command/switch:0, publishes <prefix>/status/switch:0 and temperature:100.
-
-    `paced`: the tank's clock runs in its own simulated time, one step at most per reading the
-    bridge has taken (`on_bridge_state`, the bridge's /ewh/state carrying the reading just
-    published); until then the same status goes out again each step period. A real tank runs
-    in real time, where a bridge stalled for a second by a busy machine misses nothing; at 450x a
-    second would be 7.5 simulated minutes without a fail-safe. So the tank waits for its
-    fail-safe (and, at the start, for the bridge to come up). Cut from the broker, nothing can
-    read or switch it: it runs on unpaced for OUTAGE_STEPS (an outage of that simulated length,
-    however long the machine takes to restore it), then stands still until it is back."""
-
-    def __init__(self, port: int, draw_l_per_h: float = 40.0, t_init_c: float = 50.0, paced: bool = False):
-        self.params = TankParams(step_s=30.0, substep_s=30.0)
-        self.plant = Plant(self.params, t_init_c=t_init_c)
-        self.draw_l = draw_l_per_h * self.params.step_s / 3600.0
-        self.relay = 0
-        self.commands = 0
-        self.log: list[tuple[float, float, int]] = []   # (monotonic s, T_b, relay), one per step
-        self.paced = paced
-        self.published_c = math.nan   # the reading last published (as the bridge parses it)
-        self.taken = threading.Event()
-        self.outage_left = 0          # unpaced steps left while cut from the broker
-        self.stop = threading.Event()
-        self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-heater")
-        self.client.username_pw_set(USER, PASSWORD)
-        self.client.reconnect_delay_set(0.1, 0.5)
-        self.client.on_connect = self.on_connect
-        self.client.on_disconnect = self.on_disconnect
-        self.client.on_message = self.on_message
-        self.client.connect_async("127.0.0.1", port, keepalive=5)
-        self.client.loop_start()
-        self.thread = threading.Thread(target=self.run, daemon=True)
-        self.thread.start()
-
-    def on_connect(self, client, userdata, flags, reason, properties):
-        self.outage_left = 0
-        client.subscribe(f"{PREFIX}/command/switch:0", qos=1)
-
-    def on_disconnect(self, client, userdata, flags, reason, properties):
-        self.outage_left = OUTAGE_STEPS
-
-    def on_message(self, client, userdata, msg):
-        word = msg.payload.decode()
-        if word in ("on", "off"):
-            self.relay = int(word == "on")
-            self.commands += 1
-
-    def on_bridge_state(self, values: dict) -> None:
-        """The bridge's /ewh/state record: it has taken the reading published last."""
-        if values["t_backup_c"] == self.published_c:
-            self.taken.set()
-
-    def run(self):
-        dt = self.params.step_s / SPEEDUP
-        next_t = time.monotonic()
-        power = 0.0
-        t_b = self.plant.readings(0.0)["t_backup_c"]
-        self.published_c = round(t_b, 2)
-        while not self.stop.is_set():
-            cut = self.outage_left > 0
-            if not self.paced or self.taken.is_set() or cut:
-                self.outage_left -= cut
-                relay = self.relay
-                power = self.plant.step(0.0, relay, self.draw_l)["p_ewh_w"]
-                t_b = self.plant.readings(0.0)["t_backup_c"]
-                self.log.append((time.monotonic(), t_b, relay))
-                self.published_c = round(t_b, 2)
-                self.taken.clear()   # after the new reading is set: a late record of the last one is no match
-            self.client.publish(f"{PREFIX}/status/temperature:100",
-                                json.dumps({"id": 100, "tC": self.published_c, "tF": round(t_b * 1.8 + 32, 2)}))
-            self.client.publish(f"{PREFIX}/status/switch:0", json.dumps(
-                {"id": 0, "source": "MQTT", "output": bool(self.relay), "apower": round(power, 1)}))
-            # never catch up in a burst after a stall: the tank's clock just runs slower then
-            next_t = max(next_t + dt, time.monotonic())
-            self.stop.wait(max(0.0, next_t - time.monotonic()))
-
-    def close(self):
-        self.stop.set()
-        self.thread.join(timeout=5)
-        self.client.disconnect()
-        self.client.loop_stop()
-
-    def switches_since(self, t0: float) -> int:
-        relays = [r for t, _, r in self.log if t >= t0]
-        return sum(a != b for a, b in zip(relays, relays[1:]))
-
-
-def node(module: str, log: Path, *params: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", module, "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(log, "ab"))
-
-
-def bridge_yaml(tmp_path: Path, broker: Broker, data: dict, **broker_keys) -> Path:
-    """The bridge YAML of `data` on the test broker (its user, a password file, fast reconnects)."""
-    (tmp_path / "pw").write_text(PASSWORD + "\n")
-    data["broker"] = {"host": "127.0.0.1", "port": broker.port, "username": USER,
-                      "password_file": str(tmp_path / "pw"), "keepalive_s": 5,
-                      "reconnect_min_s": 0.2, "reconnect_max_s": 1.0, **broker_keys}
-    path = tmp_path / "heater.yaml"
-    path.write_text(yaml.safe_dump(data, allow_unicode=True))
-    return path
-
-
-def stop(*procs: subprocess.Popen) -> None:
-    """SIGINT every process still running, then wait for each; one still there after 15 s is killed."""
-    for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-    for proc in procs:
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-
-
-def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_domain, dds_shm_cleanup,
-                                                                        tmp_path):
+def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(
+        ros_domain, dds_shm_cleanup, tmp_path, mqtt_broker, bridge_yaml, mqtt_heater, processes):
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
@@ -212,17 +39,15 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
     from msg_schemas.hardware import FALLBACK, live
     from msg_schemas.rosnode import record_subscription
 
-    broker = Broker(tmp_path)
-    config = bridge_yaml(tmp_path, broker,
-                         yaml.safe_load((ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml").read_text()))
+    broker = mqtt_broker()
+    config = bridge_yaml(broker, yaml.safe_load(SHELLY.read_text()))
     bridge_log, agent_log = tmp_path / "bridge.log", tmp_path / "agent.log"
     agent_params = ("clock_mode:=wall", "period_s:=2.0", "stale_s:=1.0",
                     f"state_file:={tmp_path / 'agent.state'}")
-    broker.start()
-    heater = MqttHeater(broker.port, paced=True)
-    procs = {"bridge": node("ewh_control.hardware.mqtt_bridge", bridge_log, f"config:={config}",
-                            "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=1.0"),
-             "agent": node("ewh_control.agent_node", agent_log, *agent_params)}
+    heater = mqtt_heater(broker, paced=True)
+    procs = {"bridge": processes.node("ewh_control.hardware.mqtt_bridge", bridge_log, f"config:={config}",
+                                      "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=1.0"),
+             "agent": processes.node("ewh_control.agent_node", agent_log, *agent_params)}
     rclpy.init()
     probe = Node("probe")
     events, commands = [], []   # (monotonic s, record)
@@ -255,7 +80,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
         assert local["command_age_s"] >= 5.0     # not before the command is older than its limit
         wait_for("the bridge to switch the relay on its own", lambda: heater.switches_since(t_local) >= 1, 30)
 
-        procs["agent"] = node("ewh_control.agent_node", agent_log, *agent_params)
+        procs["agent"] = processes.node("ewh_control.agent_node", agent_log, *agent_params)
         t_restart = time.monotonic()
         wait_for("the restarted agent to rule again", lambda: Mode.AGENT in mode_since(t_restart), 60)
 
@@ -278,7 +103,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(ros_doma
         wait_for("the loop to go on switching", lambda: heater.switches_since(t_back + 1.0) >= 1, 35)
         t_end = time.monotonic()
     finally:
-        stop(*procs.values())
+        processes.stop(*procs.values())
         probe.destroy_node()
         rclpy.try_shutdown()
         heater.close()
@@ -355,8 +180,10 @@ def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_read
                   t_backup=44.0)                          # below T_min: Eq. 10 heats
         heated = [c for c in commands if c["fallback"] == 0.0]
         assert all(c["u"] == 1.0 for c in heated)
-        assert all(c["stamp_s"] % 0.5 == 0.0 for c in commands)       # local period boundaries
-        assert np.diff([c["stamp_s"] for c in commands]).min() == 0.5
+        stamps = [c["stamp_s"] for c in commands]
+        assert all(stamp % 0.5 == 0.0 for stamp in stamps)             # local period boundaries
+        periods = np.diff(stamps) / 0.5   # one decision per boundary, in order; a boundary a stalled
+        assert (periods >= 1).all() and (periods == np.round(periods)).all()   # machine missed is skipped
         assert int(state_store.load(state_file)[0]["u_prev"]) == 1
         t_off = time.time()
         run_until("two commands after the relay went off", lambda: len(decided_after(t_off)) >= 2,
@@ -452,31 +279,31 @@ def make_certificates(tmp_path: Path) -> dict[str, Path]:
 
 
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI to make certificates")
-def test_bridge_talks_tls_with_a_password_and_hands_an_unread_heater_to_its_thermostat(ros_domain, tmp_path):
+def test_bridge_talks_tls_with_a_password_and_hands_an_unread_heater_to_its_thermostat(
+        ros_domain, tmp_path, mqtt_broker, bridge_yaml, processes):
     """No reading ever arrives: after reading_timeout_s the bridge switches the relay on (the
     appliance thermostat rules), over TLS, authenticated."""
     certs = make_certificates(tmp_path)
-    broker = Broker(tmp_path, tls={"cafile": certs["ca"], "certfile": certs["server"],
-                                   "keyfile": certs["server_key"]})
+    broker = mqtt_broker(tls={"cafile": certs["ca"], "certfile": certs["server"], "keyfile": certs["server_key"]})
     config = yaml.safe_load((ROOT / "ewh_control/hardware/config/home_assistant.yaml").read_text())
-    path = bridge_yaml(tmp_path, broker, config, tls={"ca_certs": str(certs["ca"])})
+    path = bridge_yaml(broker, config, tls={"ca_certs": str(certs["ca"])})
     received = []
-    broker.start()
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-relay")
-    client.username_pw_set(USER, PASSWORD)
+    client.username_pw_set(broker.user, broker.password)
     client.tls_set(ca_certs=str(certs["ca"]))
     client.on_connect = lambda c, u, f, rc, p: c.subscribe(config["relay"]["command_topic"], qos=1)
     client.on_message = lambda c, u, msg: received.append((time.monotonic(), msg.payload.decode()))
     client.connect("127.0.0.1", broker.port)
     client.loop_start()
     log = tmp_path / "bridge.log"
-    bridge = node("ewh_control.hardware.mqtt_bridge", log, f"config:={path}", "tick_s:=0.05", "reading_timeout_s:=1.0")
+    bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, f"config:={path}", "tick_s:=0.05",
+                            "reading_timeout_s:=1.0")
     try:
         deadline = time.monotonic() + 20
         while not received and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
-        stop(bridge)
+        processes.stop(bridge)
         client.disconnect()
         client.loop_stop()
         broker.stop()

@@ -28,7 +28,6 @@ import yaml
 from ewh_control.hardware import ha_discovery as ha
 from ewh_control.hardware.bridge_config import BridgeConfigError, parse_config
 from ewh_control.hardware.failsafe import Mode
-from test_bridge import MOSQUITTO, PASSWORD, ROOT, USER, Broker, MqttHeater, bridge_yaml, node, stop
 
 COMMON_KEYS = {"name", "unique_id", "device", "origin", "availability", "availability_mode",
                "availability_topic", "payload_available", "payload_not_available", "icon",
@@ -54,8 +53,7 @@ BINARY_SENSOR_CLASSES = {"battery", "battery_charging", "carbon_monoxide", "cold
 SWITCH_CLASSES = {"outlet", "switch"}
 ISO_4217 = re.compile(r"^[A-Z]{3}$")
 ID = re.compile(r"^[a-zA-Z0-9_-]+$")
-
-pytestmark = pytest.mark.skipif(not Path(MOSQUITTO).exists(), reason="mosquitto is not installed")
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def check_discovery(topic: str, payload: dict, prefix: str) -> str:
@@ -169,16 +167,24 @@ class HomeAssistantClient:
     """What Home Assistant's MQTT integration would see: every message under the discovery
     prefix and the bridge's base topic (the latest payload per topic)."""
 
-    def __init__(self, port: int, prefix: str, base: str):
+    def __init__(self, broker, prefix: str, base: str):
         self.lock = threading.Lock()
         self.latest: dict[str, str] = {}
         self.history: list[tuple[str, str]] = []
+        self.connects = 0
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-home-assistant")
-        self.client.username_pw_set(USER, PASSWORD)
-        self.client.on_connect = lambda c, u, f, rc, p: [c.subscribe(f"{t}/#", qos=1) for t in (prefix, base)]
+        self.client.username_pw_set(broker.user, broker.password)
+        self.client.reconnect_delay_set(0.1, 0.5)
+        self.client.on_connect = self.on_connect
         self.client.on_message = self.on_message
-        self.client.connect("127.0.0.1", port)
+        self.subscriptions = (prefix, base)
+        self.client.connect("127.0.0.1", broker.port)
         self.client.loop_start()
+
+    def on_connect(self, client, userdata, flags, reason, properties):
+        for topic in self.subscriptions:
+            client.subscribe(f"{topic}/#", qos=1)
+        self.connects += 1
 
     def on_message(self, client, userdata, msg):
         with self.lock:
@@ -194,8 +200,8 @@ class HomeAssistantClient:
         self.client.loop_stop()
 
 
-def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(ros_domain, dds_shm_cleanup,
-                                                                               tmp_path):
+def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
+        ros_domain, dds_shm_cleanup, tmp_path, mqtt_broker, bridge_yaml, mqtt_heater, processes):
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
@@ -205,18 +211,17 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
     from msg_schemas.hardware import live
     from msg_schemas.rosnode import record_publisher
 
-    broker = Broker(tmp_path)
+    broker = mqtt_broker()
     data = shelly_config()
-    path = bridge_yaml(tmp_path, broker, data)
+    path = bridge_yaml(broker, data)
     conf = parse_config(data).home_assistant
     base = conf.base
-    broker.start()
-    heater = MqttHeater(broker.port, draw_l_per_h=0.0, t_init_c=50.0)
-    home = HomeAssistantClient(broker.port, conf.discovery_prefix, base)
+    heater = mqtt_heater(broker, draw_l_per_h=0.0, t_init_c=50.0)
+    home = HomeAssistantClient(broker, conf.discovery_prefix, base)
     log = tmp_path / "bridge.log"
     bridge_params = (f"config:={path}", "tick_s:=0.05", "command_timeout_s:=2.0",
                      "reading_timeout_s:=2.0")
-    bridge = node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
+    bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
     rclpy.init()
     probe = Node("agent_and_tariff_stand_in")
     command_pub, tariff_pub = record_publisher(probe, live(EWH_COMMAND)), record_publisher(probe, TARIFF)
@@ -290,7 +295,7 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         bridge.wait(timeout=15)
         assert home.get(ha.bridge_availability(conf)) == "offline"
         n = len(home.history)
-        bridge = node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
+        bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
         wait_for("the restarted bridge online and still paused", lambda: (
             (ha.bridge_availability(conf), "online") in home.history[n:]
             and (ha.state_topic(conf, "command_reason"), "paused") in home.history[n:]))
@@ -307,7 +312,7 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         bridge.wait(timeout=10)
         wait_for("the last will", lambda: (ha.bridge_availability(conf), "offline") in home.history[n:], 10)
     finally:
-        stop(bridge)
+        processes.stop(bridge)
         probe.destroy_node()
         rclpy.try_shutdown()
         heater.close()
@@ -315,3 +320,4 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         broker.stop()
     text = log.read_text()
     assert "agent paused from Home Assistant" in text and "Traceback" not in text
+
