@@ -136,6 +136,24 @@ def test_the_pause_switch_hands_the_relay_to_the_heater_thermostat_and_home_assi
     assert [p.payload for p in published(bridge.tick(103.0, 14.0), RELAY)] == ["off"]
 
 
+def test_the_pause_reaches_the_relay_at_the_next_tick_however_young_the_connection():
+    """A pause just after a (re)connect is not held back like a stale-reading fallback (it was,
+    for reading_timeout_s: Home Assistant showed "paused" while the relay stayed off)."""
+    bridge = core()
+    conf = bridge.config.home_assistant
+    for mono_s in (0.0, 50.0):                     # the first connect, then after a broker outage
+        if mono_s:
+            bridge.on_disconnect("broker gone")
+            bridge.on_message(ha.pause_command_topic(conf), b"OFF", 140.0)
+        connected(bridge, mono_s)
+        bridge.on_message(TEMPERATURE, temperature(56.0), 100.0 + mono_s)
+        relay = published(bridge.tick(100.0 + mono_s, mono_s), RELAY)
+        assert [p.payload for p in relay] == ["off"]    # Eq. 10 at T_max, no agent yet
+        bridge.on_message(ha.pause_command_topic(conf), b"ON", 100.5 + mono_s)
+        relay = published(bridge.tick(100.5 + mono_s, mono_s + 0.5), RELAY)   # 0.5 s << reading_timeout_s
+        assert [p.payload for p in relay] == ["on"]
+
+
 def test_a_restarted_bridge_takes_the_pause_from_the_retained_switch_state():
     bridge = core()
     conf = bridge.config.home_assistant
@@ -156,3 +174,4 @@ def test_home_assistant_gets_every_state_again_after_its_restart_and_sees_a_sile
     late = {p.topic: p.payload for p in published(bridge.tick(161.0, 72.0))}   # command 61 s old
     assert late[ha.agent_availability(conf)] == "offline"
     assert late[ha.state_topic(conf, "command_reason")] == "fail-safe"
+

@@ -143,6 +143,16 @@ def test_relay_link_after_a_reconnect_resends_but_holds_a_stale_reading_fallback
     assert link.due(Output(1, Mode.LOCAL_HYSTERESIS, ""), 101.0, 0.0, None)
 
 
+def test_relay_link_never_holds_back_what_the_user_ordered_after_a_reconnect():
+    """The pause switch's relay on is APPLIANCE_THERMOSTAT too, but it is no stale-reading
+    fallback: it goes at once, however young the connection."""
+    link = RelayLink(republish_s=60.0, reading_timeout_s=120.0)
+    link.reconnected(100.0)
+    paused = Output(1, Mode.APPLIANCE_THERMOSTAT, "paused")
+    assert not link.due(paused, 100.5, 0.0, None)
+    assert link.due(paused, 100.5, 0.0, None, ordered=True)
+
+
 @pytest.mark.parametrize("field, value", [("command_timeout_s", 0.0), ("reading_timeout_s", math.nan),
                                           ("legionella_c", 90.0), ("legionella_weekday", 7),
                                           ("legionella_hour", 24), ("timezone", "Mars/Olympus")])

@@ -321,3 +321,51 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
     text = log.read_text()
     assert "agent paused from Home Assistant" in text and "Traceback" not in text
 
+
+def test_the_pause_reaches_the_relay_at_once_after_a_start_and_after_a_reconnect(
+        ros_domain, tmp_path, mqtt_broker, bridge_yaml, mqtt_heater, processes):
+    """Home Assistant's pause, switched on just after the bridge connected and again just after the
+    broker came back, sends the relay on at the bridge's next tick (it waited reading_timeout_s,
+    120 s, left at its default here, after each connect). No agent: the bridge's own Eq. 10 keeps
+    the 56 C tank off until the pause. The latencies are printed (pytest -s), not asserted."""
+    broker = mqtt_broker()
+    data = shelly_config()
+    conf = parse_config(data).home_assistant
+    heater = mqtt_heater(broker, draw_l_per_h=0.0, t_init_c=56.0)
+    home = HomeAssistantClient(broker, conf.discovery_prefix, conf.base)
+    log = tmp_path / "bridge.log"
+    bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, f"config:={bridge_yaml(broker, data)}")
+
+    def wait_for(what, predicate, timeout_s=60.0):
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}\n{log.read_text()}"
+            time.sleep(0.01)
+
+    def relay_since(t0: float, word: str) -> float | None:
+        return next((t for t, w in heater.received if t >= t0 and w == word), None)
+
+    def connects() -> int:
+        return log.read_text().count("connected to MQTT broker")
+
+    def switch(word: str, relay: str) -> float:
+        """Seconds from Home Assistant's command to the relay command it causes."""
+        t0 = time.monotonic()
+        home.client.publish(ha.pause_command_topic(conf), word, qos=1)
+        wait_for(f"relay {relay} after pause {word} (well before reading_timeout_s)",
+                 lambda: relay_since(t0, relay) is not None, 20.0)
+        return relay_since(t0, relay) - t0
+
+    latencies = {}
+    wait_for("the bridge's Eq. 10 at T_max: relay off", lambda: relay_since(0.0, "off") is not None)
+    latencies["after the bridge's start"] = switch("ON", "on")
+    switch("OFF", "off")
+    broker.stop()
+    broker.start()
+    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and home.connects >= 2
+             and connects() >= 2)
+    latencies["after the broker came back"] = switch("ON", "on")
+    processes.stop(bridge)
+    home.close()
+    print("pause -> relay command: " + ", ".join(f"{k} {v:.2f} s" for k, v in latencies.items()))
+    assert "Traceback" not in log.read_text()

@@ -171,10 +171,11 @@ class BridgeCore:
         """The relay decision of this tick, and what goes out because of it."""
         reading = self.latest.get("t_backup")
         out = self.failsafe.step(now_s, reading, self.command)
-        if self.home and self.home.paused:
+        paused = bool(self.home and self.home.paused)
+        if paused:
             self.failsafe.u, out = PAUSED.u, PAUSED
         actions = self._mode_change(now_s, out, reading) if out.mode != self.mode else []
-        if self.connected and self.link.due(out, mono_s, now_s, self.latest.get("relay_state")):
+        if self.connected and self.link.due(out, mono_s, now_s, self.latest.get("relay_state"), ordered=paused):
             relay = self.config.relay
             actions.append(("mqtt", Publish(relay.command_topic, relay.payload_on if out.u else relay.payload_off,
                                             relay.qos, relay.retain)))

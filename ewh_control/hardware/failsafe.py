@@ -185,8 +185,9 @@ class RelayLink:
     once, and again when the device reports another state than sent `mismatch_s` after sending
     (a lost command, e.g. the device reconnected to the broker after the bridge). Just after a
     (re)connect with no fresh reading yet, a stale-reading fallback is held back for up to
-    `reading_timeout_s`, so an outage does not end with a needless switch. `mono_s` is a
-    monotonic clock (intervals); `now_s` and report stamps are wall time.
+    `reading_timeout_s`, so an outage does not end with a needless switch; a state the user
+    ordered (the pause switch) is never held back. `mono_s` is a monotonic clock (intervals);
+    `now_s` and report stamps are wall time.
     """
 
     def __init__(self, republish_s: float, reading_timeout_s: float, mismatch_s: float = MISMATCH_RESEND_S):
@@ -197,9 +198,12 @@ class RelayLink:
     def reconnected(self, mono_s: float) -> None:
         self.sent, self.connected_at = None, mono_s
 
-    def due(self, out: Output, mono_s: float, now_s: float, reported: tuple[float, float] | None) -> bool:
-        """Send `out.u` now? `reported` is the device's last (stamp_s, relay state), if any."""
-        if mono_s - self.connected_at < self.reading_timeout_s and out.mode in (
+    def due(self, out: Output, mono_s: float, now_s: float, reported: tuple[float, float] | None,
+            ordered: bool = False) -> bool:
+        """Send `out.u` now? `reported` is the device's last (stamp_s, relay state), if any;
+        `ordered`: the user asked for `out` (the pause switch), so it goes whatever the
+        connection's age, even in a mode that is otherwise a stale-reading fallback."""
+        if not ordered and mono_s - self.connected_at < self.reading_timeout_s and out.mode in (
                 Mode.APPLIANCE_THERMOSTAT, Mode.HOT_HOLD):
             return False
         if self.sent is None or self.sent[0] != out.u or mono_s - self.sent[1] >= self.republish_s:
