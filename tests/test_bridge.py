@@ -10,6 +10,7 @@ temperature never leaves the comfort band and that control returns each time.
 """
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -259,6 +260,24 @@ def test_hardware_nodes_name_the_bad_parameter(ros_domain, module, params, named
     cmd = [sys.executable, "-m", module, "--ros-args"] + [a for p in params for a in ("-p", p)]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 2 and named in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_mqtt_link_refuses_paho_mqtt_1_in_one_line(tmp_path):
+    """paho-mqtt 1.x (Debian 12's python3-paho-mqtt is 1.6) lacks the 2.x callback API: a stand-in
+    for the old package, found first on PYTHONPATH, has just its version and client module."""
+    (tmp_path / "paho/mqtt").mkdir(parents=True)
+    (tmp_path / "paho/__init__.py").write_text("")
+    (tmp_path / "paho/mqtt/__init__.py").write_text('__version__ = "1.6.1"\n')
+    (tmp_path / "paho/mqtt/client.py").write_text("class Client:\n    pass\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
+    virtual = tmp_path / "heater.yaml"
+    virtual.write_text(SHELLY.read_text().replace("password_file:", "# password_file:").replace("username:", "# u:"))
+    for module, args in (("ewh_control.hardware.mqtt_bridge", ["--ros-args", "-p", f"config:={virtual}"]),):
+        out = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=60,
+                             cwd=ROOT, env=env)
+        assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+        assert out.stderr.strip().startswith("error: paho-mqtt 1.6.1 is installed, but the MQTT link needs "
+                                             "paho-mqtt >= 2.0"), out.stderr
 
 
 def make_certificates(tmp_path: Path) -> dict[str, Path]:

@@ -14,21 +14,24 @@ so there is a single thread of control.
 While the broker is unreachable no command can reach the relay: the device keeps its last state
 (see docs/connect-your-heater.md for the device-side guard); the bridge logs the loss, and on
 reconnect re-sends the command and asks the device for fresh readings at once.
+
+It needs paho-mqtt >= 2 (ewh_control.hardware.mqtt_client): with an older one it stops at once
+with one line saying so, exit status 2.
 """
 
 from __future__ import annotations
 
 import queue
-import ssl
+import sys
 import time
 
-import paho.mqtt.client as mqtt
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.hardware.bridge_config import BridgeConfig, BridgeConfigError, load_config
+from ewh_control.hardware.bridge_config import BridgeConfigError, load_config
 from ewh_control.hardware.bridge_core import BridgeCore, package_version
 from ewh_control.hardware.failsafe import Failsafe, FailsafeParams
+from ewh_control.hardware.mqtt_client import mqtt_client, paho_problem
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND, EWH_STATE, TARIFF
 from msg_schemas.convert import to_msg
@@ -41,23 +44,6 @@ from msg_schemas.rosnode import (
     record_subscription,
     run,
 )
-
-
-def mqtt_client(config: BridgeConfig, on_event) -> mqtt.Client:
-    """A paho client set up from the config; `on_event(kind, *args)` gets connects, losses, messages."""
-    b = config.broker
-    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=b.client_id)
-    if b.username is not None:
-        client.username_pw_set(b.username, b.password)
-    if b.tls is not None:
-        client.tls_set(ca_certs=b.tls.ca_certs, certfile=b.tls.certfile, keyfile=b.tls.keyfile,
-                       cert_reqs=ssl.CERT_REQUIRED)
-        client.tls_insecure_set(b.tls.insecure)
-    client.reconnect_delay_set(b.reconnect_min_s, b.reconnect_max_s)
-    client.on_connect = lambda c, userdata, flags, reason, props: on_event("connect", reason)
-    client.on_disconnect = lambda c, userdata, flags, reason, props: on_event("disconnect", reason)
-    client.on_message = lambda c, userdata, msg: on_event("message", msg.topic, msg.payload)
-    return client
 
 
 class MqttBridgeNode(Node):
@@ -84,7 +70,7 @@ class MqttBridgeNode(Node):
         if config.home_assistant is not None:
             self.tariff_sub = record_subscription(self, live(TARIFF), self.core.on_tariff)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
-        self.client = mqtt_client(config, lambda *event: self.events.put(event))
+        self.client = mqtt_client(config.broker, config.broker.client_id, lambda *event: self.events.put(event))
         will = self.core.last_will()
         if will is not None:
             self.client.will_set(will.topic, will.payload, qos=will.qos, retain=will.retain)
@@ -134,6 +120,10 @@ class MqttBridgeNode(Node):
 
 
 def main(args=None) -> None:
+    problem = paho_problem()
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        sys.exit(2)
     run(MqttBridgeNode, args)
 
 
