@@ -171,7 +171,7 @@ class HomeAssistantClient:
         self.lock = threading.Lock()
         self.latest: dict[str, str] = {}
         self.history: list[tuple[str, str]] = []
-        self.connects = 0
+        self.connected_at: list[int] = []   # len(history) at each connect
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-home-assistant")
         self.client.username_pw_set(broker.user, broker.password)
         self.client.reconnect_delay_set(0.1, 0.5)
@@ -182,9 +182,10 @@ class HomeAssistantClient:
         self.client.loop_start()
 
     def on_connect(self, client, userdata, flags, reason, properties):
+        with self.lock:
+            self.connected_at.append(len(self.history))
         for topic in self.subscriptions:
             client.subscribe(f"{topic}/#", qos=1)
-        self.connects += 1
 
     def on_message(self, client, userdata, msg):
         with self.lock:
@@ -345,9 +346,6 @@ def test_the_pause_reaches_the_relay_at_once_after_a_start_and_after_a_reconnect
     def relay_since(t0: float, word: str) -> float | None:
         return next((t for t, w in heater.received if t >= t0 and w == word), None)
 
-    def connects() -> int:
-        return log.read_text().count("connected to MQTT broker")
-
     def switch(word: str, relay: str) -> float:
         """Seconds from Home Assistant's command to the relay command it causes."""
         t0 = time.monotonic()
@@ -361,9 +359,9 @@ def test_the_pause_reaches_the_relay_at_once_after_a_start_and_after_a_reconnect
     latencies["after the bridge's start"] = switch("ON", "on")
     switch("OFF", "off")
     broker.stop()
-    broker.start()
-    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and home.connects >= 2
-             and connects() >= 2)
+    broker.start()   # empty: what Home Assistant gets now, the bridge published after it subscribed again
+    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and len(home.connected_at) >= 2
+             and ha.state_topic(conf, "command_reason") in [t for t, _ in home.history[home.connected_at[1]:]])
     latencies["after the broker came back"] = switch("ON", "on")
     processes.stop(bridge)
     home.close()
