@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -27,6 +28,7 @@ from ewh_control.hardware.failsafe import Mode
 
 ROOT = Path(__file__).resolve().parents[1]
 SHELLY = ROOT / "ewh_control/hardware/config/shelly_plus_1pm.yaml"
+PREFIX = "shellyplus1pm-ewh"   # its topic prefix
 T_MIN, T_MAX, TOLERANCE = 45.0, 55.0, 0.6   # one heater step + one bridge tick of overshoot
 
 
@@ -125,6 +127,79 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(
     assert "fail-safe mode LOCAL_HYSTERESIS: agent command" in bridge_text
     assert "lost MQTT broker" in bridge_text and "Traceback" not in bridge_text
     assert "restored u_prev=" in agent_text and "Traceback" not in agent_text
+
+
+def test_the_virtual_heater_closes_the_loop_with_the_bridge_and_the_agent(
+        ros_domain, dds_shm_cleanup, tmp_path, mqtt_broker, bridge_yaml, processes):
+    """Virtual heater, bridge and agent as a user starts them, on mosquitto, with one YAML. The
+    agent's band stops at 50.5 C, the bridge's at 55 C: a relay that goes off near 50.5 C and on
+    again, the tank never near 55 C, is the agent deciding on the virtual heater's readings."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+
+    from msg_schemas.contract import EWH_COMMAND
+    from msg_schemas.hardware import HEATER, live
+    from msg_schemas.rosnode import record_subscription
+
+    broker = mqtt_broker()
+    data = yaml.safe_load((ROOT / "ewh_control/hardware/config/virtual_heater.yaml").read_text())
+    data["poll"]["interval_s"] = 0.5
+    config = bridge_yaml(broker, data)
+    statuses = []   # (monotonic s, topic, JSON), what the virtual heater publishes
+    watcher = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-watcher")
+    watcher.username_pw_set(broker.user, broker.password)
+    watcher.on_connect = lambda c, u, f, rc, p: c.subscribe(f"{PREFIX}/status/#", qos=1)
+    watcher.on_message = lambda c, u, m: statuses.append((time.monotonic(), m.topic, json.loads(m.payload)))
+    watcher.connect("127.0.0.1", broker.port)
+    watcher.loop_start()
+    heater_log = tmp_path / "virtual_heater.log"
+    heater = processes.run([sys.executable, "-m", "ewh_control.hardware.virtual_heater", "--config", str(config),
+                            "--speedup", "240", "--draw-l-per-h", "20", "--t-init-c", "50.2"],
+                           heater_log, stdout=open(heater_log, "ab"))
+    processes.node("ewh_control.hardware.mqtt_bridge", tmp_path / "bridge.log", f"config:={config}",
+                   "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=3.0")
+    processes.node("ewh_control.agent_node", tmp_path / "agent.log", "clock_mode:=wall", "period_s:=1.0",
+                   "stale_s:=2.0", "controller:=rbc", "t_rbc_h:=0.0", "duration_h:=24.0", "t_max_c:=50.5")
+    rclpy.init()
+    probe = Node("probe")
+    commands, modes = [], []
+    probe.subs = [record_subscription(probe, live(EWH_COMMAND), commands.append),
+                  record_subscription(probe, HEATER, lambda v: modes.append(Mode(int(v["mode"]))))]
+    executor = EventsExecutor()
+    executor.add_node(probe)
+
+    def relay_states(t0):
+        """The relay states the virtual heater reported since t0, each change once."""
+        states = [s["output"] for t, topic, s in statuses if t >= t0 and topic.endswith("switch:0")]
+        return [state for state, before in zip(states, [None] + states) if state != before]
+
+    def cycled(states):   # on, off at the agent's T_max, on again
+        return True in states and states[states.index(True):][:3] == [True, False, True]
+
+    try:
+        deadline = time.monotonic() + 120   # a guard against a hang only
+        while not any(c["fallback"] == 0.0 for c in commands):
+            assert time.monotonic() < deadline and heater.poll() is None, heater_log.read_text()
+            executor.spin_once(timeout_sec=0.05)
+        t0 = time.monotonic()
+        while not cycled(relay_states(t0)):
+            assert time.monotonic() < deadline, (relay_states(t0), heater_log.read_text())
+            executor.spin_once(timeout_sec=0.05)
+        heater.send_signal(signal.SIGINT)
+        assert heater.wait(timeout=15) == 0
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        watcher.disconnect()
+        watcher.loop_stop()
+    temps = [s["tC"] for t, topic, s in statuses if t >= t0 and topic.endswith("temperature:100")]
+    print(f"relay {relay_states(t0)}, T_b within [{min(temps)}, {max(temps)}] C")
+    assert max(temps) < 52.5 and min(temps) > 48.0   # the agent's band rules, not the bridge's 55 C
+    assert any(c["u"] == 0.0 and c["u_policy"] == 1.0 and c["fallback"] == 0.0 for c in commands)  # its Eq. 10
+    assert Mode.AGENT in modes
+    text = heater_log.read_text()
+    assert "relay off" in text and "relay on" in text and "stopped" in text and "Traceback" not in text
 
 
 def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_readings(ros_domain, tmp_path):
@@ -262,6 +337,25 @@ def test_hardware_nodes_name_the_bad_parameter(ros_domain, module, params, named
     assert out.returncode == 2 and named in out.stderr and "Traceback" not in out.stderr
 
 
+def test_the_virtual_heater_says_in_one_line_what_stops_it(tmp_path):
+    with socket.socket() as s:   # bound, not listening: nothing answers on that port
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        cmd = [sys.executable, "-m", "ewh_control.hardware.virtual_heater"]
+        out = subprocess.run(cmd + ["--port", str(port)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip() == (f"error: cannot reach the MQTT broker at 127.0.0.1:{port}: Connection refused "
+                                  "(start mosquitto, or give --host/--port)")
+    bad = tmp_path / "heater.yaml"
+    bad.write_text("broker: {host: 127.0.0.1}\nrelay: {command_topic: x}\n")
+    for args, named in ((["--config", str(bad)], "relay.payload_on: required"),
+                        (["--speedup", "0"], "argument --speedup: must be within (0, 3600]")):
+        out = subprocess.run(cmd + args, capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert out.returncode == 2 and named in out.stderr and "Traceback" not in out.stderr, out.stderr
+    assert "--speedup" in subprocess.run(cmd + ["--help"], capture_output=True, text=True, timeout=60,
+                                         cwd=ROOT).stdout
+
+
 def test_the_mqtt_link_refuses_paho_mqtt_1_in_one_line(tmp_path):
     """paho-mqtt 1.x (Debian 12's python3-paho-mqtt is 1.6) lacks the 2.x callback API: a stand-in
     for the old package, found first on PYTHONPATH, has just its version and client module."""
@@ -270,9 +364,9 @@ def test_the_mqtt_link_refuses_paho_mqtt_1_in_one_line(tmp_path):
     (tmp_path / "paho/mqtt/__init__.py").write_text('__version__ = "1.6.1"\n')
     (tmp_path / "paho/mqtt/client.py").write_text("class Client:\n    pass\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
-    virtual = tmp_path / "heater.yaml"
-    virtual.write_text(SHELLY.read_text().replace("password_file:", "# password_file:").replace("username:", "# u:"))
-    for module, args in (("ewh_control.hardware.mqtt_bridge", ["--ros-args", "-p", f"config:={virtual}"]),):
+    virtual = ROOT / "ewh_control/hardware/config/virtual_heater.yaml"
+    for module, args in (("ewh_control.hardware.mqtt_bridge", ["--ros-args", "-p", f"config:={virtual}"]),
+                         ("ewh_control.hardware.virtual_heater", [])):
         out = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=60,
                              cwd=ROOT, env=env)
         assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr

@@ -4,10 +4,11 @@ Home Assistant for what arrives (ewh_control.hardware.bridge_core)."""
 import json
 from pathlib import Path
 
+import pytest
 import yaml
 
 from ewh_control.hardware import ha_discovery as ha
-from ewh_control.hardware.bridge_config import parse_config
+from ewh_control.hardware.bridge_config import load_config, parse_config
 from ewh_control.hardware.bridge_core import BridgeCore, Publish
 from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
 from ewh_sim.comfort import ComfortBand
@@ -175,3 +176,60 @@ def test_home_assistant_gets_every_state_again_after_its_restart_and_sees_a_sile
     assert late[ha.agent_availability(conf)] == "offline"
     assert late[ha.state_topic(conf, "command_reason")] == "fail-safe"
 
+
+# --- the virtual heater's device side (ewh_control.hardware.virtual_heater) ----------------------
+
+def test_the_virtual_heater_publishes_what_the_bridge_reads_in_each_configs_fields_and_units():
+    from ewh_control.hardware.virtual_heater import Device
+
+    for name in ("shelly_plus_1pm.yaml", "home_assistant.yaml", "virtual_heater.yaml"):
+        data = yaml.safe_load((ROOT / "ewh_control/hardware/config" / name).read_text())
+        data["broker"] = {"host": "127.0.0.1"}
+        config = parse_config(data)
+        statuses = Device(config).statuses({"relay_state": 1, "power": 2400.0, "t_backup": 51.26, "t_top": 53.0})
+        bridge = BridgeCore(config, Failsafe(ComfortBand(), PARAMS))
+        records = [r for topic, payload in statuses.items() for r in bridge.on_message(topic, payload, 10.0)]
+        state, heater = of(records, "state")[-1], of(records, "heater")[-1]
+        assert (state["t_backup_c"], heater["relay_on"], heater["p_ewh_w"]) == (51.3, 1.0, 2400.0), name
+        assert state["t_top_c"] == (53.0 if config.t_top is not None else 51.3), name
+    data["temperatures"]["t_top"] = {"topic": "x/probes", "field": "sensors.1.tF", "unit": "F"}
+    data["power"] = {"topic": "x/probes", "field": "sensors.0.p", "unit": "kW"}
+    statuses = Device(parse_config(data)).statuses({"relay_state": 0, "power": 1500.0, "t_backup": 50.0,
+                                                    "t_top": 60.0})
+    assert json.loads(statuses["x/probes"]) == {"sensors": [{"p": 1.5}, {"tF": 140.0}]}
+    data["power"] = {"topic": "x/probes", "unit": "kW"}    # a plain number where a JSON document goes
+    with pytest.raises(ValueError, match="x/probes"):
+        Device(parse_config(data))
+
+
+def test_the_virtual_heater_obeys_the_relay_commands_and_the_poll_and_plays_the_shipped_shelly():
+    from ewh_control.hardware.virtual_heater import Device
+
+    def device(name):
+        data = yaml.safe_load((ROOT / "ewh_control/hardware/config" / name).read_text())
+        data["broker"] = {"host": "127.0.0.1"}
+        return data, Device(parse_config(data))
+
+    shelly, virtual = device("shelly_plus_1pm.yaml"), device("virtual_heater.yaml")
+    assert {k: v for k, v in virtual[0].items() if k in ("relay", "power", "temperatures", "poll")} == {
+        k: v for k, v in shelly[0].items() if k in ("relay", "power", "temperatures", "poll")}
+    as_shipped = load_config(ROOT / "ewh_control/hardware/config/virtual_heater.yaml").broker
+    assert (as_shipped.host, as_shipped.port, as_shipped.username, as_shipped.tls) == ("127.0.0.1", 1883, None, None)
+    d = virtual[1]
+    assert d.subscriptions() == [RELAY, f"{PREFIX}/command"]
+    assert [d.command(RELAY, b"on"), d.command(RELAY, b"off\n"), d.command(RELAY, b"toggle"),
+            d.command(f"{PREFIX}/command", b"status_update"), d.command(TEMPERATURE, b"on")] == [
+        "on", "off", None, "poll", None]
+
+
+def test_the_virtual_heaters_draws_add_up_to_the_daily_volume_across_weeks():
+    from ewh_control.hardware.virtual_heater import WEEK_S, Draws
+
+    steady = Draws(0.0, 190.0, 36.0, seed=0)
+    assert steady.litres(0.0, 100.0) == 1.0
+    profile = Draws(1_700_000_000.0, 190.0, None, seed=3)
+    t = 1_700_000_000.0
+    assert abs(profile.litres(t, t + WEEK_S) - 7 * 190.0) < 1e-6
+    a, b, c = t + WEEK_S - 1000.0, t + WEEK_S + 10.0, t + 2 * WEEK_S + 5.0
+    assert abs(profile.litres(a, b) + profile.litres(b, c) - profile.litres(a, c)) < 1e-6
+    assert all(profile.litres(x, x + 30.0) >= 0.0 for x in range(int(t), int(t) + 86400, 3000))

@@ -27,7 +27,8 @@ BRUSSELS = ZoneInfo("Europe/Brussels")
 def test_hardware_core_imports_no_rclpy_and_no_paho():
     modules = ["ewh_control.hardware.failsafe", "ewh_control.hardware.bridge_config",
                "ewh_control.hardware.bridge_core", "ewh_control.hardware.state_store", "msg_schemas.wallclock",
-               "ewh_control.hardware.p1", "tariff_monitor.live"]
+               "ewh_control.hardware.p1", "tariff_monitor.live", "ewh_control.hardware.mqtt_client",
+               "ewh_control.hardware.virtual_heater"]   # paho only once a client is made
     code = f"import sys; import {', '.join(modules)}; print('rclpy' in sys.modules or 'paho' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
