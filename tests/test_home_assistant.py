@@ -359,9 +359,23 @@ def test_the_pause_reaches_the_relay_at_once_after_a_start_and_after_a_reconnect
     latencies["after the bridge's start"] = switch("ON", "on")
     switch("OFF", "off")
     broker.stop()
-    broker.start()   # empty: what Home Assistant gets now, the bridge published after it subscribed again
-    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and len(home.connected_at) >= 2
-             and ha.state_topic(conf, "command_reason") in [t for t, _ in home.history[home.connected_at[1]:]])
+    broker.start()   # empty, so each "online" Home Assistant gets now is an announcement of the bridge
+    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and len(home.connected_at) >= 2)
+
+    def announcements() -> int:
+        online = (ha.bridge_availability(conf), "online")
+        return home.history[home.connected_at[1]:].count(online)
+
+    # Home Assistant's birth message until the bridge answers it: then it has subscribed again
+    # (to the pause before the birth topic; its first "online" goes out before it subscribes, and
+    # what paho re-sends on a reconnect, before the bridge has seen it, may be a state)
+    deadline = time.monotonic() + 60
+    while announcements() < 2:
+        assert time.monotonic() < deadline, f"the bridge does not answer Home Assistant's birth\n{log.read_text()}"
+        home.client.publish(ha.birth_topic(conf), "online", qos=1)
+        answered_by = time.monotonic() + 1.0
+        while announcements() < 2 and time.monotonic() < answered_by:
+            time.sleep(0.01)
     latencies["after the broker came back"] = switch("ON", "on")
     processes.stop(bridge)
     home.close()
