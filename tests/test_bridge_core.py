@@ -161,6 +161,7 @@ def test_a_restarted_bridge_takes_the_pause_from_the_retained_switch_state():
     connected(bridge)
     bridge.on_message(ha.state_topic(conf, "agent_paused"), b"ON", 1.0)
     assert bridge.home.paused
+    assert [p.payload for p in published(bridge.tick(1.0, 0.5), RELAY)] == ["on"]   # at once, no reading yet
     assert ha.state_topic(conf, "agent_paused") not in of(connected(bridge, 5.0), "subscribe")
 
 
