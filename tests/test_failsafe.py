@@ -27,7 +27,8 @@ BRUSSELS = ZoneInfo("Europe/Brussels")
 def test_hardware_core_imports_no_rclpy_and_no_paho():
     modules = ["ewh_control.hardware.failsafe", "ewh_control.hardware.bridge_config",
                "ewh_control.hardware.bridge_core", "ewh_control.hardware.state_store", "msg_schemas.wallclock",
-               "ewh_control.hardware.p1", "tariff_monitor.live"]
+               "ewh_control.hardware.p1", "tariff_monitor.live", "ewh_control.hardware.mqtt_client",
+               "ewh_control.hardware.virtual_heater"]   # paho only once a client is made
     code = f"import sys; import {', '.join(modules)}; print('rclpy' in sys.modules or 'paho' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
@@ -141,6 +142,16 @@ def test_relay_link_after_a_reconnect_resends_but_holds_a_stale_reading_fallback
         assert not link.due(Output(1, mode, ""), 109.0, 0.0, None)   # readings may come yet
         assert link.due(Output(1, mode, ""), 110.0, 0.0, None)
     assert link.due(Output(1, Mode.LOCAL_HYSTERESIS, ""), 101.0, 0.0, None)
+
+
+def test_relay_link_never_holds_back_what_the_user_ordered_after_a_reconnect():
+    """The pause switch's relay on is APPLIANCE_THERMOSTAT too, but it is no stale-reading
+    fallback: it goes at once, however young the connection."""
+    link = RelayLink(republish_s=60.0, reading_timeout_s=120.0)
+    link.reconnected(100.0)
+    paused = Output(1, Mode.APPLIANCE_THERMOSTAT, "paused")
+    assert not link.due(paused, 100.5, 0.0, None)
+    assert link.due(paused, 100.5, 0.0, None, ordered=True)
 
 
 @pytest.mark.parametrize("field, value", [("command_timeout_s", 0.0), ("reading_timeout_s", math.nan),

@@ -28,7 +28,6 @@ import yaml
 from ewh_control.hardware import ha_discovery as ha
 from ewh_control.hardware.bridge_config import BridgeConfigError, parse_config
 from ewh_control.hardware.failsafe import Mode
-from test_bridge import MOSQUITTO, PASSWORD, ROOT, USER, Broker, MqttHeater, bridge_yaml, node, stop
 
 COMMON_KEYS = {"name", "unique_id", "device", "origin", "availability", "availability_mode",
                "availability_topic", "payload_available", "payload_not_available", "icon",
@@ -54,8 +53,7 @@ BINARY_SENSOR_CLASSES = {"battery", "battery_charging", "carbon_monoxide", "cold
 SWITCH_CLASSES = {"outlet", "switch"}
 ISO_4217 = re.compile(r"^[A-Z]{3}$")
 ID = re.compile(r"^[a-zA-Z0-9_-]+$")
-
-pytestmark = pytest.mark.skipif(not Path(MOSQUITTO).exists(), reason="mosquitto is not installed")
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def check_discovery(topic: str, payload: dict, prefix: str) -> str:
@@ -169,16 +167,25 @@ class HomeAssistantClient:
     """What Home Assistant's MQTT integration would see: every message under the discovery
     prefix and the bridge's base topic (the latest payload per topic)."""
 
-    def __init__(self, port: int, prefix: str, base: str):
+    def __init__(self, broker, prefix: str, base: str):
         self.lock = threading.Lock()
         self.latest: dict[str, str] = {}
         self.history: list[tuple[str, str]] = []
+        self.connected_at: list[int] = []   # len(history) at each connect
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="test-home-assistant")
-        self.client.username_pw_set(USER, PASSWORD)
-        self.client.on_connect = lambda c, u, f, rc, p: [c.subscribe(f"{t}/#", qos=1) for t in (prefix, base)]
+        self.client.username_pw_set(broker.user, broker.password)
+        self.client.reconnect_delay_set(0.1, 0.5)
+        self.client.on_connect = self.on_connect
         self.client.on_message = self.on_message
-        self.client.connect("127.0.0.1", port)
+        self.subscriptions = (prefix, base)
+        self.client.connect("127.0.0.1", broker.port)
         self.client.loop_start()
+
+    def on_connect(self, client, userdata, flags, reason, properties):
+        with self.lock:
+            self.connected_at.append(len(self.history))
+        for topic in self.subscriptions:
+            client.subscribe(f"{topic}/#", qos=1)
 
     def on_message(self, client, userdata, msg):
         with self.lock:
@@ -194,8 +201,8 @@ class HomeAssistantClient:
         self.client.loop_stop()
 
 
-def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(ros_domain, dds_shm_cleanup,
-                                                                               tmp_path):
+def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
+        ros_domain, dds_shm_cleanup, tmp_path, mqtt_broker, bridge_yaml, mqtt_heater, processes):
     import rclpy
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
@@ -205,18 +212,17 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
     from msg_schemas.hardware import live
     from msg_schemas.rosnode import record_publisher
 
-    broker = Broker(tmp_path)
+    broker = mqtt_broker()
     data = shelly_config()
-    path = bridge_yaml(tmp_path, broker, data)
+    path = bridge_yaml(broker, data)
     conf = parse_config(data).home_assistant
     base = conf.base
-    broker.start()
-    heater = MqttHeater(broker.port, draw_l_per_h=0.0, t_init_c=50.0)
-    home = HomeAssistantClient(broker.port, conf.discovery_prefix, base)
+    heater = mqtt_heater(broker, draw_l_per_h=0.0, t_init_c=50.0)
+    home = HomeAssistantClient(broker, conf.discovery_prefix, base)
     log = tmp_path / "bridge.log"
     bridge_params = (f"config:={path}", "tick_s:=0.05", "command_timeout_s:=2.0",
                      "reading_timeout_s:=2.0")
-    bridge = node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
+    bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
     rclpy.init()
     probe = Node("agent_and_tariff_stand_in")
     command_pub, tariff_pub = record_publisher(probe, live(EWH_COMMAND)), record_publisher(probe, TARIFF)
@@ -290,7 +296,7 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         bridge.wait(timeout=15)
         assert home.get(ha.bridge_availability(conf)) == "offline"
         n = len(home.history)
-        bridge = node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
+        bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, *bridge_params)
         wait_for("the restarted bridge online and still paused", lambda: (
             (ha.bridge_availability(conf), "online") in home.history[n:]
             and (ha.state_topic(conf, "command_reason"), "paused") in home.history[n:]))
@@ -307,7 +313,7 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         bridge.wait(timeout=10)
         wait_for("the last will", lambda: (ha.bridge_availability(conf), "offline") in home.history[n:], 10)
     finally:
-        stop(bridge)
+        processes.stop(bridge)
         probe.destroy_node()
         rclpy.try_shutdown()
         heater.close()
@@ -315,3 +321,63 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         broker.stop()
     text = log.read_text()
     assert "agent paused from Home Assistant" in text and "Traceback" not in text
+
+
+def test_the_pause_reaches_the_relay_at_once_after_a_start_and_after_a_reconnect(
+        ros_domain, tmp_path, mqtt_broker, bridge_yaml, mqtt_heater, processes):
+    """Home Assistant's pause, switched on just after the bridge connected and again just after the
+    broker came back, sends the relay on at the bridge's next tick (it waited reading_timeout_s,
+    120 s, left at its default here, after each connect). No agent: the bridge's own Eq. 10 keeps
+    the 56 C tank off until the pause. The latencies are printed (pytest -s), not asserted."""
+    broker = mqtt_broker()
+    data = shelly_config()
+    conf = parse_config(data).home_assistant
+    heater = mqtt_heater(broker, draw_l_per_h=0.0, t_init_c=56.0)
+    home = HomeAssistantClient(broker, conf.discovery_prefix, conf.base)
+    log = tmp_path / "bridge.log"
+    bridge = processes.node("ewh_control.hardware.mqtt_bridge", log, f"config:={bridge_yaml(broker, data)}")
+
+    def wait_for(what, predicate, timeout_s=60.0):
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}\n{log.read_text()}"
+            time.sleep(0.01)
+
+    def relay_since(t0: float, word: str) -> float | None:
+        return next((t for t, w in heater.received if t >= t0 and w == word), None)
+
+    def switch(word: str, relay: str) -> float:
+        """Seconds from Home Assistant's command to the relay command it causes."""
+        t0 = time.monotonic()
+        home.client.publish(ha.pause_command_topic(conf), word, qos=1)
+        wait_for(f"relay {relay} after pause {word} (well before reading_timeout_s)",
+                 lambda: relay_since(t0, relay) is not None, 20.0)
+        return relay_since(t0, relay) - t0
+
+    latencies = {}
+    wait_for("the bridge's Eq. 10 at T_max: relay off", lambda: relay_since(0.0, "off") is not None)
+    latencies["after the bridge's start"] = switch("ON", "on")
+    switch("OFF", "off")
+    broker.stop()
+    broker.start()   # empty, so each "online" Home Assistant gets now is an announcement of the bridge
+    wait_for("every client back on the broker", lambda: heater.subscribed >= 2 and len(home.connected_at) >= 2)
+
+    def announcements() -> int:
+        online = (ha.bridge_availability(conf), "online")
+        return home.history[home.connected_at[1]:].count(online)
+
+    # Home Assistant's birth message until the bridge answers it: then it has subscribed again
+    # (to the pause before the birth topic; its first "online" goes out before it subscribes, and
+    # what paho re-sends on a reconnect, before the bridge has seen it, may be a state)
+    deadline = time.monotonic() + 60
+    while announcements() < 2:
+        assert time.monotonic() < deadline, f"the bridge does not answer Home Assistant's birth\n{log.read_text()}"
+        home.client.publish(ha.birth_topic(conf), "online", qos=1)
+        answered_by = time.monotonic() + 1.0
+        while announcements() < 2 and time.monotonic() < answered_by:
+            time.sleep(0.01)
+    latencies["after the broker came back"] = switch("ON", "on")
+    processes.stop(bridge)
+    home.close()
+    print("pause -> relay command: " + ", ".join(f"{k} {v:.2f} s" for k, v in latencies.items()))
+    assert "Traceback" not in log.read_text()
