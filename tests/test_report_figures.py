@@ -4,7 +4,8 @@ stretched over the whole width."""
 import numpy as np
 from matplotlib.figure import Figure
 
-from ewh_control.experiment.report import MIN_GROUPS_SHOWN, grouped_bars, pearson_r
+from ewh_control.experiment.common import pearson_r
+from ewh_control.experiment.figures import MIN_GROUPS_SHOWN, grouped_bars
 
 
 def test_pearson_r_is_undefined_for_two_runs_and_defined_for_three():

@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ewh_control.experiment.common import LABELS, captured_pct, fmt, md_table, nan_mean
+
 LEARNERS = ("expert_ppo", "ppo")  # the online test year (stochastic, learning), as the paper
 GREEDY_LEARNERS = ("expert_ppo_greedy", "ppo_greedy")  # shown when present
 FAMILIES = {"rbc": r"rbc\d+", "mpc": r"mpc_\w+"}  # best variant per house by mean bill
-LABELS = {"expert_ppo": "expert PPO", "ppo": "PPO", "expert_ppo_greedy": "expert PPO, greedy",
-          "ppo_greedy": "PPO, greedy", "hc": "HC", "optimum": "optimum"}
 BILL_GOAL_PCT, MMP_GOAL_PCT = 90.0, 80.0
 
 
@@ -31,12 +31,6 @@ def best_variant(frame: pd.DataFrame, pattern: str) -> dict[str, str]:
     bills = rows.groupby(["house", "controller"])["bill_eur"].mean().reset_index()
     best = bills.loc[bills.groupby("house")["bill_eur"].idxmin()]
     return dict(zip(best.house, best.controller))
-
-
-def captured_pct(hc: float, x: float, optimum: float) -> float:
-    """Share (%) of the HC -> optimum saving that x captures; nan without a saving to capture."""
-    gap = hc - optimum
-    return 100.0 * (hc - x) / gap if gap > 0 else float("nan")
 
 
 def comfort_columns(frame: pd.DataFrame) -> list[str]:
@@ -63,10 +57,6 @@ def house_rows(frame: pd.DataFrame, house: str) -> dict[str, dict[str, float]]:
     return out
 
 
-def _f(value: float, decimals: int = 1, signed: bool = False) -> str:
-    return "–" if value is None or np.isnan(value) else f"{value:{'+' if signed else ''}.{decimals}f}"
-
-
 TRIED = ("What was tried towards these goals, with ablations over seeds (kept and not kept): "
          "[learning.md](../learning.md#expert-actor-ablations-issue-15) and "
          "[its shared output layer](../learning.md#shared-output-layer-in-pre-training-issue-15-departure-from-the-paper).")
@@ -80,36 +70,29 @@ def goal_section(frame: pd.DataFrame, houses: list[str]) -> str:
     header = (["house", "controller", "runs", "bill [EUR] (std)", "MMP [kW] (std)",
                "bill saving captured [%]", "MMP saving captured [%]"]
               + [f"{c} (HC)" for c in comfort])
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    table = []
     shares: dict[str, dict[str, list[float]]] = {}
     for house, rows in per_house.items():
         hc, opt = rows.get("hc"), rows.get("optimum")
         for key, r in rows.items():
             if key == "hc":
                 continue
-            label = LABELS.get(key, f"{key.upper()} ({r['variant']})")
+            label = f"{key.upper()} ({r['variant']})" if key in FAMILIES else LABELS[key]
             bill_share = captured_pct(hc["bill"], r["bill"], opt["bill"]) if hc and opt else float("nan")
             mmp_share = captured_pct(hc["mmp"], r["mmp"], opt["mmp"]) if hc and opt else float("nan")
             shares.setdefault(key, {"bill": [], "mmp": []})
             shares[key]["bill"].append(bill_share)
             shares[key]["mmp"].append(mmp_share)
-            cells = [house, label, str(r["n"]), f"{r['bill']:.2f} ({_f(r['bill_std'], 2)})",
-                     f"{r['mmp']:.3f} ({_f(r['mmp_std'], 3)})", _f(bill_share), _f(mmp_share)]
-            cells += [f"{_f(r[c])} ({_f(hc[c]) if hc else '–'})" for c in comfort]
-            lines.append("| " + " | ".join(cells) + " |")
-    means = ["| controller | bill saving captured, mean over houses [%] | MMP saving captured [%] |",
-             "|---|---|---|"]
-    for key, s in shares.items():
-        means.append(f"| {LABELS.get(key, key.upper())} | {_f(_nan_mean(s['bill']))} | "
-                     f"{_f(_nan_mean(s['mmp']))} |")
-    return "\n\n".join(["## Issue #15 goals", "\n".join(lines), "\n".join(means),
+            cells = [house, label, str(r["n"]), f"{r['bill']:.2f} ({fmt(r['bill_std'], 2)})",
+                     f"{r['mmp']:.3f} ({fmt(r['mmp_std'], 3)})", fmt(bill_share), fmt(mmp_share)]
+            cells += [f"{fmt(r[c])} ({fmt(hc[c]) if hc else '–'})" for c in comfort]
+            table.append(cells)
+    means = md_table(["controller", "bill saving captured, mean over houses [%]", "MMP saving captured [%]"],
+                     [[LABELS.get(key, key.upper()), fmt(nan_mean(s["bill"])), fmt(nan_mean(s["mmp"]))]
+                      for key, s in shares.items()])
+    return "\n\n".join(["## Issue #15 goals", md_table(header, table), means,
                         "\n".join(f"- {s}" for s in goal_status(per_house, shares, comfort)),
                         TRIED])
-
-
-def _nan_mean(values: list[float]) -> float:
-    values = [v for v in values if not np.isnan(v)]
-    return float(np.mean(values)) if values else float("nan")
 
 
 def goal_status(per_house: dict, shares: dict, comfort: list[str]) -> list[str]:
@@ -133,16 +116,16 @@ def goal_status(per_house: dict, shares: dict, comfort: list[str]) -> list[str]:
              and not r["expert_ppo"]["bill_std"] < r["ppo"]["bill_std"]]
     out.append("G2 expert PPO's bill spread below PPO's on every house: "
                + ("reached" if not wider else "not reached (" + "; ".join(wider) + ")"))
-    learners = {k: _nan_mean(shares[k]["bill"]) for k in LEARNERS if k in shares}
+    learners = {k: nan_mean(shares[k]["bill"]) for k in LEARNERS if k in shares}
     defined = {k: v for k, v in learners.items() if not np.isnan(v)}
     if defined:
         better = max(defined, key=defined.get)
-        bill, mmp = defined[better], _nan_mean(shares[better]["mmp"])
+        bill, mmp = defined[better], nan_mean(shares[better]["mmp"])
         reached = bill >= BILL_GOAL_PCT and mmp >= MMP_GOAL_PCT
         out.append(f"G3 better learner ({LABELS[better]}) captures >= {BILL_GOAL_PCT:.0f} % of the bill "
                    f"and >= {MMP_GOAL_PCT:.0f} % of the MMP saving: "
                    + ("reached" if reached else "not reached")
-                   + f" ({bill:.1f} % and {_f(mmp)} %)")
+                   + f" ({bill:.1f} % and {fmt(mmp)} %)")
     else:
         out.append("G3 captured shares: no optimum rows, not measured")
     worse = [f"{h} {LABELS[k]} {c} {r[k][c]:.1f} vs HC {r['hc'][c]:.1f}"
