@@ -38,7 +38,7 @@ from ewh_control.experiment.common import (
 )
 from ewh_sim.household import HouseholdData
 from ewh_sim.load import LOCAL_TZ
-from tariff_monitor.tariff import ewh_self_consumption_w
+from tariff_monitor.tariff import ewh_self_consumption_w, net_power_w
 
 COLORS = {"hc": "tab:blue", "rbc": "tab:orange", "ppo": "tab:green", "expert_ppo": "tab:red"}
 YARD_COLORS = {"mpc_persistence": "tab:purple", "mpc_clearsky": "tab:brown", "mpc_perfect": "tab:pink"}
@@ -47,7 +47,7 @@ WINDOW_DAYS = 3  # as in the paper's Fig. 2
 DPI = 100
 
 
-def save_png(fig: Figure, path: Path) -> None:
+def save_png(fig: Figure, path: Path) -> Figure:
     """Render with Agg in memory and write atomically as a 256-colour palette PNG: these
     flat-colour plots look the same at about a third of the size (they are committed)."""
     rgba = io.BytesIO()
@@ -56,6 +56,7 @@ def save_png(fig: Figure, path: Path) -> None:
     png = io.BytesIO()
     Image.open(rgba).convert("RGB").quantize(256).save(png, format="png", optimize=True)
     write_atomically(path, png.getvalue())
+    return fig
 
 
 def local_months(house: HouseholdData) -> np.ndarray:
@@ -96,30 +97,38 @@ def example_windows(houses: dict[str, HouseholdData]) -> tuple[list[tuple], list
     return windows, skipped
 
 
+def net_power_kw(house: HouseholdData, trace: dict, part: slice) -> np.ndarray:
+    """P_net = P_ewh + P_D - P_PV [kW] of each step in `part` (Eq. 5): what the meter bills."""
+    return net_power_w(trace["p_ewh_w"][part], house.load_w[part], house.pv_w[part]) / 1000.0
+
+
 def days_figure(path: Path, houses: dict[str, HouseholdData], traces: dict, best: dict[str, str],
-                band: dict, windows: list[tuple]) -> None:
-    """Fig. 2: per window, the net uncontrollable load (load - PV), when the element of HC, best
-    RBC and expert PPO was on (one row each: 2.4 kW step lines would hide one another), and the
-    tank's backup temperature in the comfort band."""
+                band: dict, windows: list[tuple]) -> Figure:
+    """Fig. 2: per window, the net power P_net (Eq. 5) of HC, best RBC and expert PPO over the
+    household's own net load P_D - P_PV, when each one's element was on (one row each: their
+    2.4 kW steps can hide one another above), and the backup sensor T_b in the comfort band."""
     shown = (("hc", "hc", ":"), ("rbc", None, "--"), ("expert_ppo", "expert_ppo", "-"))
-    fig = Figure(figsize=(9, 4.2 * len(windows)), layout="constrained")
-    axes = fig.subplots(3 * len(windows), 1, gridspec_kw={"height_ratios": [2, 0.8, 1.4] * len(windows)})
+    fig = Figure(figsize=(9, 4.4 * len(windows)), layout="constrained")
+    axes = fig.subplots(3 * len(windows), 1, gridspec_kw={"height_ratios": [2.2, 0.8, 1.2] * len(windows)})
     for i, (title, name, k0, n) in enumerate(windows):
         ax_p, ax_u, ax_t = axes[3 * i:3 * i + 3]
         house, part = houses[name], slice(k0, k0 + n)
         step_h = house.step_s / 3600.0
         hours = np.arange(n) * step_h
-        net_kw = (house.load_w[part] - house.pv_w[part]) / 1000.0
-        ax_p.fill_between(hours, net_kw, step="post", color="0.75")
+        edges = np.arange(n + 1) * step_h
+        ax_p.stairs(net_power_w(0.0, house.load_w[part], house.pv_w[part]) / 1000.0, edges, fill=True,
+                    color="0.82", label="P_D - P_PV (without the heater)")
         ax_p.axhline(0.0, color="black", linewidth=0.6)
         labels = []
         for row, (c, key, style) in enumerate(shown):
             trace = traces[(name, key or best[name])]
+            label = controller_label(c, name, best)
+            ax_p.stairs(net_power_kw(house, trace, part), edges, color=COLORS[c], linestyle=style,
+                        linewidth=1.0, label=f"P_net, {label}")
             on = np.flatnonzero(trace["p_ewh_w"][part] > 0)
             ax_u.broken_barh([(k * step_h, step_h) for k in on], (row - 0.35, 0.7), color=COLORS[c])
-            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c],
-                      label=controller_label(c, name, best))
-            labels.append(controller_label(c, name, best))
+            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c], label=label)
+            labels.append(label)
         for limit, label in ((band["t_min_c"], "T_min"), (band["t_max_c"], "T_max")):
             ax_t.axhline(limit, color="grey", linewidth=0.8, linestyle="--")
             ax_t.annotate(f"{label} {limit:g} C", (1.0, limit), xycoords=("axes fraction", "data"),
@@ -127,19 +136,19 @@ def days_figure(path: Path, houses: dict[str, HouseholdData], traces: dict, best
         start = datetime.fromtimestamp(house.stamp_s(k0), LOCAL_TZ)
         end = start + timedelta(seconds=n * house.step_s - 1)
         ax_p.set_title(f"{name}, {title}: {start:%d %b} - {end:%d %b %Y}", fontsize=10)
-        ax_p.set_ylabel("net load\n(load - PV) [kW]")
+        ax_p.set_ylabel("net power\nP_net (Eq. 5) [kW]")
+        low, high = ax_p.get_ylim()
+        ax_p.set_ylim(low, high + 0.3 * (high - low))  # headroom: the legend sits above the lines
+        ax_p.legend(fontsize=7, loc="upper center", ncol=2, frameon=False)
         ax_u.set_yticks(range(len(shown)), labels, fontsize=7)
         ax_u.set_ylim(len(shown) - 0.5, -0.5)
         ax_u.set_title("element on", fontsize=8, loc="left")
-        ax_t.set_ylabel("T_backup [C]")
+        ax_t.set_ylabel("T_b, backup sensor\n(mid-height) [C]")
         ax_t.set_xlabel(f"hours from {start:%d %b %H:%M} local time")
-        low, high = ax_t.get_ylim()
-        ax_t.set_ylim(low, high + 0.35 * (high - low))  # headroom: the legend sits above the lines
-        ax_t.legend(fontsize=7, loc="upper center", ncol=3, frameon=False)
         for ax in (ax_p, ax_u, ax_t):
-            ax.set_xlim(0, hours[-1] + step_h)
+            ax.set_xlim(0, edges[-1])
             ax.set_xticks(np.arange(0, hours[-1] + 1, 12))
-    save_png(fig, path)
+    return save_png(fig, path)
 
 
 MIN_GROUPS_SHOWN = 6
@@ -160,7 +169,7 @@ def grouped_bars(ax, groups: list[str], values: dict[str, list[float]],
 
 
 def year_figure(path: Path, runs: pd.DataFrame, traces: dict, house: HouseholdData,
-                best: dict[str, str]) -> None:
+                best: dict[str, str]) -> Figure:
     """Fig. 3 for one house: monthly peak (mean ± std over runs), the monthly EWH
     self-consumption ratio (run 0: the grid keeps one trace per controller), and the month's PV
     and load energy and mean hot-water draw."""
@@ -197,10 +206,10 @@ def year_figure(path: Path, runs: pd.DataFrame, traces: dict, house: HouseholdDa
     ax_dhw.legend(fontsize=7, loc="upper right")
     ax_in.tick_params(axis="x", labelrotation=45)
     fig.suptitle(f"{house.name}: test-phase months", fontsize=10)
-    save_png(fig, path)
+    return save_png(fig, path)
 
 
-def houses_figure(path: Path, stats: pd.DataFrame, houses: list[str]) -> None:
+def houses_figure(path: Path, stats: pd.DataFrame, houses: list[str]) -> Figure:
     """Fig. 4: MMP, self-consumption ratio and bill per house (and their mean), ± std over runs."""
     fig = Figure(figsize=(9, 8), layout="constrained")
     groups = houses + ["mean"]
@@ -212,31 +221,60 @@ def houses_figure(path: Path, stats: pd.DataFrame, houses: list[str]) -> None:
         ax.set_ylabel(heading)
     fig.axes[0].legend(fontsize=7, ncol=4)
     fig.suptitle("test phase per house (RBC: best t_RBC per house; error bars: std over runs)", fontsize=10)
-    save_png(fig, path)
+    return save_png(fig, path)
 
 
-def scatter_figure(path: Path, runs: pd.DataFrame, houses: list[str]) -> None:
-    """Fig. 5: per PPO variant, each run's pre-training final-year vs test mean reward, by house."""
-    fig = Figure(figsize=(9, 4), layout="constrained")
-    for ax, c in zip(fig.subplots(1, 2, sharey=True), ("ppo", "expert_ppo")):
+RUN_LABEL_GAP_PX = 3  # horizontal room kept between two run labels in one row
+
+
+def scatter_figure(path: Path, runs: pd.DataFrame, houses: list[str]) -> Figure:
+    """Fig. 5: per PPO variant, each run's pre-training final-year vs test mean reward, by house.
+
+    Both panels share their axes. A run's agents on every house start from one pre-trained
+    agent, so each run is a column of points: its number is written once, above the column, in
+    the first row of labels where it overlaps no other (deterministic, no label on a point)."""
+    fig = Figure(figsize=(9, 4.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    for ax, c in zip(axes, ("ppo", "expert_ppo")):
         rows = runs[runs.controller == c]
         for h in houses:
             g = rows[rows.house == h]
             ax.scatter(g.pretrain_final_year_reward_kw, g.test_mean_reward_kw, s=16, label=h)
-            for run, x, y in zip(g.run, g.pretrain_final_year_reward_kw, g.test_mean_reward_kw):
-                ax.annotate(str(run), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
         mean_r = nan_mean(list(house_pearson_r(runs, c).values()))
         r_text = (f"mean per-house Pearson r = {mean_r:.2f}" if not np.isnan(mean_r) else
                   f"Pearson r undefined\n(fewer than {MIN_RUNS_FOR_R} runs per house)")
         ax.set_title(f"{LABELS[c]}: {r_text}", fontsize=9)
         ax.set_xlabel("pre-training final-year mean reward [kW]")
         ax.xaxis.set_major_locator(MaxNLocator(4))
-    fig.axes[0].set_ylabel("test mean reward [kW]")
-    fig.axes[0].legend(fontsize=7)
-    save_png(fig, path)
+    axes[0].set_ylabel("test mean reward [kW]")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=7)
+    fig.draw_without_rendering()  # the layout, hence the axes' widths in pixels, is now final
+    rows_used = [_label_runs(ax, runs[runs.controller == c]) for ax, c in zip(axes, ("ppo", "expert_ppo"))]
+    low, high = axes[0].get_ylim()
+    band = 0.055 * max(rows_used) + 0.03  # the axes' top share the label rows take
+    axes[0].set_ylim(low, low + (high - low) / (1.0 - band))
+    return save_png(fig, path)
 
 
-def curves_figure(path: Path, curves: dict[str, dict[str, np.ndarray]]) -> None:
+def _label_runs(ax, rows: pd.DataFrame) -> int:
+    """Write each run's number above its column (in axes fraction from the top, rows 0.055
+    apart), each in the first row where it keeps RUN_LABEL_GAP_PX from the labels already there;
+    the number of rows used."""
+    renderer = ax.figure.canvas.get_renderer()
+    columns = rows.groupby("run", sort=True).pretrain_final_year_reward_kw.first().sort_values()
+    row_ends: list[float] = []  # right edge [px] of the last label of each row
+    for run, x in columns.items():
+        text = ax.annotate(str(run), (x, 1.0), xycoords=("data", "axes fraction"), xytext=(0, -3),
+                           textcoords="offset points", ha="center", va="top", fontsize=7)
+        box = text.get_window_extent(renderer)
+        row = next((i for i, end in enumerate(row_ends) if box.x0 >= end + RUN_LABEL_GAP_PX), len(row_ends))
+        row_ends[row:row + 1] = [box.x1]
+        text.xy = (x, 1.0 - 0.055 * row)
+    return max(1, len(row_ends))
+
+
+def curves_figure(path: Path, curves: dict[str, dict[str, np.ndarray]]) -> Figure:
     """Pre-training learning curves: per-update mean reward (running mean over the last year's
     updates) and policy entropy against simulated years, one line per seed, per PPO actor."""
     fig = Figure(figsize=(9, 6), layout="constrained")
@@ -256,7 +294,7 @@ def curves_figure(path: Path, curves: dict[str, dict[str, np.ndarray]]) -> None:
     ax_e.set_xlabel("simulated pre-training years")
     ax_r.legend(fontsize=7)
     fig.suptitle("pre-training learning curves (one line per seed)", fontsize=10)
-    save_png(fig, path)
+    return save_png(fig, path)
 
 
 def share_figure(path: Path, values: dict, houses: list[str]) -> Figure:
@@ -276,6 +314,6 @@ def share_figure(path: Path, values: dict, houses: list[str]) -> Figure:
     fig.axes[0].legend(fontsize=7, ncol=6, loc="upper center")
     fig.suptitle("saving captured, (HC - X) / (HC - optimum); 100 % = the perfect-foresight optimum",
                  fontsize=10)
-    save_png(fig, path)
+    return save_png(fig, path)
 
 

@@ -19,8 +19,10 @@ import io
 import sys
 from collections import Counter
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
+from zoneinfo import ZoneInfo
 
 import numpy as np
 
@@ -28,8 +30,12 @@ from ewh_control.atomic import write_atomically, write_json_atomically
 from ewh_control.recording.bag import RecordingError, describe_contents, describe_gaps, read_log, step_gaps
 from ewh_control.simulation import Trace, format_summary, summarize
 from ewh_sim.comfort import ComfortBand
+from ewh_sim.load import LOCAL_TZ
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
 from tariff_monitor.tariff import TariffMeter, TariffParams
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 STEP_RECORDS = (HOUSEHOLD, EWH_STATE, EWH_COMMAND, EWH_POWER)
 DEFAULT_STEP_S = 900.0
@@ -123,47 +129,51 @@ def analyze(path: Path, tariff: TariffParams = TariffParams(), band: ComfortBand
     return summary, log.warnings + warnings, log
 
 
-def parse_time(text: str) -> float:
-    """ISO 8601 date or time as UTC epoch seconds (a time without zone is UTC)."""
+def parse_time(text: str, tz: ZoneInfo = LOCAL_TZ) -> float:
+    """ISO 8601 date or time as UTC epoch seconds; a time without zone is the house's local time
+    `tz` (Europe/Brussels, the tariff's months and every other plot and report of the project)."""
     try:
         t = datetime.fromisoformat(text)
     except ValueError:
         raise ValueError(f"not an ISO 8601 date/time: {text!r} (e.g. 2021-06-01 or "
                          "2021-06-01T12:00)") from None
     if t.tzinfo is None:
-        t = t.replace(tzinfo=timezone.utc)
+        t = t.replace(tzinfo=tz)
     return t.timestamp()
 
 
-def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
-                band: ComfortBand = ComfortBand(), run_name: str = "recording") -> int:
-    """PV, load and EWH power, and the tank temperatures (comfort band dashed) over [start, end),
-    titled with `run_name` (the launcher's folder names carry house and controller)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def window_figure(log: RunLog, start_s: float, end_s: float, band: ComfortBand = ComfortBand(),
+                  run_name: str = "recording", tz: ZoneInfo = LOCAL_TZ) -> tuple[Figure, int]:
+    """(figure, steps) of PV, load and EWH power, and the tank temperatures (comfort band dashed)
+    over [start, end), on a time axis in local time `tz`, titled with `run_name` (the launcher's
+    folder names carry house and controller)."""
+    from matplotlib.dates import AutoDateLocator, ConciseDateFormatter  # only a plot needs them
+    from matplotlib.figure import Figure
+
+    def local(stamp_s: float) -> datetime:
+        return datetime.fromtimestamp(stamp_s, tz)
 
     def series(record, name):
         rows = sorted((s, v[name]) for s, v in log.steps[record.topic].items() if start_s <= s < end_s)
-        return ([datetime.fromtimestamp(s, timezone.utc) for s, _ in rows], [v for _, v in rows])
+        return [local(s) for s, _ in rows], [v for _, v in rows]
 
     t_in, _ = series(HOUSEHOLD, "pv_w")
     if not t_in:
         known = sorted(log.steps[HOUSEHOLD.topic])
-        span = (f"{datetime.fromtimestamp(known[0], timezone.utc):%Y-%m-%d %H:%M} to "
-                f"{datetime.fromtimestamp(known[-1], timezone.utc):%Y-%m-%d %H:%M} UTC"
+        span = (f"{local(known[0]):%Y-%m-%d %H:%M} to {local(known[-1]):%Y-%m-%d %H:%M} local time ({tz})"
                 if known else "no household inputs at all")
         raise RecordingError(f"no recorded step in the chosen window; the recording covers {span}")
-    fig, (ax_p, ax_t) = plt.subplots(2, 1, sharex=True, figsize=(11, 6))
+    fig = Figure(figsize=(11, 6), layout="tight")
+    ax_p, ax_t = fig.subplots(2, 1, sharex=True)
     for record, name, label in ((HOUSEHOLD, "pv_w", "PV"), (HOUSEHOLD, "load_w", "load"),
                                 (EWH_POWER, "p_ewh_w", "EWH")):
         t, v = series(record, name)
         ax_p.step(t, np.asarray(v) / 1000.0, where="post", label=label)
     ax_p.set_ylabel("mean power per step [kW]")
     ax_p.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)  # beside, not over, the data
-    ax_p.set_title(f"{run_name}: {datetime.fromtimestamp(start_s, timezone.utc):%Y-%m-%d %H:%M} to "
-                   f"{datetime.fromtimestamp(end_s, timezone.utc):%Y-%m-%d %H:%M} UTC", fontsize=10)
-    for name, label in (("t_top_c", "top layer"), ("t_bottom_c", "bottom layer (backup sensor)"),
+    ax_p.set_title(f"{run_name}: {local(start_s):%Y-%m-%d %H:%M} to {local(end_s):%Y-%m-%d %H:%M} "
+                   f"local time ({tz})", fontsize=10)
+    for name, label in (("t_top_c", "top layer"), ("t_backup_c", "backup sensor T_b (mid-height)"),
                         ("t_mean_c", "mean")):
         ax_t.plot(*series(EWH_STATE, name), label=label)
     for limit, label in ((band.t_min_c, "T_min"), (band.t_max_c, "T_max")):
@@ -171,16 +181,24 @@ def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
         ax_t.annotate(f"{label} {limit:g} C", (0.0, limit), xycoords=("axes fraction", "data"),
                       xytext=(3, 2), textcoords="offset points", fontsize=7, color="grey")
     ax_t.set_ylabel("temperature [C]")
-    ax_t.set_xlabel("UTC")
+    ax_t.set_xlabel(f"local time ({tz})")
+    locator = AutoDateLocator(tz=tz)  # matplotlib's dates are UTC unless told otherwise
+    ax_t.xaxis.set_major_locator(locator)
+    ax_t.xaxis.set_major_formatter(ConciseDateFormatter(locator, tz=tz))
     ax_t.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.tight_layout()
+    return fig, len(t_in)
+
+
+def plot_window(log: RunLog, start_s: float, end_s: float, out: Path,
+                band: ComfortBand = ComfortBand(), run_name: str = "recording") -> int:
+    """window_figure written to `out` as PNG (atomically); the number of steps plotted."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig, steps = window_figure(log, start_s, end_s, band, run_name)
     png = io.BytesIO()
-    try:
-        fig.savefig(png, format="png", dpi=100)
-    finally:
-        plt.close(fig)
+    FigureCanvasAgg(fig).print_png(png)
     write_atomically(out, png.getvalue())
-    return len(t_in)
+    return steps
 
 
 def parse_args(argv=None):
@@ -188,7 +206,7 @@ def parse_args(argv=None):
     p.add_argument("mcap", type=Path, help="a recording (.mcap) of a run")
     p.add_argument("--json", type=Path, help="also write the summary to this JSON file (atomically)")
     p.add_argument("--plot", nargs=2, metavar=("START", "END"),
-                   help="plot this window (ISO 8601, UTC unless a zone is given)")
+                   help="plot this window (ISO 8601; local time, Europe/Brussels, unless a zone is given)")
     p.add_argument("--out", type=Path, help="PNG file of the plot (required with --plot)")
     p.add_argument("--namespace", metavar="NS",
                    help="the loop to analyze, for a recording of several namespaces (default: "
