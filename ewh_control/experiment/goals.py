@@ -6,10 +6,12 @@ MMP with their spread over runs, its share of the HC -> optimum saving captured,
 then where each goal stands, with the margin when it is missed:
 - G1: expert PPO's mean bill and MMP below PPO's, the best RBC's and the best MPC's on every house;
 - G2: expert PPO's run-to-run bill spread (std over runs) below PPO's on every house;
-- G3: the better learner captures >= 90 % of the bill saving and >= 80 % of the MMP saving,
-  on average over the houses;
+- G3: the better learner (of the higher bill share; expert PPO on a tie) captures >= 90 % of
+  the bill saving and >= 80 % of the MMP saving, on average over the houses (a house where the
+  optimum saves nothing has no share and is left out);
 - G4: no learner has more comfort violations than HC on any house, for every comfort_* column.
 "Best" RBC or MPC is the variant (rbc10.., mpc_<forecast>) of lowest mean bill on that house.
+"Below" is strict: a tie misses G1 and G2; a share at a G3 threshold reaches it; G4 allows a tie.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ BILL_GOAL_PCT, MMP_GOAL_PCT = 90.0, 80.0
 
 
 def best_variant(frame: pd.DataFrame, pattern: str) -> dict[str, str]:
-    """house -> the controller matching `pattern` of lowest mean bill there."""
+    """house -> the controller matching `pattern` of lowest mean bill there (on a tie, the
+    first by name)."""
     rows = frame[frame.controller.str.fullmatch(pattern)]
     bills = rows.groupby(["house", "controller"])["bill_eur"].mean().reset_index()
     best = bills.loc[bills.groupby("house")["bill_eur"].idxmin()]
