@@ -1,6 +1,7 @@
 """Redraw a full-grid report's days.png and scatter.png without the grid's work folder.
 
     python -m ewh_control.experiment.refigure [--report docs/experiment] [--work runs/refigure]
+    python -m ewh_control.experiment.refigure --scatter-only    # runs.csv alone: seconds
 
 A fresh clone has the report (runs.csv) but not the grid's work folder (checkpoints, traces):
 scatter.png needs runs.csv alone; days.png needs the run-0 traces of HC, each house's best RBC
@@ -75,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--report", type=Path, default=Path("docs/experiment"), help="report folder with runs.csv")
     p.add_argument("--work", type=Path, default=Path("runs/refigure"), help="re-run traces and checkpoints")
+    p.add_argument("--scatter-only", action="store_true", help="redraw scatter.png alone (from runs.csv)")
     args = p.parse_args(argv)
     try:
         frame = pd.read_csv(args.report / "runs.csv")  # pandas 3 parses floats to the last bit
@@ -90,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     best = best_rbc(frame)
     figures.scatter_figure(args.report / "scatter.png", main_runs(frame, best), names)
+    if args.scatter_only:
+        print(f"redrew {args.report / 'scatter.png'}")
+        return 0
     try:
         houses, traces, windows = example_traces(frame, args.work, band)
     except ValueError as err:
