@@ -9,7 +9,8 @@ node does, so the bill equals the live one to the last bit. Missing or unreadabl
 gaps in the steps are reported by name; they never stop the analysis of what is there. A
 recording made before a record grew fields (bag.EARLIER_FIELDS: /ewh/power's u_applied and
 decided_by since 2026-12-15) is analysed all the same, with a note; what the missing fields
-would tell (the steps the plant's backup decided) is reported unknown (None).
+would tell (the steps the plant's backup decided) is reported unknown (None). The plot's window
+and time axis are the house's local time (Europe/Brussels) unless the window names a zone.
 """
 
 from __future__ import annotations
