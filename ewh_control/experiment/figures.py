@@ -127,7 +127,7 @@ def days_figure(path: Path, houses: dict[str, HouseholdData], traces: dict, best
                         linewidth=1.0, label=f"P_net, {label}")
             on = np.flatnonzero(trace["p_ewh_w"][part] > 0)
             ax_u.broken_barh([(k * step_h, step_h) for k in on], (row - 0.35, 0.7), color=COLORS[c])
-            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c], label=label)
+            ax_t.plot(hours, trace["t_backup_c"][part], linestyle=style, color=COLORS[c])  # legend: above
             labels.append(label)
         for limit, label in ((band["t_min_c"], "T_min"), (band["t_max_c"], "T_max")):
             ax_t.axhline(limit, color="grey", linewidth=0.8, linestyle="--")
