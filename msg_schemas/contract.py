@@ -92,7 +92,7 @@ HOUSEHOLD = Record(
 EWH_STATE = Record(
     "ewh/state",
     ("stamp_s", "t_top_c", "t_bottom_c", "t_backup_c", "t_mean_c"),
-    "Tank temperatures [C] at the step start: layers, backup sensor T_b (Eq. 10), mean mu^T (Eq. 7).",
+    "Tank temperatures [C] at the step start: layers, backup sensor T_b (mid-height, Eq. 10), mean mu^T (Eq. 7).",
 )
 EWH_COMMAND = Record(
     "ewh/command",

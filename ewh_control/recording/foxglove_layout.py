@@ -146,7 +146,7 @@ def layout(band: ComfortBand = ComfortBand(), ns: str = "/") -> dict:
         "Plot!temperatures": plot("Tank temperatures with the comfort band [C]", stamp(EWH_STATE, ns), [
             series(path(EWH_STATE, "t_top_c", ns), "top layer t_top_c", "#e8590c"),
             series(path(EWH_STATE, "t_bottom_c", ns), "bottom layer t_bottom_c", "#1c7ed6"),
-            series(path(EWH_STATE, "t_backup_c", ns), "backup sensor T_b t_backup_c (Eq. 10)", "#2f9e44"),
+            series(path(EWH_STATE, "t_backup_c", ns), "backup sensor T_b (mid-height) t_backup_c (Eq. 10)", "#2f9e44"),
             series(f"{BAND_TOPIC}.t_min_c", f"T_min {band.t_min_c:g} C", "#868e96", thin=True),
             series(f"{BAND_TOPIC}.t_max_c", f"T_max {band.t_max_c:g} C", "#495057", thin=True),
         ], "C"),
