@@ -33,6 +33,7 @@ setup(
             "replay = ewh_control.recording.replay:main",
             "analyze = ewh_control.recording.analyze:main",
             "mqtt_bridge = ewh_control.hardware.mqtt_bridge:main",
+            "virtual_heater = ewh_control.hardware.virtual_heater:main",
             "p1_reader = ewh_control.hardware.p1_reader:main",
             "foxglove = ewh_control.foxglove_node:main",
         ],

@@ -31,7 +31,7 @@ def test_colcon_build_installs_the_ros_executables(tmp_path):
     assert (site / "msg_schemas" / "fastdds.xml").is_file()             # the nodes' Fast DDS profile
     for name in ("config/simulation.yaml", "config/real_heater.yaml", "launch/simulation.launch.py"):
         assert (install / "share" / "ewh_control" / name).is_file(), name
-    for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader", "foxglove"):
+    for exe in ("recorder", "replay", "analyze", "mqtt_bridge", "p1_reader", "foxglove", "virtual_heater"):
         assert os.access(install / "lib" / "ewh_control" / exe, os.X_OK), exe
     # the installed agent runs from the install space (here: refusing a bad parameter)
     env = dict(os.environ, PYTHONPATH=str(site))
