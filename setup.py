@@ -1,13 +1,12 @@
 """ament_python package `ewh_control`: one ROS package holding the four Python packages."""
-from setuptools import setup
+from setuptools import find_packages, setup
 
 PACKAGE = "ewh_control"
 
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=["ewh_control", "ewh_control.control", "ewh_control.learning", "ewh_control.hardware",
-              "ewh_control.recording", "ewh_control.experiment", "ewh_control.planning", "ewh_sim", "tariff_monitor", "msg_schemas"],
+    packages=find_packages(include=["ewh_control", "ewh_control.*", "ewh_sim", "tariff_monitor", "msg_schemas"]),
     package_data={"ewh_sim": ["data/*.npz", "data/*.csv"], "ewh_control.hardware": ["config/*.yaml"],
                   "ewh_control.learning": ["policies/*.safetensors"], "msg_schemas": ["fastdds.xml"]},
     data_files=[
@@ -24,18 +23,18 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "agent = ewh_control.agent_node:main",
+            "agent = ewh_control.agent.node:main",
             "plant = ewh_sim.plant_node:main",
             "playback = ewh_sim.playback_node:main",
             "tariff_monitor = tariff_monitor.monitor_node:main",
-            "simulate = ewh_control.launch:main",
+            "simulate = ewh_control.launch.single:main",
             "recorder = ewh_control.recording.recorder_node:main",
-            "replay = ewh_control.recording.replay:main",
+            "replay = ewh_control.launch.replay:main",
             "analyze = ewh_control.recording.analyze:main",
             "mqtt_bridge = ewh_control.hardware.mqtt_bridge:main",
             "virtual_heater = ewh_control.hardware.virtual_heater:main",
             "p1_reader = ewh_control.hardware.p1_reader:main",
-            "foxglove = ewh_control.foxglove_node:main",
+            "foxglove = ewh_control.foxglove.node:main",
         ],
     },
 )

@@ -48,7 +48,7 @@ def child(backend: str, obs_file: str) -> None:
     import rclpy
     from rclpy.parameter import Parameter
 
-    from ewh_control.agent_node import AgentNode
+    from ewh_control.agent.node import AgentNode
     from ewh_control.control.decision import Observation, decide
 
     rclpy.init()
@@ -90,7 +90,7 @@ def child(backend: str, obs_file: str) -> None:
 
 def year_of_observations(house: str, days: float, path: Path) -> int:
     """A closed-loop run of the shipped policy on `house`: every step's agent observation."""
-    from ewh_control.simulation import make_scenario, run_in_process
+    from ewh_control.simulation.in_process import make_scenario, run_in_process
 
     trace = run_in_process(make_scenario(house, days=days, controller="ppo")).trace
     u_prev = np.concatenate([[0.0], trace.u[:-1]])

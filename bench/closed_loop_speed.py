@@ -41,7 +41,7 @@ GOALS = {"separate processes": 2000, "one process": 4000, "in-process": 20000}  
 _IN_PROCESS = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
-from ewh_control.simulation import make_scenario, run_in_process
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 days, controller, repeat = float(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 run_in_process(make_scenario(days=1, controller=controller))  # warm-up: loads, compiled kernel
 scenario = make_scenario(days=days, controller=controller)
@@ -65,7 +65,7 @@ def launcher_run(tree: Path, days: float, one_process: bool, controller: str) ->
     """(steps/s as the launcher reports it, CPU s of the launcher and its nodes) of one run."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "summary.json"
-        cmd = [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--json", str(out),
+        cmd = [sys.executable, "-m", "ewh_control.launch.single", "--days", str(days), "--json", str(out),
                "--no-record", "--controller", controller] + (["--one-process"] if one_process else [])
         cpu = _children_cpu_s()
         subprocess.run(cmd, cwd=tree, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

@@ -24,7 +24,7 @@ import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from ewh_control.recording.bag import read_log  # noqa: E402
+from ewh_control.recording.bag_reader import read_log  # noqa: E402
 from msg_schemas.contract import RECORDS  # noqa: E402
 from msg_schemas.convert import to_msg  # noqa: E402
 from msg_schemas.rosnode import record_publisher  # noqa: E402

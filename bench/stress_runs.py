@@ -21,7 +21,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from test_stress import Probe, child, launch, renice, run_problems, start_hogs, stop_hogs  # noqa: E402
 
-SLOW_NODES = ("ewh_control.recording.recorder_node", "ewh_control.agent_node",
+SLOW_NODES = ("ewh_control.recording.recorder_node", "ewh_control.agent.node",
               "tariff_monitor.monitor_node", "ewh_sim.playback_node", "ewh_sim.plant_node")
 
 

@@ -78,13 +78,13 @@ def nodes_and_topics(ax) -> None:
 def layers(ax) -> None:
     ax.set_title("Package layers (imports point down only)", fontsize=11, weight="bold")
     rows = [
-        (4.6, [("ewh_control", "agent_node, agent (core), controllers, simulation, launch\n"
-                "control/ learning/ planning/ hardware/ recording/ experiment/\n"
-                "(hardware: mqtt_bridge over bridge_core; recording: replay over replay_core)")]),
+        (4.6, [("ewh_control", "rooms, top down: launch, experiment > simulation, recording,\n"
+                "foxglove, hardware > agent (core, registry, state_store, node) >\n"
+                "planning > learning > control (Eq. 10), scoring (summary), atomic")]),
         (2.6, [("ewh_sim", "tank, plant, plant_loop, comfort (Eq. 10)\nhousehold data, plant and playback nodes"),
                ("tariff_monitor", "tariff (Eq. 1-3, 5, 6), metering,\nlive inputs, monitor node")]),
-        (0.6, [("msg_schemas", "contract: topics, fields, QoS; convert, lockstep (StepJoin,\n"
-                "StepTally), wallclock periods, rosnode helpers")]),
+        (0.6, [("msg_schemas", "contract: topics, fields, QoS, convert; node framework:\n"
+                "lockstep (StepJoin, StepTally), wallclock, rosnode, params, discovery")]),
     ]
     for y, packages in rows:
         n = len(packages)
@@ -98,7 +98,7 @@ def layers(ax) -> None:
         arrow(ax, (x, 3.95), (x, 3.25))
         arrow(ax, (x, 1.95), (x, 1.25))
     ax.text(0.2, -0.55, "A test (tests/test_layers.py) reads every import from the source, lazy ones\n"
-            "included, and fails on an upward import or a cycle. Core code (physics,\n"
+            "included, and fails on an upward import or a cycle of modules or rooms. Core code (physics,\n"
             "tariff, controllers, trainer, agent core, bridge core) imports no rclpy.", fontsize=7.5, va="top")
     ax.set_xlim(0, 8.0)
     ax.set_ylim(-1.4, 6.1)

@@ -20,10 +20,11 @@ No summary here (that is the launcher's collector): the tariff monitor publishes
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 PACKAGE = "ewh_control"
 PARAMS_FILE = ("config", "simulation.yaml")   # under the package's share folder
@@ -36,10 +37,10 @@ NODES = {"plant": ("plant", "ewh_plant"), "playback": ("playback", "household_pl
 
 
 def launch_nodes(context):
-    from ewh_control import launch as launcher
-    from ewh_control import params_file
-    from ewh_control.controllers import controller_class
-    from ewh_control.simulation import make_scenario
+    from ewh_control.agent.registry import controller_class
+    from ewh_control.launch import params_file
+    from ewh_control.launch import single as launcher
+    from ewh_control.simulation.in_process import make_scenario
 
     argv = ["--no-record"]
     for name, option in ARGUMENTS.items():

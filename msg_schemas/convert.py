@@ -15,7 +15,6 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from msg_schemas.contract import QosSpec, Record
 
-
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: plain CDR, little endian
 _CLOCK_CDR = struct.Struct("<iI")  # a Clock's sec, nanosec after the header
 

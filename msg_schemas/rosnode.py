@@ -288,7 +288,8 @@ def parameter_lines(node: Node) -> list[str]:
     for name, param, descriptor in zip(names, node.get_parameters(names), node.describe_parameters(names)):
         value = param.value
         kind = type(value).__name__ if value is not None else "unset"
-        text = descriptor.description or ("use the namespace's clock (simulated time)" if name == "use_sim_time" else "")
+        sim_time = "use the namespace's clock (simulated time)" if name == "use_sim_time" else ""
+        text = descriptor.description or sim_time
         for span in (*descriptor.integer_range, *descriptor.floating_point_range):
             ends = [v if abs(v) not in (INT_MAX, math.inf) else "" for v in (span.from_value, span.to_value)]
             text += f" [range {ends[0]}..{ends[1]}]"

@@ -127,7 +127,8 @@ def _running_sum(total: float, values: np.ndarray) -> float:
 
 
 class TariffMeter:
-    """Streaming accumulator of quarter-hour metering; the ROS tariff monitor node and the in-process simulation both use it.
+    """Streaming accumulator of quarter-hour metering; the ROS tariff monitor node and the
+    in-process simulation both use it.
 
     Each interval starts at a UTC epoch stamp and belongs to the local calendar month
     (``params.timezone``) of that start. Only per-month peaks and counts and a few sums

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import pwd
+import re
 import shutil
 import signal
 import socket
@@ -21,6 +22,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import paho.mqtt.client as mqtt
 import pytest
@@ -371,3 +373,71 @@ def mqtt_heater():
     yield start
     for heater in heaters:
         heater.close()
+
+
+# --- the ROS loop and the launcher, as several test modules drive them ------------------------
+
+ABORTS = ("Traceback", "terminate called", "Fatal Python error", "KeyboardInterrupt", "Aborted")
+PROGRESS = re.compile(r"simulating: +\d+%\|[^|]*\| (\d+)/(\d+) steps, at (\d{4}-\d\d-\d\d \d\d:\d\d) "
+                      r"\[[\d:]+<[\d:?]+, +[\d.?]+ ?(step/s|s/step)\]")
+
+
+class ChildOutput:
+    """Collects a stream of a child process in a thread, so a test can wait for a pattern."""
+
+    def __init__(self, stream):
+        self.text, self.lock = "", threading.Lock()
+        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream) -> None:
+        for chunk in iter(lambda: stream.read1(4096) if hasattr(stream, "read1") else stream.read(1), b""):
+            with self.lock:
+                self.text += chunk.decode(errors="replace")
+
+    def wait_for(self, predicate, timeout_s: float, what: str):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                found = predicate(self.text)
+            if found:
+                return found
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}; output so far:\n{self.text[-3000:]}")
+
+
+@pytest.fixture
+def launcher_output():
+    """(ChildOutput, PROGRESS, ABORTS): watch a launcher's stream, read its progress bar, and the
+    words that mean a process died badly."""
+    return ChildOutput, PROGRESS, ABORTS
+
+
+@pytest.fixture
+def ros_run():
+    """run(scenario, one_process, first_day=0, days=2, **plant params) -> the launcher's ROS run
+    of `scenario` (trace, the tariff monitor's last summary, ...), on the test's domain."""
+    from ewh_control.launch.run import run_ros
+    from ewh_control.launch.single import node_parameters
+
+    def run(scenario, one_process, first_day=0.0, days=2.0, **plant):
+        args = SimpleNamespace(house="default", seed=0, first_day=first_day, days=days, step_timeout=1.0)
+        params = node_parameters(scenario, args)
+        params["plant"].update(plant)
+        result = run_ros(scenario, params, one_process, timeout=120.0, log_level="warn")
+        assert result is not None, "the ROS run did not complete"
+        return result
+
+    return run
+
+
+@pytest.fixture
+def run_node():
+    """run(module, *params) -> the finished process of one node started with `-p` params."""
+    def run(module, *params):
+        cmd = [sys.executable, "-m", module, "--ros-args"]
+        for p in params:
+            cmd += ["-p", p]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
+
+    return run

@@ -1,4 +1,4 @@
-"""The agent's decision core and its two clocks, without ROS (ewh_control.agent)."""
+"""The agent's decision core and its two clocks, without ROS (ewh_control.agent.core)."""
 
 import logging
 import math
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ewh_control.agent import AgentCore, LockstepAgent, PeriodAgent
-from ewh_control.controllers import make_controller
-from ewh_control.hardware import state_store
+from ewh_control.agent import state_store
+from ewh_control.agent.core import AgentCore, LockstepAgent, PeriodAgent
+from ewh_control.agent.registry import make_controller
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.wallclock import check_period
 
@@ -30,7 +30,7 @@ def household(stamp_s, pv_w=0.0, load_w=300.0):
 
 
 def test_the_core_imports_no_rclpy():
-    code = "import sys, ewh_control.agent; print('rclpy' in sys.modules)"
+    code = "import sys, ewh_control.agent.core; print('rclpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
 

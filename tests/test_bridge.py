@@ -50,7 +50,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(
     heater = mqtt_heater(broker, paced=True)
     procs = {"bridge": processes.node("ewh_control.hardware.mqtt_bridge", bridge_log, f"config:={config}",
                                       "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=1.0"),
-             "agent": processes.node("ewh_control.agent_node", agent_log, *agent_params)}
+             "agent": processes.node("ewh_control.agent.node", agent_log, *agent_params)}
     rclpy.init()
     probe = Node("probe")
     events, commands = [], []   # (monotonic s, record)
@@ -83,7 +83,7 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(
         assert local["command_age_s"] >= 5.0     # not before the command is older than its limit
         wait_for("the bridge to switch the relay on its own", lambda: heater.switches_since(t_local) >= 1, 30)
 
-        procs["agent"] = processes.node("ewh_control.agent_node", agent_log, *agent_params)
+        procs["agent"] = processes.node("ewh_control.agent.node", agent_log, *agent_params)
         t_restart = time.monotonic()
         wait_for("the restarted agent to rule again", lambda: Mode.AGENT in mode_since(t_restart), 60)
 
@@ -159,7 +159,7 @@ def test_the_virtual_heater_closes_the_loop_with_the_bridge_and_the_agent(
                            heater_log, stdout=open(heater_log, "ab"))
     processes.node("ewh_control.hardware.mqtt_bridge", tmp_path / "bridge.log", f"config:={config}",
                    "tick_s:=0.05", "command_timeout_s:=5.0", "reading_timeout_s:=3.0")
-    processes.node("ewh_control.agent_node", tmp_path / "agent.log", "clock_mode:=wall", "period_s:=1.0",
+    processes.node("ewh_control.agent.node", tmp_path / "agent.log", "clock_mode:=wall", "period_s:=1.0",
                    "stale_s:=2.0", "controller:=rbc", "t_rbc_h:=0.0", "duration_h:=24.0", "t_max_c:=50.5")
     rclpy.init()
     probe = Node("probe")
@@ -208,8 +208,8 @@ def test_wall_clock_agent_decides_on_period_boundaries_and_is_safe_on_stale_read
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control.agent_node import AgentNode
-    from ewh_control.hardware import state_store
+    from ewh_control.agent import state_store
+    from ewh_control.agent.node import AgentNode
     from msg_schemas.contract import EWH_COMMAND, EWH_STATE
     from msg_schemas.convert import to_msg
     from msg_schemas.hardware import HEATER, live
@@ -283,7 +283,7 @@ def test_agent_refuses_bad_wall_clock_parameters(ros_domain, tmp_path, params, n
     bad = tmp_path / "agent.state"
     bad.write_bytes(b"EWHSTATE1\n" + b"0" * 64 + b"\nPK broken")
     params = [p.format(bad=bad) for p in params]
-    cmd = [sys.executable, "-m", "ewh_control.agent_node", "--ros-args"] + [a for p in params for a in ("-p", p)]
+    cmd = [sys.executable, "-m", "ewh_control.agent.node", "--ros-args"] + [a for p in params for a in ("-p", p)]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 2 and named.format(bad=bad) in out.stderr and "Traceback" not in out.stderr
 
@@ -297,7 +297,7 @@ def test_a_second_agent_on_the_same_state_file_is_refused(ros_domain, tmp_path, 
     lock = tmp_path / "agent.state.lock"
 
     def agent(name):
-        return [sys.executable, "-m", "ewh_control.agent_node", "--ros-args", "-p", f"clock_mode:={clock_mode}",
+        return [sys.executable, "-m", "ewh_control.agent.node", "--ros-args", "-p", f"clock_mode:={clock_mode}",
                 "-p", f"state_file:={name}"]
 
     def start_holding(name):
@@ -327,7 +327,8 @@ def test_a_second_agent_on_the_same_state_file_is_refused(ros_domain, tmp_path, 
 @pytest.mark.parametrize("module, params, named", [
     ("ewh_control.hardware.mqtt_bridge", [], "parameter config"),
     ("ewh_control.hardware.mqtt_bridge", ["config:=/nonexistent.yaml"], "/nonexistent.yaml: cannot read"),
-    ("ewh_control.hardware.mqtt_bridge", ["config:=ewh_control/hardware/config/home_assistant.yaml"], "broker.password_file"),
+    ("ewh_control.hardware.mqtt_bridge", ["config:=ewh_control/hardware/config/home_assistant.yaml"],
+     "broker.password_file"),
     ("ewh_control.hardware.p1_reader", ["source:=dongle:23"], "parameter source"),
     ("tariff_monitor.monitor_node", ["clock_mode:=wall", "step_s:=7.0"], "period_s"),
 ])

@@ -6,6 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = ["package.xml", "setup.py", "setup.cfg", "resource", "ewh_control", "ewh_sim",
                  "tariff_monitor", "msg_schemas", "config", "launch"]

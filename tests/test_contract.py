@@ -10,7 +10,6 @@ from std_msgs.msg import Float64MultiArray
 
 from msg_schemas import contract
 from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, EWH_STATE, RECORDS, DecidedBy
-from msg_schemas.hardware import GRID, HEATER
 from msg_schemas.convert import (
     SchemaError,
     clock_cdr,
@@ -22,6 +21,7 @@ from msg_schemas.convert import (
     to_cdr,
     to_msg,
 )
+from msg_schemas.hardware import GRID, HEATER
 from msg_schemas.lockstep import StepJoin, StepTally, step_index
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
+from ewh_control.agent.registry import CONTROLLERS, controller_class, make_controller
 from ewh_control.control.decision import Observation, decide
 from ewh_control.control.rules import HysteresisController
-from ewh_control.controllers import CONTROLLERS, controller_class, make_controller
 from ewh_sim.comfort import ComfortBand, backup_action
 
 BAND = ComfortBand()
@@ -130,8 +130,8 @@ def test_ppo_controller_names_a_bad_checkpoint(tmp_path):
 
 def test_a_thermostat_agent_imports_neither_torch_scipy_nor_the_planner():
     """The registry resolves names lazily: the agent node running hc loads only what hc needs."""
-    probe = ("import sys; import ewh_control.agent_node; "
-             "from ewh_control.controllers import make_controller; make_controller('hc'); "
+    probe = ("import sys; import ewh_control.agent.node; "
+             "from ewh_control.agent.registry import make_controller; make_controller('hc'); "
              "heavy = ('torch', 'scipy', 'ewh_control.planning', 'ewh_control.learning'); "
              "print(sorted({m for m in sys.modules if m.startswith(heavy)}))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,

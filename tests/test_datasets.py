@@ -6,7 +6,7 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_control.simulation import make_scenario
+from ewh_control.simulation.in_process import make_scenario
 from ewh_sim import datasets
 from ewh_sim.datasets import BUILTIN_HOUSES, SHIPPED_HOUSES, builtin_house
 

@@ -5,13 +5,14 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
+from ewh_control.agent.registry import make_controller
 from ewh_control.control.decision import Observation
-from ewh_control.controllers import make_controller
 from ewh_control.learning.env import EWHVecEnv, actor_input, critic_input
 from ewh_control.learning.gym_env import EWHGymEnv
 from ewh_control.learning.mdp import reward_kw, state
 from ewh_control.learning.ppo import PPO, PPOConfig, p_on
-from ewh_control.simulation import make_scenario, meter_trace, run_in_process
+from ewh_control.scoring.summary import meter_trace
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.forecast import house_forecast_features
 

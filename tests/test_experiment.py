@@ -16,6 +16,8 @@ from ewh_control.experiment import grid as experiment
 from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffParams
 
+pytestmark = pytest.mark.slow
+
 PRESET = experiment.PRESETS["quick"]
 FIGURES = ("days.png", "year.png", "houses.png", "scatter.png", "learning.png", "share.png")
 YARDSTICKS = ["optimum"] + [f"mpc_{f}" for f in PRESET.mpc_forecasts]  # rows with a trace
@@ -149,7 +151,7 @@ def test_a_constructed_run_gives_its_comfort_violations_to_runs_csv():
 
 def _table_cell(report: str, house: str, controller: str, column: int) -> float:
     """The mean (before any ±) in `column` of the metrics table row of (house, controller)."""
-    line = next(l for l in report.splitlines() if l.startswith(f"| {house} | {controller} |"))
+    line = next(row for row in report.splitlines() if row.startswith(f"| {house} | {controller} |"))
     return float(line.split("|")[column + 1].split("±")[0])
 
 
@@ -171,13 +173,13 @@ def test_report_tables_are_the_csv_means(grid):
     hc = frame[frame.controller == "hc"].set_index("house").bill_eur
     change = np.mean([100 * (expert[expert.house == h].bill_eur.mean() - hc[h]) / hc[h]
                       for h in PRESET.houses])
-    line = next(l for l in report.splitlines() if l.startswith("| bill | HC |"))
+    line = next(row for row in report.splitlines() if row.startswith("| bill | HC |"))
     assert float(line.split("|")[-3]) == round(change, 2)
     assert line.split("|")[-2].strip() == "-14.51"
     # the greedy table: the expert's greedy rows' mean bill over runs on house1
     greedy = frame[(frame.controller == "expert_ppo_greedy") & (frame.house == "house1")]
     section = report[report.index("## Stochastic vs greedy"):]
-    line = next(l for l in section.splitlines() if l.startswith("| house1 | expert PPO | 2 | "))
+    line = next(row for row in section.splitlines() if row.startswith("| house1 | expert PPO | 2 | "))
     assert float(line.split("|")[6].split("±")[0]) == round(greedy.bill_eur.mean(), 2)
 
 
@@ -188,11 +190,11 @@ def test_captured_share_table_is_computed_from_the_csv(grid):
     bill = {(r.house, r.controller): float(r.bill_eur) for r in frame.itertuples()}
     mmp = {(r.house, r.controller): float(r.mmp_kw) for r in frame.itertuples() if r.mmp_kw != ""}
     section = report[report.index("## Share of the HC -> optimum saving captured"):]
-    header = next(l for l in section.splitlines() if l.startswith("| house |"))
+    header = next(row for row in section.splitlines() if row.startswith("| house |"))
     columns = [c.strip() for c in header.split("|")[1:-1]]
     shares = []
     for h in PRESET.houses:
-        line = next(l for l in section.splitlines() if l.startswith(f"| {h} |"))
+        line = next(row for row in section.splitlines() if row.startswith(f"| {h} |"))
         cells = [c.strip() for c in line.split("|")[1:-1]]
         for metric, values in (("bill", bill), ("MMP", mmp)):
             gap = values[(h, "hc")] - values[(h, "optimum")]
@@ -204,7 +206,7 @@ def test_captured_share_table_is_computed_from_the_csv(grid):
             assert float(cell) == round(100 * share)
             if metric == "bill":
                 shares.append(share)
-    mean = next(l for l in section.splitlines() if l.startswith("| mean |"))
+    mean = next(row for row in section.splitlines() if row.startswith("| mean |"))
     assert float([c.strip() for c in mean.split("|")[1:-1]][columns.index("MPC persistence bill")]) == round(
         100 * np.mean(shares))
     # the optimum's bound is the row below every controller's bill on its house (ROS-free check)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ewh_control.hardware import state_store
+from ewh_control.agent import state_store
 from ewh_control.hardware.bridge_config import BridgeConfigError, load_config, parse_config
 from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode, Output, RelayLink, legionella_window_start
 from ewh_sim.comfort import ComfortBand
@@ -26,7 +26,7 @@ BRUSSELS = ZoneInfo("Europe/Brussels")
 
 def test_hardware_core_imports_no_rclpy_and_no_paho():
     modules = ["ewh_control.hardware.failsafe", "ewh_control.hardware.bridge_config",
-               "ewh_control.hardware.bridge_core", "ewh_control.hardware.state_store", "msg_schemas.wallclock",
+               "ewh_control.hardware.bridge_core", "ewh_control.agent.state_store", "msg_schemas.wallclock",
                "ewh_control.hardware.p1", "tariff_monitor.live", "ewh_control.hardware.mqtt_client",
                "ewh_control.hardware.virtual_heater"]   # paho only once a client is made
     code = f"import sys; import {', '.join(modules)}; print('rclpy' in sys.modules or 'paho' in sys.modules)"
@@ -256,7 +256,7 @@ def test_state_round_trip_and_atomic_replace(tmp_path):
 
 def _holder(path: Path) -> subprocess.Popen:
     """Another process holding the lock of state file `path` until its stdin closes."""
-    code = ("import sys; from ewh_control.hardware import state_store; state_store.lock(sys.argv[1]); "
+    code = ("import sys; from ewh_control.agent import state_store; state_store.lock(sys.argv[1]); "
             "print('locked', flush=True); sys.stdin.read()")
     proc = subprocess.Popen([sys.executable, "-c", code, str(path)], cwd=ROOT, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)

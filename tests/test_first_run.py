@@ -10,7 +10,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from datetime import datetime
 from pathlib import Path
@@ -21,40 +20,16 @@ import pandas as pd
 import pytest
 from mcap.reader import make_reader
 
-from ewh_control import launch
-from ewh_control.recording.bag import read_log
-from ewh_control.simulation import make_scenario, run_in_process
+from ewh_control.launch import single as launch
+from ewh_control.recording.bag_reader import read_log
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from ewh_sim.household import default_house
 from msg_schemas.contract import EWH_POWER
 
 ROOT = Path(__file__).resolve().parents[1]
-ABORTS = ("Traceback", "terminate called", "Fatal Python error", "KeyboardInterrupt", "Aborted")
 PROGRESS = re.compile(r"simulating: +\d+%\|[^|]*\| (\d+)/(\d+) steps, at (\d{4}-\d\d-\d\d \d\d:\d\d) "
                       r"\[[\d:]+<[\d:?]+, +[\d.?]+ ?(step/s|s/step)\]")
 
-
-class Output:
-    """Collects a stream of a child process in a thread, so a test can wait for a pattern."""
-
-    def __init__(self, stream):
-        self.text, self.lock = "", threading.Lock()
-        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self.thread.start()
-
-    def _read(self, stream) -> None:
-        for chunk in iter(lambda: stream.read1(4096) if hasattr(stream, "read1") else stream.read(1), b""):
-            with self.lock:
-                self.text += chunk.decode(errors="replace")
-
-    def wait_for(self, predicate, timeout_s: float, what: str):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                found = predicate(self.text)
-            if found:
-                return found
-            time.sleep(0.05)
-        raise AssertionError(f"timed out waiting for {what}; output so far:\n{self.text[-3000:]}")
 
 BRUSSELS = ZoneInfo("Europe/Brussels")
 
@@ -75,12 +50,13 @@ def _measured_csv(path: Path, quarters: int, drop: range = range(0)) -> Path:
 
 
 @pytest.mark.parametrize("one_process", [False, True])
-def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(ros_domain, dds_shm_cleanup,
+def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(launcher_output, ros_domain, dds_shm_cleanup,
                                                                        tmp_path, one_process):
     """SIGINT once steps ran: exit 130, no traceback or abort anywhere, a closed MCAP, and a
     summary of exactly the steps that ran (its element energy equals the recording's)."""
+    Output, PROGRESS, ABORTS = launcher_output
     runs = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "ewh_control.launch", "--controller", "hc", "--runs-dir", str(runs),
+    cmd = [sys.executable, "-m", "ewh_control.launch.single", "--controller", "hc", "--runs-dir", str(runs),
            "--domain-id", str(ros_domain)] + (["--one-process"] if one_process else [])
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)  # its own group, as a shell job
@@ -126,13 +102,14 @@ def test_ctrl_c_stops_the_run_cleanly_and_summarizes_the_part_that_ran(ros_domai
 # --- a node that cannot start ------------------------------------------------------------------
 
 
-def test_a_node_that_fails_at_start_shows_only_its_own_error(ros_domain, dds_shm_cleanup, tmp_path):
+def test_a_node_that_fails_at_start_shows_only_its_own_error(launcher_output, ros_domain, dds_shm_cleanup, tmp_path):
     """The Foxglove port is taken: that error, and the launcher's, are all the user reads; the
     nodes the launcher then stops, some still importing, print no traceback. Nothing was
     recorded, so no run folder stays. A port out of range is refused before anything starts."""
+    Output, PROGRESS, ABORTS = launcher_output
     import socket
 
-    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc", "--no-progress",
+    cmd = [sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--controller", "hc", "--no-progress",
            "--runs-dir", str(tmp_path / "runs"), "--domain-id", str(ros_domain)]
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
@@ -267,13 +244,13 @@ def test_node_executables_list_their_parameters_on_help_and_exit(tmp_path, exe):
 
 def test_help_applies_the_given_parameters(tmp_path):
     """The parameters listed are those the given values declare (rbc on the wall clock)."""
-    out = subprocess.run([sys.executable, "-m", "ewh_control.agent_node", "--help", "--ros-args", "-p",
+    out = subprocess.run([sys.executable, "-m", "ewh_control.agent.node", "--help", "--ros-args", "-p",
                           "controller:=rbc", "-p", "clock_mode:=wall"], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "  t_rbc_h (float, 11.0): " in out.stdout and "  period_s (float, 900.0): " in out.stdout
     assert "  controller (str, 'rbc'): " in out.stdout
-    replay = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", "--ros-args", "--help"],
+    replay = subprocess.run([sys.executable, "-m", "ewh_control.launch.replay", "--ros-args", "--help"],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert replay.returncode == 0 and "  recording (str, ''): " in replay.stdout, replay.stderr
 
@@ -286,8 +263,9 @@ def test_help_applies_the_given_parameters(tmp_path):
     ("recorder", ["output:=OUT/r_0.mcap"], "output='OUT/r_0.mcap'"),
     ("p1_reader", ["source:=tcp://127.0.0.1:9"], "source='tcp://127.0.0.1:9'"),
 ])
-def test_nodes_log_their_effective_parameters_once_and_stop_cleanly_on_sigint(
+def test_nodes_log_their_effective_parameters_once_and_stop_cleanly_on_sigint(launcher_output,
         ros_domain, dds_shm_cleanup, tmp_path, exe, params, shown):
+    Output, PROGRESS, ABORTS = launcher_output
     params = [p.replace("OUT", str(tmp_path)) for p in params]
     shown = shown.replace("OUT", str(tmp_path))
     cmd = [sys.executable, "-m", entry_points()[exe], "--ros-args"]
@@ -318,7 +296,7 @@ def test_in_process_nodes_log_at_the_chosen_level_from_the_start(ros_domain, tmp
     """--one-process builds the nodes in the launcher: at the default level (warn) none of their
     start-up lines shows (the playback's used to, built before its level was set); at info each
     shows, the playback's with the house's local date."""
-    cmd = [sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc", "--no-record",
+    cmd = [sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--controller", "hc", "--no-record",
            "--one-process", "--no-progress", "--domain-id", str(ros_domain)]
     quiet = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert quiet.returncode == 0 and "[INFO]" not in quiet.stderr, quiet.stderr
@@ -385,10 +363,11 @@ def _alive(pid: int) -> bool:
     return fields[0] != "Z"
 
 
-def test_nodes_stop_by_themselves_when_the_launcher_is_killed(ros_domain, dds_shm_cleanup, tmp_path):
+def test_nodes_stop_by_themselves_when_the_launcher_is_killed(launcher_output, ros_domain, dds_shm_cleanup, tmp_path):
     """SIGKILL leaves the launcher no chance to stop its nodes (in their own process groups):
     each sees its launcher gone and stops, rather than waiting forever."""
-    cmd = [sys.executable, "-m", "ewh_control.launch", "--controller", "hc", "--no-record",
+    Output, PROGRESS, ABORTS = launcher_output
+    cmd = [sys.executable, "-m", "ewh_control.launch.single", "--controller", "hc", "--no-record",
            "--domain-id", str(ros_domain)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     err = Output(proc.stderr)

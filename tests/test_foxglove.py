@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from ewh_control import foxglove_v1
-from ewh_control.recording import foxglove_layout
+from ewh_control.foxglove import layout as foxglove_layout
+from ewh_control.foxglove import v1 as foxglove_v1
 from msg_schemas import hardware
 from msg_schemas.contract import CLOCK, RECORDS, resolve
 
@@ -236,10 +236,10 @@ def test_one_port_serves_a_run_to_clients_of_both_subprotocols(ros_domain, tmp_p
     """A foxglove.sdk.v1 client (the Foxglove app) and a foxglove.websocket.v1 client (Lichtblick)
     on the same port at once: each decodes, with the advertised schemas, the values the loop
     published (the run's recording holds them)."""
-    from ewh_control.recording.bag import read_log
+    from ewh_control.recording.bag_reader import read_log
 
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.launch", "--days", "10", "--controller", "hc",
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.launch.single", "--days", "10", "--controller", "hc",
                              "--runs-dir", str(tmp_path), "--no-progress", "--foxglove", str(port)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -319,14 +319,14 @@ def test_foxglove_node_serves_only_localhost_and_forwards_what_it_receives(ros_d
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control import foxglove_node
+    from ewh_control.foxglove import node as foxglove_node
     from msg_schemas.convert import to_msg
     from msg_schemas.hardware import FALLBACK
     from msg_schemas.rosnode import record_publisher
 
     assert foxglove_node.HOST == "127.0.0.1"
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.foxglove_node", "--ros-args", "-p",
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.foxglove.node", "--ros-args", "-p",
                              f"port:={port}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rclpy.init()
     probe = Node("probe")

@@ -48,8 +48,10 @@ def test_goals_reached_and_missed_are_named_with_their_margins():
     missed = goal_section(_frame(expert_bills=(915.0, 945.0), expert_comfort=5), ["h1", "h2"])
     assert "G1 expert PPO below PPO, best RBC and best MPC on every house: not reached (h1 bill +1.1 % vs ppo" in missed
     assert "G2 expert PPO's bill spread below PPO's on every house: not reached (h1 21.21 vs 14.14 EUR" in missed
-    assert "G3 better learner (PPO) captures >= 90 % of the bill and >= 80 % of the MMP saving: not reached (80.0 % and 70.0 %)" in missed
-    assert "G4 no more comfort violations than HC: not reached (h1 expert PPO comfort_violations 5.0 vs HC 4.0" in missed
+    assert ("G3 better learner (PPO) captures >= 90 % of the bill and >= 80 % of the MMP saving: "
+            "not reached (80.0 % and 70.0 %)") in missed
+    assert ("G4 no more comfort violations than HC: "
+            "not reached (h1 expert PPO comfort_violations 5.0 vs HC 4.0") in missed
 
 
 def test_without_optimum_rows_the_shares_are_not_measured():
@@ -174,6 +176,7 @@ def test_g4_allows_as_many_comfort_violations_as_hc_not_one_more_for_either_lear
 def test_g4_holds_for_every_comfort_column():
     rows = []
     for name, (bills, mmps, comfort) in BASE.items():
-        rows += [{**r, "comfort_cold_l": 10.0 + (name == "expert_ppo")} for r in _rows("h1", name, bills, mmps, comfort)]
+        rows += [{**r, "comfort_cold_l": 10.0 + (name == "expert_ppo")}
+                 for r in _rows("h1", name, bills, mmps, comfort)]
     text = goal_section(pd.DataFrame(rows), ["h1"])
     assert _status(text, "G4").endswith("not reached (h1 expert PPO comfort_cold_l 11.0 vs HC 10.0)")

@@ -256,7 +256,8 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         tariff_pub.publish(to_msg(TARIFF, {"stamp_s": time.time(), "month_peak_kw": 3.2, "mmp_kw": 2.9,
                                            "bill_eur": 123.456, "offtake_kwh": 10.0,
                                            "self_consumption_ratio": 0.2}))
-        wait_for("the tariff", lambda: (state("month_peak"), state("mmp"), state("bill")) == ("3.200", "2.900", "123.46"))
+        wait_for("the tariff",
+                 lambda: (state("month_peak"), state("mmp"), state("bill")) == ("3.200", "2.900", "123.46"))
         wait_for("temperature and power", lambda: state("t_backup") and state("element_power"))
         assert abs(float(state("t_backup")) - heater.log[-1][1]) < 1.0
         for payload in configs.values():      # every topic Home Assistant was told about carries data

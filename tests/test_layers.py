@@ -1,7 +1,12 @@
-"""The package layers point one way and no module imports itself back, lazy imports included.
+"""The package layers point one way and no module or room imports itself back, lazy imports included.
 
 msg_schemas (the contract) <- ewh_sim, tariff_monitor <- ewh_control. The graph is read from the
-source (AST), so an import inside a function counts as much as one at the top of a file.
+source (AST), so an import inside a function counts as much as one at the top of a file, and so
+does a module named in a string ("ewh_control.agent.node", "module:Class"): the controller
+registry and the launcher's child processes name their modules that way.
+
+A room is a subpackage of ewh_control (or one of its few top-level modules), or one of the other
+three packages whole: no two rooms import each other, directly or around a circle.
 """
 
 import ast
@@ -16,8 +21,9 @@ def _module(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def import_graph() -> dict[str, set[str]]:
-    """Module -> the project modules it imports (a package import counts as its __init__)."""
+def import_graph(strings: bool = False) -> dict[str, set[str]]:
+    """Module -> the project modules it imports (a package import counts as its __init__, `from
+    package import module` as the module alone) and, with `strings`, names in a string."""
     files = {_module(p): p for pkg in RANK for p in (ROOT / pkg).rglob("*.py")}
     graph = {}
     for name, path in files.items():
@@ -26,7 +32,10 @@ def import_graph() -> dict[str, set[str]]:
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                subs = [f"{node.module}.{a.name}" for a in node.names]
+                targets = subs if all(t in files for t in subs) else [node.module] + subs
+            elif strings and isinstance(node, ast.Constant) and isinstance(node.value, str) and "." in node.value:
+                targets = [node.value.split(":")[0]]
             else:
                 continue
             deps |= {t for t in targets if t in files and t != name}
@@ -34,14 +43,14 @@ def import_graph() -> dict[str, set[str]]:
     return graph
 
 
-def test_no_import_runs_up_the_layers():
-    upward = [f"{m} imports {d}" for m, deps in import_graph().items() for d in deps
-              if RANK[d.split(".")[0]] > RANK[m.split(".")[0]]]
-    assert not upward, upward
+def room(module: str) -> str:
+    """ewh_control.<room>...; the other packages are one room each."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "ewh_control" and len(parts) > 1 else parts[0]
 
 
-def test_no_import_cycle():
-    graph, state, cycles = import_graph(), {}, []
+def cycles_of(graph: dict[str, set[str]]) -> list[str]:
+    state, cycles = {}, []
 
     def visit(node, path):
         state[node] = "open"
@@ -55,4 +64,34 @@ def test_no_import_cycle():
     for node in sorted(graph):
         if node not in state:
             visit(node, [node])
+    return cycles
+
+
+def test_no_import_runs_up_the_layers():
+    upward = [f"{m} imports {d}" for m, deps in import_graph().items() for d in deps
+              if RANK[d.split(".")[0]] > RANK[m.split(".")[0]]]
+    assert not upward, upward
+
+
+def test_no_import_cycle():
+    cycles = cycles_of(import_graph())
     assert not cycles, cycles
+
+
+def test_no_two_rooms_import_each_other():
+    rooms: dict[str, set[str]] = {}
+    for module, deps in import_graph(strings=True).items():
+        rooms.setdefault(room(module), set()).update(room(d) for d in deps)
+    for name, deps in rooms.items():
+        deps.discard(name)
+    cycles = cycles_of(rooms)
+    assert not cycles, cycles
+
+
+def test_the_tree_shows_the_rooms():
+    """At most two modules beside ewh_control's subpackages, and none over 500 lines."""
+    top = sorted(p.name for p in (ROOT / "ewh_control").glob("*.py") if p.name != "__init__.py")
+    assert len(top) <= 2, top
+    long = {str(p.relative_to(ROOT)): n for pkg in RANK for p in (ROOT / pkg).rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert not long, long

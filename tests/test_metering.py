@@ -63,4 +63,5 @@ def test_a_period_without_heater_power_counts_the_heater_as_off_and_says_so():
 
 def test_it_imports_no_rclpy():
     code = "import sys, tariff_monitor.metering; print('rclpy' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

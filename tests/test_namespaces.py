@@ -14,8 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ewh_control.simulation import Trace, make_scenario, run_in_process, summarize
+from ewh_control.scoring.summary import Trace, summarize
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_STATE, HOUSEHOLD, resolve
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_KEYS = {"steps_per_s", "wall_s", "mode", "interrupted", "steps_planned", "namespace",
@@ -43,9 +46,9 @@ def test_namespaced_loops_side_by_side_are_each_the_loop_alone(ros_domain, tmp_p
     run of its own scenario, every field of every step (read back from its recording, which holds
     its own namespace's topics only), and its summary is that run's to the last bit."""
     from ewh_control.recording.analyze import analyze
-    from ewh_control.recording.bag import channels_found
+    from ewh_control.recording.bag_reader import channels_found
 
-    common = [sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-progress",
+    common = [sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--no-progress",
               "--runs-dir", str(tmp_path / "runs"), "--domain-id", str(ros_domain)]
     procs = [subprocess.Popen([*common, "--loops", "2", "--controller", "rbc", "--one-process",
                                "--json", str(tmp_path / "a.json")],
@@ -94,7 +97,7 @@ def test_wall_clock_agents_in_two_namespaces_act_each_on_its_own_heater(ros_doma
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
 
-    from ewh_control.agent_node import AgentNode
+    from ewh_control.agent.node import AgentNode
     from msg_schemas.convert import to_msg
     from msg_schemas.hardware import live
     from msg_schemas.rosnode import init, record_publisher, record_subscription
@@ -178,14 +181,9 @@ def test_a_recording_of_two_loops_is_read_one_namespace_at_a_time(tmp_path):
     several loops without a choice is refused, naming them."""
     from rclpy.serialization import serialize_message
 
-    from ewh_control.recording.bag import (
-        McapRecorder,
-        RecordingError,
-        contract_qos_dict,
-        read_log,
-        recorded_steps,
-    )
-    from ewh_control.recording.replay import household_inputs
+    from ewh_control.launch.replay import household_inputs
+    from ewh_control.recording.bag import McapRecorder, RecordingError, contract_qos_dict
+    from ewh_control.recording.bag_reader import read_log, recorded_steps
     from msg_schemas.convert import to_msg
 
     path = tmp_path / "two_0.mcap"
@@ -214,8 +212,8 @@ def test_a_recording_of_two_loops_is_read_one_namespace_at_a_time(tmp_path):
 def test_the_launcher_options_of_each_loop(tmp_path, capsys):
     """--loops N names heater1..N; each loop gets the user's options but --loops, its own
     namespace, JSON file and Foxglove port; a namespace must be a ROS name and used once."""
-    from ewh_control.launch import parse_args
-    from ewh_control.launch_loops import child_argv
+    from ewh_control.launch.loops import child_argv
+    from ewh_control.launch.single import parse_args
 
     assert parse_args(["--loops", "3"]).namespaces == ["/heater1", "/heater2", "/heater3"]
     assert parse_args(["--namespaces", "site/a"]).namespace == "/site/a"     # one: a plain run
@@ -235,8 +233,9 @@ def test_the_launcher_options_of_each_loop(tmp_path, capsys):
 def test_more_loops_than_the_machine_holds_are_refused_before_any_starts(tmp_path, capsys, monkeypatch):
     """`--loops 10000` once started launchers until threads ran out: now it exits 2 naming the
     limit and why, and no launcher is started (any Popen of the loops fails this test)."""
-    from ewh_control import launch, launch_loops
-    from ewh_control.launch_loops import LOOP_MEMORY_MB, available_memory_mb, loop_limit
+    from ewh_control.launch import loops as launch_loops
+    from ewh_control.launch import single as launch
+    from ewh_control.launch.loops import LOOP_MEMORY_MB, available_memory_mb, loop_limit
     from msg_schemas.discovery import MAX_PARTICIPANTS
 
     def started(*args, **kwargs):

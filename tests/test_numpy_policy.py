@@ -16,7 +16,7 @@ from ewh_control.learning.numpy_policy import load_numpy_policy
 from ewh_control.learning.policy import SHIPPED_POLICY
 from ewh_control.learning.ppo import PPOConfig, p_on
 from ewh_control.learning.train import FINAL, RunSpec, train
-from ewh_control.simulation import make_scenario, run_in_process
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 
 REPO = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "pandas", "pyarrow", "pvlib", "matplotlib")
@@ -119,7 +119,7 @@ module, cls, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 rclpy.init()
 node = getattr(import_module(module), cls)(
     parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-if module == "ewh_control.agent_node":
+if module == "ewh_control.agent.node":
     from ewh_control.control.decision import Observation, decide
     obs = Observation(stamp_s=1656676800.0, t_backup_c=50.0, t_mean_c=50.0, pv_w=500.0,
                       load_w=300.0, u_prev=0, f_e=0.5, f_p_w=2000.0)
@@ -138,8 +138,8 @@ def _loaded_in_subprocess(code: str, *args: str) -> list[str]:
 
 
 @pytest.mark.parametrize("module, cls, params, loaded", [
-    ("ewh_control.agent_node", "AgentNode", {"controller": "ppo"}, []),
-    ("ewh_control.agent_node", "AgentNode", {"controller": "ppo", "learn_online": True}, ["torch"]),
+    ("ewh_control.agent.node", "AgentNode", {"controller": "ppo"}, []),
+    ("ewh_control.agent.node", "AgentNode", {"controller": "ppo", "learn_online": True}, ["torch"]),
     ("ewh_sim.plant_node", "PlantNode", {}, []),
     ("ewh_sim.playback_node", "PlaybackNode", {"days": 2}, []),
     ("tariff_monitor.monitor_node", "TariffMonitorNode", {}, []),
@@ -153,7 +153,7 @@ def test_the_launcher_running_the_shipped_policy_loads_no_torch(ros_domain, tmp_
     """The launcher with all nodes in its own process (--one-process): a day of the default house,
     the shipped expert actor acting greedily (the default controller)."""
     argv = ["--days", "1", "--one-process", "--no-record", "--json", str(tmp_path / "s.json")]
-    code = ("import json, sys\nfrom ewh_control.launch import main\n"
+    code = ("import json, sys\nfrom ewh_control.launch.single import main\n"
             f"assert main({argv!r}) == 0\n"
             f"print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))")
     assert _loaded_in_subprocess(code) == []

@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 import torch
 
+from ewh_control.agent import state_store
+from ewh_control.agent.registry import make_controller
 from ewh_control.control.decision import Observation, decide
-from ewh_control.controllers import make_controller
-from ewh_control.hardware import state_store
 from ewh_control.learning.checkpoint import load_checkpoint
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.online import OnlineLearner, PeriodPower
 from ewh_control.learning.ppo import PPO, PPOConfig
 from ewh_control.learning.train import FINAL, PRETRAINED, RunSpec, train
-from ewh_control.simulation import Scenario, Trace, make_scenario, run_in_process
+from ewh_control.scoring.summary import Trace
+from ewh_control.simulation.in_process import Scenario, make_scenario, run_in_process
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from ewh_sim.plant import Plant
@@ -115,8 +116,7 @@ def test_a_learner_rebuilt_from_its_file_goes_on_as_if_never_stopped(trained, tm
     assert_same_arrays(controller.state_arrays(), expected.controller.state_arrays())
 
 
-def test_ros_loop_with_online_learning_equals_the_in_process_run(ros_domain, trained):
-    from test_ros_loop import ros_run
+def test_ros_loop_with_online_learning_equals_the_in_process_run(ros_domain, ros_run, trained):
 
     scenario = make_scenario(days=2, first_day=100, controller="ppo",
                              controller_params=learning(trained))
@@ -154,7 +154,7 @@ def standby_agent(params: dict) -> subprocess.Popen:
     """The agent node's process, its modules imported, that starts the node once it reads a line
     (as launch.start_processes would run it): a restart with its interpreter start-up done, so the
     plant waits seconds for it, not the LONG_WAIT_S after which it publishes the step again."""
-    from ewh_control.launch import NODES, ros_args
+    from ewh_control.launch.single import NODES, ros_args
     from msg_schemas.rosnode import LAUNCHER_PID_ENV
 
     module = NODES["agent"][0]
@@ -175,8 +175,8 @@ def test_a_killed_agent_node_resumes_its_learning(ros_domain, dds_shm_cleanup, t
     import rclpy
     from rclpy.experimental import EventsExecutor
 
-    from ewh_control.collector import Collector
-    from ewh_control.launch import node_parameters, start_processes, stop_processes
+    from ewh_control.launch.collector import Collector
+    from ewh_control.launch.single import node_parameters, start_processes, stop_processes
     from msg_schemas.contract import EWH_COMMAND, DecidedBy
 
     profile = tmp_path / "long_lease.xml"
@@ -247,7 +247,7 @@ def test_wall_clock_learning_takes_the_measured_element_power(ros_domain, traine
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from ewh_control.agent_node import AgentNode
+    from ewh_control.agent.node import AgentNode
     from msg_schemas.contract import EWH_COMMAND, EWH_STATE, HOUSEHOLD
     from msg_schemas.convert import to_msg
     from msg_schemas.hardware import HEATER, live
@@ -354,7 +354,7 @@ def test_the_agent_node_names_a_learner_state_file_that_does_not_fit(ros_domain,
                      {"controller": "ppo"})
     params = ["controller:=ppo", f"state_file:={state_file}"]
     params += [f"{k}:={str(v).lower() if isinstance(v, bool) else v}" for k, v in learning(trained).items()]
-    out = subprocess.run([sys.executable, "-m", "ewh_control.agent_node", "--ros-args",
+    out = subprocess.run([sys.executable, "-m", "ewh_control.agent.node", "--ros-args",
                           *[a for p in params for a in ("-p", p)]],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr

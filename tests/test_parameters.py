@@ -20,7 +20,7 @@ def _call(node: Node, client, request):
 
 
 def test_a_running_node_refuses_a_parameter_change_and_describes_its_parameters(ros_domain):
-    agent = subprocess.Popen([sys.executable, "-m", "ewh_control.agent_node", "--ros-args",
+    agent = subprocess.Popen([sys.executable, "-m", "ewh_control.agent.node", "--ros-args",
                               "-p", "controller:=rbc", "-p", "t_rbc_h:=12.0"],
                              stderr=subprocess.PIPE, text=True)
     rclpy.init()

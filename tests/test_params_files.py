@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 import yaml
 
-from ewh_control import launch, params_file
-from ewh_control.simulation import make_scenario, run_in_process
+from ewh_control.launch import params_file
+from ewh_control.launch import single as launch
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -29,7 +30,7 @@ LAUNCH_FILE = ROOT / "launch" / "simulation.launch.py"
 NODE_CLASSES = {
     "ewh_plant": ("ewh_sim.plant_node", "PlantNode"),
     "household_playback": ("ewh_sim.playback_node", "PlaybackNode"),
-    "ewh_agent": ("ewh_control.agent_node", "AgentNode"),
+    "ewh_agent": ("ewh_control.agent.node", "AgentNode"),
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
     "ewh_mqtt_bridge": ("ewh_control.hardware.mqtt_bridge", "MqttBridgeNode"),
     "p1_reader": ("ewh_control.hardware.p1_reader", "P1ReaderNode"),
@@ -167,7 +168,7 @@ def test_launcher_runs_with_a_parameter_file_and_its_options_win(ros_domain, tmp
 
     def run(*options):
         out = tmp_path / f"summary{len(list(tmp_path.glob('summary*')))}.json"
-        proc = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-record",
+        proc = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--no-record",
                                "--one-process", "--params-file", str(custom), "--json", str(out), *options],
                               capture_output=True, text=True, timeout=300, cwd=ROOT)
         assert proc.returncode == 0, proc.stdout + proc.stderr   # 0: the tariff monitor agrees
@@ -203,7 +204,7 @@ def test_launcher_refuses_a_bad_parameter_file(tmp_path):
                         ("/**:\n  ros__parameters: {t_min_c: warm}\n",
                          ["node ewh_plant: parameter t_min_c must be of type float, got 'warm'"])):
         bad.write_text(text)
-        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--no-record",
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--no-record",
                               "--params-file", str(bad)], capture_output=True, text=True, timeout=120, cwd=ROOT)
         assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1 and str(bad) in out.stderr, out.stderr
@@ -220,11 +221,11 @@ def test_a_node_refuses_what_it_does_not_declare_and_an_unreadable_file_in_one_l
              "malformed.yaml": "/**/ewh_agent:\n  ros__parameters: [1\n"}
     for name, text in files.items():
         (tmp_path / name).write_text(text)
-    cases = [("ewh_control.agent_node", ["--params-file", "typo.yaml"],
+    cases = [("ewh_control.agent.node", ["--params-file", "typo.yaml"],
               "typo.yaml: /**/ewh_agent: t_rbc is not a parameter of node /ewh_agent (did you mean t_rbc_h?)"),
-             ("ewh_control.agent_node", ["--params-file", "alone.yaml"],
+             ("ewh_control.agent.node", ["--params-file", "alone.yaml"],
               "alone.yaml: /**: t_minn_c is not a parameter of node /ewh_agent (did you mean t_min_c?)"),
-             ("ewh_control.agent_node", ["-p", "t_minn_c:=40.0"],
+             ("ewh_control.agent.node", ["-p", "t_minn_c:=40.0"],
               "-p t_minn_c: not a parameter of node /ewh_agent (did you mean t_min_c?)"),
              ("ewh_sim.playback_node", ["--params-file", "missing.yaml"],
               "missing.yaml: cannot read the parameter file: No such file or directory"),
@@ -244,7 +245,8 @@ def test_which_sections_apply_to_a_node_and_what_a_file_for_several_may_hold(tmp
 
     for pattern, fqn, applies in (("/**", "/heater2/ewh_agent", True), ("/**/ewh_agent", "/ewh_agent", True),
                                   ("/**/ewh_agent", "/heater2/ewh_agent", True), ("ewh_agent", "/ewh_agent", True),
-                                  ("ewh_agent", "/heater2/ewh_agent", False), ("/*/ewh_agent", "/heater2/ewh_agent", True),
+                                  ("ewh_agent", "/heater2/ewh_agent", False),
+                                  ("/*/ewh_agent", "/heater2/ewh_agent", True),
                                   ("/*/ewh_agent", "/ewh_agent", False), ("/**/ewh_plant", "/ewh_agent", False)):
         assert matches(pattern, fqn) is applies, (pattern, fqn)
     playback = {"house", "days", "seed", "gap_policy", "timezone", "use_sim_time"}

@@ -5,15 +5,16 @@ import itertools
 import numpy as np
 import pytest
 
+from ewh_control.agent.registry import make_controller
 from ewh_control.control.decision import Observation
-from ewh_control.controllers import make_controller
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import realise, score, solve_house
 from ewh_control.planning.problem import plan, run_window
-from ewh_control.simulation import make_scenario, run_in_process, summarize
+from ewh_control.scoring.summary import summarize
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
@@ -221,11 +222,10 @@ def test_model_tracks_the_two_layer_plant():
     assert TankModel.from_params(TANK).state_from_readings(obs.t_backup_c, obs.t_mean_c) == (50.0, 6.0)
 
 
-def test_mpc_in_the_ros_loop_equals_the_in_process_run(ros_domain):
+def test_mpc_in_the_ros_loop_equals_the_in_process_run(ros_domain, ros_run, run_node):
     """The agent node runs `controller:=mpc` step for step as the in-process loop (half a day)."""
-    from test_ros_loop import ros_run, run_node
 
-    from ewh_control.simulation import Trace
+    from ewh_control.scoring.summary import Trace
 
     scenario = make_scenario(days=0.5, controller="mpc")
     trace, tariff_last, _ = ros_run(scenario, True, days=0.5)
@@ -233,7 +233,7 @@ def test_mpc_in_the_ros_loop_equals_the_in_process_run(ros_domain):
     for name in Trace.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(trace, name), getattr(expected.trace, name), err_msg=name)
     assert tariff_last["bill_eur"] == expected.meter.bill().total_eur
-    out = run_node("ewh_control.agent_node", "controller:=mpc", "pv_forecast:=oracle")
+    out = run_node("ewh_control.agent.node", "controller:=mpc", "pv_forecast:=oracle")
     assert out.returncode == 2 and "pv_forecast" in out.stderr and "Traceback" not in out.stderr
 
 

@@ -4,9 +4,9 @@ found on the graph and handled as documented, and every step says who decided it
 import numpy as np
 import pytest
 
+from ewh_control.agent.registry import make_controller
 from ewh_control.control.decision import Observation, decide
-from ewh_control.controllers import make_controller
-from ewh_control.simulation import make_scenario, run_in_process
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.plant import Plant
 from ewh_sim.plant_loop import Peers, PlantLoop

@@ -18,15 +18,9 @@ from mcap.reader import make_reader
 
 from ewh_control.recording import analyze as analyze_cli
 from ewh_control.recording.analyze import analyze
-from ewh_control.recording.bag import (
-    CHUNK_SIZE,
-    McapRecorder,
-    RecordingError,
-    contract_qos_dict,
-    read_log,
-    recover,
-    stamp_ns,
-)
+from ewh_control.recording.bag import CHUNK_SIZE, McapRecorder, RecordingError, contract_qos_dict, stamp_ns
+from ewh_control.recording.bag_reader import read_log
+from ewh_control.recording.recover import recover
 from msg_schemas.contract import CLOCK, EWH_POWER, HOUSEHOLD, RECORDS, TARIFF, resolve
 from msg_schemas.definitions import DEFINITIONS, SEPARATOR
 
@@ -41,7 +35,7 @@ def recorded_week(ros_domain, tmp_path_factory):
     """(run folder, summary) of a recorded week; recorded once, on the first test's domain."""
     if not _week:
         runs = tmp_path_factory.mktemp("runs")
-        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7",
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "7",
                               "--runs-dir", str(runs), "--domain-id", str(ros_domain)],
                              capture_output=True, text=True, timeout=120, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
@@ -129,7 +123,7 @@ def test_replaying_the_log_into_a_tariff_monitor_reproduces_the_bill(recorded_we
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
 
-    from ewh_control.recording.replay import ReplayNode
+    from ewh_control.launch.replay import ReplayNode
     from msg_schemas.rosnode import record_subscription
     from tariff_monitor.monitor_node import TariffMonitorNode
 
@@ -156,7 +150,7 @@ def test_replaying_the_log_into_a_tariff_monitor_reproduces_the_bill(recorded_we
 
 def test_inputs_only_replay_drives_the_loop_to_the_same_run(recorded_week, tmp_path):
     folder, live = recorded_week
-    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap_of(folder)),
+    out = subprocess.run([sys.executable, "-m", "ewh_control.launch.replay", str(mcap_of(folder)),
                           "--inputs-only", "--one-process", "--runs-dir", str(tmp_path),
                           "--domain-id", os.environ["ROS_DOMAIN_ID"]],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -174,7 +168,7 @@ def recorded_day(namespace: str, domain: int, tmp_path_factory) -> tuple[Path, d
     recorded once per namespace."""
     if namespace not in _days:
         runs = tmp_path_factory.mktemp("day")
-        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "1", "--controller", "hc",
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--controller", "hc",
                               "--namespace", namespace, "--runs-dir", str(runs), "--domain-id", str(domain),
                               "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
         assert out.returncode == 0, out.stdout + out.stderr
@@ -190,7 +184,7 @@ def test_inputs_only_replay_in_separate_processes_as_the_docs_write_it(ros_domai
     process, of a root and of a namespaced recording: the run the recording holds, again."""
     mcap, live = recorded_day(namespace, ros_domain, tmp_path_factory)
     runs = tmp_path_factory.mktemp("replays")
-    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap), "--inputs-only",
+    out = subprocess.run([sys.executable, "-m", "ewh_control.launch.replay", str(mcap), "--inputs-only",
                           "--controller", "hc", "--runs-dir", str(runs), "--domain-id", str(ros_domain),
                           "--no-progress"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0 and "Traceback" not in out.stderr, out.stdout + out.stderr
@@ -211,7 +205,7 @@ def test_a_replay_that_fails_to_start_leaves_no_run_folder(ros_domain, dds_shm_c
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        out = subprocess.run([sys.executable, "-m", "ewh_control.recording.replay", str(mcap), "--inputs-only",
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch.replay", str(mcap), "--inputs-only",
                               "--controller", "hc", "--runs-dir", str(runs), "--domain-id", str(ros_domain),
                               "--no-progress", "--foxglove", str(port)],
                              capture_output=True, text=True, timeout=300, cwd=ROOT)
@@ -253,7 +247,8 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
         deadline = time.monotonic() + 20
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
-        sent = [{"stamp_s": 1.6e9 + 900.0 * k, "pv_w": k * 0.5, "load_w": 300.0 + k, "draw_l": k % 7, "f_e": 0.5, "f_p_w": 4000.0}
+        sent = [{"stamp_s": 1.6e9 + 900.0 * k, "pv_w": k * 0.5, "load_w": 300.0 + k, "draw_l": k % 7, "f_e": 0.5,
+                 "f_p_w": 4000.0}
                 for k in range(n)]
         for values in sent:
             pub.publish(to_msg(HOUSEHOLD, values))
@@ -281,7 +276,7 @@ def test_recorder_finishes_on_signals_and_a_killed_file_is_recovered(ros_domain,
     with pytest.raises(RecordingError, match="truncated.*recover"):
         read_log(path)
     saved = tmp_path / "saved" / "saved_0.mcap"
-    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.bag", "recover", str(path), str(saved)],
+    out = subprocess.run([sys.executable, "-m", "ewh_control.recording.recover", str(path), str(saved)],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     got = [m.value for m in read_log(saved)]
@@ -321,7 +316,7 @@ def test_recover_refuses_an_output_that_is_the_input_under_another_name(tmp_path
         out.symlink_to(broken)
     else:
         out = tmp_path / "run" / ".." / "run" / "." / "broken_0.mcap"
-    got = subprocess.run([sys.executable, "-m", "ewh_control.recording.bag", "recover", str(broken), str(out)],
+    got = subprocess.run([sys.executable, "-m", "ewh_control.recording.recover", str(broken), str(out)],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert got.returncode == 1 and "Traceback" not in got.stderr, got.stderr
     assert f"{out}: is the same file as {broken}" in got.stderr
@@ -521,7 +516,7 @@ def test_a_full_disk_during_a_run_stops_it_with_a_clear_error(ros_domain, dds_sh
                                                               one_process):
     """A week records ~180 kB: on a 160 kB disk the recorder meets a full disk mid-run."""
     with small_disk(tmp_path / "disk", "160k") as disk:
-        out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--controller",
+        out = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "7", "--controller",
                               "hc", "--runs-dir", str(disk), "--domain-id", str(ros_domain),
                               *(["--one-process"] if one_process else [])],
                              capture_output=True, text=True, timeout=300, cwd=ROOT)
@@ -538,7 +533,7 @@ def test_a_full_disk_during_a_run_stops_it_with_a_clear_error(ros_domain, dds_sh
         assert kept and all(m.problem is None for m in kept)
         info = yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert info["message_count"] == len(kept) < 6 * WEEK_STEPS
-        again = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--days", "7", "--runs-dir",
+        again = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "7", "--runs-dir",
                                 str(disk), "--domain-id", str(ros_domain), "--one-process"],
                                capture_output=True, text=True, timeout=300, cwd=ROOT)
         assert again.returncode == 1 and "Traceback" not in again.stderr, again.stderr
@@ -589,7 +584,7 @@ def test_gaps_wrong_schemas_and_foreign_topics_are_named(tmp_path):
     """A log with missing steps, a record of another schema and a stranger topic: named, skipped."""
     from rclpy.serialization import serialize_message
 
-    from ewh_control.recording.replay import inputs_only
+    from ewh_control.launch.replay import inputs_only
     from msg_schemas.convert import to_msg
 
     path = tmp_path / "gappy_0.mcap"

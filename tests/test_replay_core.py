@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from ewh_control.recording.bag import Logged, RecordingError
+from ewh_control.recording.bag import RecordingError
+from ewh_control.recording.bag_reader import Logged
 from ewh_control.recording.replay_core import MAX_WARNINGS, ReplaySchedule
 from msg_schemas.contract import EWH_POWER, HOUSEHOLD
 
@@ -84,4 +85,5 @@ def test_records_of_an_older_recording_are_replayed_and_said_once_to_lack_fields
 
 def test_it_imports_no_rclpy():
     code = "import sys, ewh_control.recording.replay_core; print('rclpy' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -5,28 +5,19 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from ewh_control.launch import node_parameters, run_ros
-from ewh_control.simulation import Trace, make_scenario, meter_trace, run_in_process
+from ewh_control.scoring.summary import Trace, meter_trace
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def ros_run(scenario, one_process, first_day=0.0, days=2.0, **plant):
-    args = SimpleNamespace(house="default", seed=0, first_day=first_day, days=days, step_timeout=1.0)
-    params = node_parameters(scenario, args)
-    params["plant"].update(plant)
-    result = run_ros(scenario, params, one_process, timeout=120.0, log_level="warn")
-    assert result is not None, "the ROS run did not complete"
-    return result
-
 
 @pytest.mark.parametrize("one_process, first_day, controller", [(True, 240.0, "ppo")])
-def test_ros_loop_equals_in_process_run(ros_domain, one_process, first_day, controller):
+def test_ros_loop_equals_in_process_run(ros_domain, ros_run, one_process, first_day, controller):
     """Same action every step, same temperatures and powers, same bill (two days). Every node in
     its own process: tests/test_namespaces.py (hc, namespaced, beside two more loops)."""
     scenario = make_scenario(days=2, first_day=first_day, controller=controller)
@@ -40,17 +31,11 @@ def test_ros_loop_equals_in_process_run(ros_domain, one_process, first_day, cont
     assert trace.u.sum() > 0
 
 
-def run_node(module, *params):
-    cmd = [sys.executable, "-m", module, "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
-
 
 @pytest.mark.parametrize("module, params, named", [
-    ("ewh_control.agent_node", ["controller:=nope"], "controller"),
-    ("ewh_control.agent_node", ["t_min_c:=60.0", "t_max_c:=50.0"], "t_min_c"),
-    ("ewh_control.agent_node", ["controller:=rbc", "t_rbc_h:=25.0"], "t_rbc_h"),
+    ("ewh_control.agent.node", ["controller:=nope"], "controller"),
+    ("ewh_control.agent.node", ["t_min_c:=60.0", "t_max_c:=50.0"], "t_min_c"),
+    ("ewh_control.agent.node", ["controller:=rbc", "t_rbc_h:=25.0"], "t_rbc_h"),
     ("ewh_sim.plant_node", ["volume_l:=0.0"], "volume_l"),
     ("ewh_sim.plant_node", ["rated_power_w:=-2400"], "rated_power_w"),
     ("ewh_sim.plant_node", ["volume_l:=big"], "volume_l"),
@@ -58,7 +43,7 @@ def run_node(module, *params):
      "capacity_price_eur_per_kw_year"),
     ("ewh_sim.playback_node", ["house:=mansion"], "mansion"),
 ])
-def test_impossible_parameters_stop_a_node_at_start_up(ros_domain, module, params, named):
+def test_impossible_parameters_stop_a_node_at_start_up(ros_domain, run_node, module, params, named):
     out = run_node(module, *params)
     assert out.returncode == 2, out.stderr
     assert named in out.stderr and "Traceback" not in out.stderr
@@ -73,7 +58,7 @@ def test_nodes_start_and_stop_cleanly_on_sigint(ros_domain):
 
     rclpy.init()
     probe = Node("probe")
-    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.agent_node"], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "ewh_control.agent.node"], cwd=ROOT,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60  # only a guard against a hang
@@ -163,7 +148,7 @@ def test_agent_node_takes_the_safe_action_on_a_nan_reading(ros_domain):
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
 
-    from ewh_control.agent_node import AgentNode
+    from ewh_control.agent.node import AgentNode
     from msg_schemas.contract import EWH_COMMAND, EWH_STATE, HOUSEHOLD
     from msg_schemas.convert import to_msg
     from msg_schemas.rosnode import record_publisher, record_subscription

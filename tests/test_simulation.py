@@ -5,22 +5,15 @@ import sys
 
 import numpy as np
 
-from ewh_control.simulation import (
-    Scenario,
-    Trace,
-    format_summary,
-    make_scenario,
-    meter_trace,
-    run_in_process,
-    summarize,
-)
+from ewh_control.scoring.summary import Trace, format_summary, meter_trace, summarize
+from ewh_control.simulation.in_process import Scenario, make_scenario, run_in_process
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import HouseholdData
 from tariff_monitor.tariff import TariffParams
 
 CORE = ["ewh_sim.tank", "ewh_sim.plant", "ewh_sim.household", "tariff_monitor.tariff",
-        "ewh_sim.comfort", "ewh_control.controllers", "ewh_control.simulation", "ewh_control.learning.mdp", "msg_schemas.contract",
-        "msg_schemas.lockstep"]
+        "ewh_sim.comfort", "ewh_control.agent.registry", "ewh_control.agent.core", "ewh_control.simulation",
+        "ewh_control.scoring.summary", "ewh_control.learning.mdp", "msg_schemas.contract", "msg_schemas.lockstep"]
 
 
 def test_core_imports_no_rclpy():
@@ -100,7 +93,7 @@ def test_runs_are_deterministic():
 
 
 def test_launcher_refuses_bad_scenarios_before_starting_nodes(capsys):
-    from ewh_control.launch import main
+    from ewh_control.launch.single import main
     assert main(["--days", "1", "--controller", "rbc", "--param", "t_rbc_h=30", "--no-record"]) == 2
     assert "t_rbc_h" in capsys.readouterr().err
     assert main(["--days", "1", "--house", "nowhere.csv", "--no-record"]) == 2
@@ -108,7 +101,7 @@ def test_launcher_refuses_bad_scenarios_before_starting_nodes(capsys):
 
 
 def test_launcher_types_controller_params_by_the_controller_fields(capsys):
-    from ewh_control.launch import main, typed_controller_params
+    from ewh_control.launch.single import main, typed_controller_params
     typed = typed_controller_params("ppo", [("learn_online", "true"), ("agent", "1"),
                                             ("rated_power_w", "3000"), ("timezone", "UTC")])
     assert typed == {"learn_online": True, "agent": 1, "rated_power_w": 3000.0, "timezone": "UTC"}

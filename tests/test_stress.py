@@ -18,13 +18,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ewh_control.agent_node import AgentNode
-from ewh_control.launch import INTERRUPTED
+from ewh_control.agent.node import AgentNode
+from ewh_control.launch.single import INTERRUPTED
 from ewh_control.recording.analyze import STEP_RECORDS, RunLog
-from ewh_control.recording.bag import recorded_steps
-from ewh_control.simulation import Trace, make_scenario, run_in_process
+from ewh_control.recording.bag_reader import recorded_steps
+from ewh_control.scoring.summary import Trace
+from ewh_control.simulation.in_process import make_scenario, run_in_process
 from msg_schemas.contract import CLOCK, EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, RECORDS, DecidedBy
-from test_first_run import PROGRESS, Output
+
+pytestmark = pytest.mark.stress
 
 ROOT = Path(__file__).resolve().parents[1]
 DAYS = 2
@@ -95,7 +97,7 @@ def probe(ros_domain):
 
 def launch_command(domain, runs: Path, *extra, days=DAYS) -> list[str]:
     """The launcher: hc, `days` days, recorded into `runs` unless told otherwise."""
-    return [sys.executable, "-m", "ewh_control.launch", "--days", str(days), "--controller", "hc",
+    return [sys.executable, "-m", "ewh_control.launch.single", "--days", str(days), "--controller", "hc",
             "--runs-dir", str(runs), "--domain-id", str(domain), "--json", str(runs / "summary.json"),
             "--timeout", str(HANG_GUARD_S), *extra]
 
@@ -179,7 +181,7 @@ def run_problems(runs: Path, proc: subprocess.Popen, days=DAYS) -> list[str]:
     return problems + ([out] if problems else [])
 
 
-@pytest.mark.parametrize("slow, days", [(None, DAYS), ("ewh_control.agent_node", 1),
+@pytest.mark.parametrize("slow, days", [(None, DAYS), ("ewh_control.agent.node", 1),
                                         ("ewh_control.recording.recorder_node", 1)])
 def test_a_loop_beside_hogs_with_a_reniced_node_is_the_in_process_run(
         ros_domain, hogs, probe, tmp_path, slow, days):
@@ -197,7 +199,7 @@ STOP_RUN_DAYS = 30  # long enough that the run is still going when the stop reac
 def test_an_agent_stopped_for_10_s_is_waited_for_not_replaced(ros_domain, hogs, probe, tmp_path):
     proc = launch(ros_domain, tmp_path, days=STOP_RUN_DAYS)
     probe.spin_until("50 steps", lambda: len(probe.powers) >= 50, proc)
-    agent = child(proc, "ewh_control.agent_node")
+    agent = child(proc, "ewh_control.agent.node")
     os.kill(agent, signal.SIGSTOP)
     try:
         t_stop = time.monotonic()
@@ -219,7 +221,7 @@ def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tm
     first_runs.mkdir()
     second_runs.mkdir()
     first = launch(ros_domain, first_runs)
-    agent = started_child(first, "ewh_control.agent_node")
+    agent = started_child(first, "ewh_control.agent.node")
     os.kill(agent, signal.SIGSTOP)
     try:
         # the first run's other nodes are on the graph: a second run has something to see
@@ -235,10 +237,11 @@ def test_a_second_simulation_on_the_same_domain_is_refused(ros_domain, probe, tm
     assert run_problems(first_runs, first) == []
 
 
-def test_ctrl_c_while_the_recorder_is_behind_records_every_step_that_ran(ros_domain, tmp_path):
+def test_ctrl_c_while_the_recorder_is_behind_records_every_step_that_ran(launcher_output, ros_domain, tmp_path):
     """The recorder stopped (SIGSTOP) while the loop runs on, resumed, and the launcher
     interrupted at once: each node waits for its messages to be acknowledged before it goes, so
     the recording holds every step of every topic that the summary reports."""
+    Output, PROGRESS, ABORTS = launcher_output
     proc = subprocess.Popen(launch_command(ros_domain, tmp_path, days=365), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)   # bytes, for Output
     out = Output(proc.stdout)
@@ -291,7 +294,7 @@ class LeavingAgent(AgentNode):
 
 def test_an_agent_that_leaves_is_replaced_by_the_backup_counted_and_the_exit_status_says_so(
         ros_domain, tmp_path, capfd):
-    from ewh_control.launch import NODES, simulate
+    from ewh_control.launch.single import NODES, simulate
 
     scenario = make_scenario(days=1, controller="hc")
     args = SimpleNamespace(house="default", seed=0, first_day=0.0, days=1.0, step_timeout=0.05,
@@ -340,7 +343,7 @@ class HardOfHearingAgent(AgentNode):
 
 
 def test_steps_decided_on_a_second_ask_are_counted_and_the_exit_status_says_so(ros_domain, tmp_path, capfd):
-    from ewh_control.launch import NODES, simulate
+    from ewh_control.launch.single import NODES, simulate
 
     scenario = make_scenario(days=1, controller="hc")
     # asked again after 2 s without an answer (an opt-in of the plant): long enough that only

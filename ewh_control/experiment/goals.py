@@ -62,7 +62,8 @@ def house_rows(frame: pd.DataFrame, house: str) -> dict[str, dict[str, float]]:
 
 TRIED = ("What was tried towards these goals, with ablations over seeds (kept and not kept): "
          "[learning.md](../learning.md#expert-actor-ablations-issue-15) and "
-         "[its shared output layer](../learning.md#shared-output-layer-in-pre-training-issue-15-departure-from-the-paper).")
+         "[its shared output layer]"
+         "(../learning.md#shared-output-layer-in-pre-training-issue-15-departure-from-the-paper).")
 
 
 def goal_section(frame: pd.DataFrame, houses: list[str]) -> str:

@@ -47,7 +47,7 @@ from ewh_control.learning.ppo import PPOConfig
 from ewh_control.learning.train import FINAL, PRETRAINED, Progress, RunSpec, train
 from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import SOLVER_DEFAULTS
-from ewh_control.simulation import summarize_arrays
+from ewh_control.scoring.summary import summarize_arrays
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from ewh_sim.household import HouseholdData

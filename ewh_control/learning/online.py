@@ -17,7 +17,7 @@ on the same house and seed it reproduces the trainer bit for bit.
 
 Persistence: `state_arrays()` holds everything a restart needs (weights, Adam, generator, the
 partial rollout, the mu history, counters, the step awaiting its power), as named numpy arrays for
-the agent node's atomic `state_file` (ewh_control.hardware.state_store); `load_state_arrays` refuses, with
+the agent node's atomic `state_file` (ewh_control.agent.state_file); `load_state_arrays` refuses, with
 a ValueError saying why, a state of another format, architecture, configuration or comfort band.
 """
 
@@ -135,7 +135,7 @@ class OnlineLearner:
                 "config": dataclasses.asdict(self.cfg), "band": dataclasses.asdict(self.band)}
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        """The complete learner state as named numpy arrays (for ewh_control.hardware.state_store)."""
+        """The complete learner state as named numpy arrays (for ewh_control.agent.state_file)."""
         out = {f"ppo.{k}": v.numpy() for k, v in self.ppo.state_tensors().items()}
         out.update({f"rollout.{k}": v.numpy() for k, v in self.builder.state_tensors().items()})
         out["mu_history_c"] = np.empty(0) if self.mu_history_c is None else self.mu_history_c.copy()

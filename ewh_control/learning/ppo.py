@@ -25,7 +25,6 @@ from torch.nn import functional as F
 from ewh_control.learning.config import N_HOURS, QUARTERS_PER_HOUR, PPOConfig
 from ewh_sim.comfort import ComfortBand
 
-
 # --- Networks ----------------------------------------------------------------------------------
 
 class StackedLinear(nn.Module):

@@ -60,7 +60,7 @@ class _State:
 class MPCController:
     """Rolling-horizon bill minimiser (see the module docstring); fields are its ROS parameters,
     but `band` and `tank`: the comfort band and the heater it plans for are the run's own (the
-    agent node's ComfortBand and TankParams, ewh_control.controllers.make_controller), not copies.
+    agent node's ComfortBand and TankParams, ewh_control.agent.registry.make_controller), not copies.
     """
 
     name: ClassVar[str] = "mpc"

@@ -189,7 +189,7 @@ def realise(house: HouseholdData, u, tank: TankParams = TankParams(), band: Comf
 
 def score(house: HouseholdData, trace: dict, band: ComfortBand, tariff: TariffParams, tank: TankParams) -> dict:
     """simulation.summarize of one env run (TRACE_FIELDS arrays), as the experiment scores runs."""
-    from ewh_control.simulation import summarize_arrays
+    from ewh_control.scoring.summary import summarize_arrays
 
     return summarize_arrays(house, trace, band, tariff, tank)
 

@@ -28,8 +28,9 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 from ewh_control.atomic import write_atomically, write_json_atomically
-from ewh_control.recording.bag import RecordingError, describe_contents, describe_gaps, read_log, step_gaps
-from ewh_control.simulation import Trace, format_summary, summarize
+from ewh_control.recording.bag import RecordingError
+from ewh_control.recording.bag_reader import describe_contents, describe_gaps, read_log, step_gaps
+from ewh_control.scoring.summary import Trace, format_summary, summarize
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.load import LOCAL_TZ
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF

@@ -1,7 +1,7 @@
 """What the replay decides, without ROS: when each recorded message is due, what is skipped and
 said, and the recorded household inputs as a house to drive a live loop with.
 
-The node (ewh_control.recording.replay) publishes what `ReplaySchedule.due` returns and says
+The node (ewh_control.launch.replay) publishes what `ReplaySchedule.due` returns and says
 when a message went out (`sent`); times are arguments (`mono_s`: a monotonic clock).
 """
 
@@ -14,14 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ewh_control.recording.bag import (
-    Logged,
-    RecordingError,
-    describe_contents,
-    describe_gaps,
-    read_log,
-    step_gaps,
-)
+from ewh_control.recording.bag import RecordingError
+from ewh_control.recording.bag_reader import Logged, describe_contents, describe_gaps, read_log, step_gaps
 from ewh_sim.household import HouseholdData
 from msg_schemas.contract import HOUSEHOLD
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
-from ewh_control.simulation import Trace
+from ewh_control.scoring.summary import Trace
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD, TARIFF
 from msg_schemas.lockstep import StepTally, step_index
 from msg_schemas.rosnode import PolledRecords

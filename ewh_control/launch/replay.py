@@ -1,7 +1,7 @@
 """Replay a recorded run on its original topics, or feed its household inputs to a live loop.
 
-    python -m ewh_control.recording.replay RUN.mcap [--rate R | --fast] [--topics T1,T2]
-    python -m ewh_control.recording.replay RUN.mcap --inputs-only [simulate options, e.g. --controller hc]
+    python -m ewh_control.launch.replay RUN.mcap [--rate R | --fast] [--topics T1,T2]
+    python -m ewh_control.launch.replay RUN.mcap --inputs-only [simulate options, e.g. --controller hc]
 
 Plain replay republishes every message at its recorded (receive) time, scaled by --rate, or as
 fast as possible with --fast; either way in recorded order, which keeps each topic's records in
@@ -37,13 +37,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from ewh_control.recording import log_playback_node
-from ewh_control.recording.bag import (
-    RECORD_BY_TOPIC,
-    RecordingError,
-    contract_topics,
-    read_log,
-    recording_namespace,
-)
+from ewh_control.recording.bag import RECORD_BY_TOPIC, RecordingError, contract_topics
+from ewh_control.recording.bag_reader import read_log, recording_namespace
 from ewh_control.recording.replay_core import ReplaySchedule, household_inputs, parse_args, recorded_house
 from msg_schemas.contract import CLOCK
 from msg_schemas.convert import clock_msg, qos_profile, to_msg
@@ -71,7 +66,8 @@ class ReplayNode(Node):
 
     def on_tick(self) -> None:
         """Publish what is due (once someone listens, or wait_s passed); finish at the end."""
-        listening = lambda: any(p.get_subscription_count() for p in self.pubs.values())
+        def listening() -> bool:
+            return any(p.get_subscription_count() for p in self.pubs.values())
         for kind, item in self.schedule.due(time.monotonic(), listening):
             if kind == "publish":
                 self.publish(item)
@@ -118,8 +114,8 @@ def replay(path: Path, rate: float, fast: bool, topics: list[str] | None, wait_s
 
 def inputs_only(path: Path, simulate_argv: list[str], recorded_ns: str | None = None) -> int:
     """The closed loop on the recording's household inputs (the launcher's options apply)."""
-    from ewh_control import launch
-    from ewh_control.simulation import Scenario
+    from ewh_control.launch import single as launch
+    from ewh_control.simulation.in_process import Scenario
 
     args = launch.parse_args(simulate_argv)
     warn = lambda w: print(f"WARNING: {w}", file=sys.stderr)  # noqa: E731

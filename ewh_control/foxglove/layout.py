@@ -1,9 +1,9 @@
 """The Foxglove layout shipped as docs/foxglove/ewh_layout.json, built from the contract.
 
-    python -m ewh_control.recording.foxglove_layout [--out docs/foxglove/ewh_layout.json] [--check]
+    python -m ewh_control.foxglove.layout [--out docs/foxglove/ewh_layout.json] [--check]
         [--namespace heater2]   # a layout for the loop (or heater) in that ROS namespace
 
-Plots of a recording or of the live view (ewh_control.foxglove_node): tank temperatures with the
+Plots of a recording or of the live view (ewh_control.foxglove.node): tank temperatures with the
 comfort band, element power, net power (Eq. 5) with the month peak, MMP (Eq. 1) and bill to date
 (Eq. 3). A record is a Float64MultiArray, so a field is `data[i]` at its index in the contract
 (msg_schemas.contract); building the paths from the contract keeps them right when it changes.
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
         p.error(str(err))
     if args.check:
         if not args.out.is_file() or args.out.read_text() != text(ns):
-            print(f"{args.out} is out of date: run python -m ewh_control.recording.foxglove_layout", file=sys.stderr)
+            print(f"{args.out} is out of date: run python -m ewh_control.foxglove.layout", file=sys.stderr)
             return 1
         print(f"{args.out} is up to date")
         return 0

@@ -1,9 +1,9 @@
 """The launcher's run on ROS: start the nodes, follow the steps over the wire, stop the nodes.
 
-`run_ros` is the loop of ewh_control.launch.simulate: a collector node here takes every step's
+`run_ros` is the loop of ewh_control.launch.single.simulate: a collector node here takes every step's
 records, so the summary is computed from what went over the wire; the progress bar, the look for
 another simulation on the domain (foreign_publishers) and the wait for the recorder are here too.
-How nodes are started and stopped is ewh_control.launch_nodes's.
+How nodes are started and stopped is ewh_control.launch.nodes's.
 """
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ from contextlib import nullcontext
 from datetime import datetime
 from zoneinfo import ZoneInfo
 
-from ewh_control.launch_nodes import NODES, RECORDER, start_in_process, start_processes, stop_processes
-from ewh_control.simulation import Scenario, Trace
+from ewh_control.launch.nodes import NODES, RECORDER, start_in_process, start_processes, stop_processes
+from ewh_control.scoring.summary import Trace
+from ewh_control.simulation.in_process import Scenario
 
 LOOK_S = 0.05  # wall seconds between the run's looks at its nodes and progress
 SETTLE_S = 0.5  # wall seconds between the last record and stopping the nodes
@@ -59,7 +60,7 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from ewh_control.collector import Collector
+    from ewh_control.launch.collector import Collector
     from msg_schemas.rosnode import init
 
     # signals are the caller's (`stop`): rclpy's own handler would raise inside its C++ code;

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from msg_schemas.params import WILDCARD, ParamsFileError, nearest, sections
 
-# launcher node (ewh_control.launch.NODES) -> ROS node name, the key of its section in a file
+# launcher node (ewh_control.launch.single.NODES) -> ROS node name, the key of its section in a file
 NODE_NAMES = {"plant": "ewh_plant", "playback": "household_playback", "agent": "ewh_agent",
               "tariff_monitor": "tariff_monitor"}
 

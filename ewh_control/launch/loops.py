@@ -97,7 +97,7 @@ def run_loops(argv: list[str], namespaces: list[str], json_path: Path | None,
         for k, ns in enumerate(namespaces):
             port = None if foxglove is None else foxglove + k if foxglove else 0
             # own process group: a Ctrl-C reaches this process, which stops each loop in turn
-            child = subprocess.Popen([sys.executable, "-m", "ewh_control.launch",
+            child = subprocess.Popen([sys.executable, "-m", "ewh_control.launch.single",
                                       *child_argv(argv, ns, paths[ns], port)], env=env, text=True,
                                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, process_group=0)

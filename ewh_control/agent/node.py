@@ -1,6 +1,6 @@
 """Agent node: the controller chosen by the `controller` parameter, guarded by the backup (Eq. 10).
 
-ROS wiring only; the decisions are ewh_control.agent's (its docstring tells the rules).
+ROS wiring only; the decisions are ewh_control.agent.core's (its docstring tells the rules).
 `clock_mode: sim` (default) joins /ewh/state and /household/inputs per stamp in lockstep with the
 plant (and /ewh/power for an online learner); `clock_mode: wall` (a real heater) decides at each
 local `period_s` boundary (quarter hours of `timezone`) on the latest live /ewh/state,
@@ -15,8 +15,8 @@ import time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from ewh_control.agent import AgentCore, LockstepAgent, PeriodAgent
-from ewh_control.controllers import controller_class, plant_fields
+from ewh_control.agent.core import AgentCore, LockstepAgent, PeriodAgent
+from ewh_control.agent.registry import controller_class, plant_fields
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 from msg_schemas.contract import EWH_COMMAND, EWH_POWER, EWH_STATE, HOUSEHOLD

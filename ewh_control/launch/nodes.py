@@ -17,11 +17,11 @@ from pathlib import Path
 NODES = {  # node name -> (module whose main() runs it, its Node class)
     "plant": ("ewh_sim.plant_node", "PlantNode"),
     "playback": ("ewh_sim.playback_node", "PlaybackNode"),
-    "agent": ("ewh_control.agent_node", "AgentNode"),
+    "agent": ("ewh_control.agent.node", "AgentNode"),
     "tariff_monitor": ("tariff_monitor.monitor_node", "TariffMonitorNode"),
 }
 RECORDER = ("ewh_control.recording.recorder_node", "RecorderNode")  # started when params has "recorder"
-FOXGLOVE = ("ewh_control.foxglove_node", "FoxgloveNode")  # started with --foxglove PORT
+FOXGLOVE = ("ewh_control.foxglove.node", "FoxgloveNode")  # started with --foxglove PORT
 
 
 def ros_args(params: dict, log_level: str, namespace: str = "/") -> list[str]:

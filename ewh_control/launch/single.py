@@ -23,10 +23,10 @@ as first asked, the recording misses a step, or the tariff monitor disagrees wit
 
 `--namespace NS` puts the whole loop (its nodes, topics and clock) under the ROS namespace NS;
 `--namespaces A B ...` or `--loops N` runs several such loops side by side on one domain, one
-launcher process each (ewh_control.launch_loops), each with its own summary and run folder.
+launcher process each (ewh_control.launch.loops), each with its own summary and run folder.
 
-The run on ROS (collector, progress, waits) is ewh_control.launch_run's; starting and stopping
-the node processes is ewh_control.launch_nodes's.
+The run on ROS (collector, progress, waits) is ewh_control.launch.run's; starting and stopping
+the node processes is ewh_control.launch.nodes's.
 """
 
 from __future__ import annotations
@@ -39,19 +39,13 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ewh_control import params_file
+from ewh_control.agent.registry import controller_class, plant_fields
 from ewh_control.atomic import write_json_atomically
-from ewh_control.controllers import controller_class, plant_fields
-from ewh_control.launch_nodes import FOXGLOVE, NODES, ros_args, start_processes, stop_processes  # noqa: F401
-from ewh_control.launch_run import RunInterrupted, run_ros
-from ewh_control.simulation import (
-    Scenario,
-    format_summary,
-    make_scenario,
-    meter_trace,
-    summarize,
-    undecided_steps,
-)
+from ewh_control.launch import params_file
+from ewh_control.launch.nodes import FOXGLOVE, NODES, ros_args, start_processes, stop_processes  # noqa: F401
+from ewh_control.launch.run import RunInterrupted, run_ros
+from ewh_control.scoring.summary import format_summary, meter_trace, summarize, undecided_steps
+from ewh_control.simulation.in_process import Scenario, make_scenario
 from ewh_sim.importer import GAP_POLICIES, is_household_file
 from msg_schemas.contract import namespace_of
 
@@ -210,7 +204,7 @@ def parse_args(argv=None, defaults: dict | None = None):
         p.error(f"--foxglove {args.foxglove}: a port must be within 0..65535 (0: a free one)"
                 + (", for each loop (PORT + k)" if args.namespaces else ""))
     if args.namespaces is not None and len(args.namespaces) > 1:
-        from ewh_control.launch_loops import available_memory_mb, loop_limit
+        from ewh_control.launch.loops import available_memory_mb, loop_limit
 
         processes = 1 + len(NODES) + args.record + (args.foxglove is not None)  # the launcher's own too
         limit, why = loop_limit(processes, args.one_process, available_memory_mb())
@@ -243,7 +237,7 @@ def setup_environment(args) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.namespaces is not None and len(args.namespaces) > 1:
-        from ewh_control.launch_loops import run_loops
+        from ewh_control.launch.loops import run_loops
 
         return run_loops(sys.argv[1:] if argv is None else list(argv), args.namespaces, args.json,
                          args.foxglove)
@@ -407,7 +401,8 @@ def check_recording(folder: Path, n_steps: int, backup_steps: int = 0, namespace
     (distinct stamps), /ewh/command all but the `backup_steps` the plant's backup decided; more
     messages than steps are steps published again. The recording names topics in `namespace`.
     """
-    from ewh_control.recording.bag import RecordingError, contract_name, read_metadata, recorded_steps
+    from ewh_control.recording.bag import RecordingError, read_metadata
+    from ewh_control.recording.bag_reader import contract_name, recorded_steps
     from msg_schemas.contract import EWH_COMMAND
 
     try:

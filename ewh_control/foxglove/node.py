@@ -1,6 +1,6 @@
 """Foxglove live view: a Foxglove WebSocket server on 127.0.0.1 carrying the contract topics.
 
-One port serves both WebSocket subprotocols (ewh_control.foxglove_v1): foxglove.sdk.v1 (the
+One port serves both WebSocket subprotocols (ewh_control.foxglove.v1): foxglove.sdk.v1 (the
 Foxglove app; foxglove-sdk's server) and foxglove.websocket.v1 (Lichtblick, the ws-protocol
 libraries; the foxglove-websocket package's server), with the same channels.
 
@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
-from ewh_control.foxglove_v1 import DualServer
+from ewh_control.foxglove.v1 import DualServer
 from msg_schemas import hardware
 from msg_schemas.contract import CLOCK, RECORDS, QosSpec
 from msg_schemas.convert import qos_profile

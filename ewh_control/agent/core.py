@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ewh_control.agent import state_store
 from ewh_control.control.decision import Observation, decide
-from ewh_control.hardware import state_store
 from ewh_sim.comfort import ComfortBand
 from msg_schemas.contract import EWH_COMMAND
 from msg_schemas.lockstep import StepJoin
