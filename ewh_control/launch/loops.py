@@ -89,7 +89,7 @@ def run_loops(argv: list[str], namespaces: list[str], json_path: Path | None,
     from msg_schemas.rosnode import stop_on_signals
 
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])  # the checkout (or site-packages) holding ewh_control
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     with tempfile.TemporaryDirectory(prefix="ewh_loops_") as tmp, stop_on_signals() as stop:
         paths = {ns: Path(tmp) / f"{k}.json" for k, ns in enumerate(namespaces)}

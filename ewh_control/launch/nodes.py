@@ -64,7 +64,7 @@ def start_processes(params: dict, log_level: str, nodes: dict = NODES,
     from msg_schemas.rosnode import LAUNCHER_PID_ENV
 
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])  # the checkout (or site-packages) holding ewh_control
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     env[LAUNCHER_PID_ENV] = str(os.getpid())  # a node outliving this process stops by itself
     # Own process group: a Ctrl-C at the terminal reaches only the launcher, which stops the
