@@ -45,6 +45,14 @@ def test_every_python_module_and_executable_named_exists():
     assert executables and not [e for e in executables if f'"{e} = ' not in setup]
 
 
+def test_every_source_file_named_exists():
+    """A path such as `ewh_control/launch/single.py` in the docs names a file of the tree."""
+    named = set(re.findall(r"\b((?:ewh_control|ewh_sim|tariff_monitor|msg_schemas|tests|bench)/[\w/]+\.py)\b", _text()))
+    assert "ewh_control/agent/core.py" in named
+    missing = [n for n in sorted(named) if not (ROOT / n).is_file()]
+    assert not missing, missing
+
+
 def test_every_relative_link_resolves():
     broken = [f"{p.relative_to(ROOT)}: {target}" for p in PAGES
               for target in re.findall(r"\]\(([^)#:]+)\)", p.read_text())

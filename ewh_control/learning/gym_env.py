@@ -4,7 +4,7 @@ Observation: the state x_t of Eq. 7 (mdp.STATE_FIELDS, float32). Action: u in {0
 backup controller H (Eq. 10) may override (info["u"] is the applied command). Reward: Eq. 4 in kW.
 An episode is the house's data (one year for the built-in houses); it ends truncated, never
 terminated, since the tank would go on. Made for libraries such as Stable-Baselines3; the trainer
-uses ewh_control.env.EWHVecEnv directly, which steps many houses at once.
+uses ewh_control.learning.env.EWHVecEnv directly, which steps many houses at once.
 """
 
 from __future__ import annotations
