@@ -12,6 +12,8 @@ three packages whole: no two rooms import each other, directly or around a circl
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 RANK = {"msg_schemas": 0, "ewh_sim": 1, "tariff_monitor": 1, "ewh_control": 2}
 
@@ -95,3 +97,20 @@ def test_the_tree_shows_the_rooms():
     long = {str(p.relative_to(ROOT)): n for pkg in RANK for p in (ROOT / pkg).rglob("*.py")
             if (n := len(p.read_text().splitlines())) > 500}
     assert not long, long
+
+
+def test_the_old_paths_a_user_may_have_scripted_still_work():
+    """`ewh_control.launch` and `ewh_control.simulation` were modules before they became rooms."""
+    import subprocess
+    import sys
+
+    import ewh_control.launch as launch
+    from ewh_control.launch.single import main
+    from ewh_control.simulation import Trace, make_scenario, run_in_process, summarize  # noqa: F401
+
+    assert launch.main is main and launch.parse_args([]).days is not None
+    with pytest.raises(AttributeError, match="ewh_control.launch.single"):
+        launch.no_such_name  # noqa: B018
+    out = subprocess.run([sys.executable, "-m", "ewh_control.launch", "--help"], capture_output=True,
+                         text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0 and "--days" in out.stdout, out.stderr
