@@ -8,6 +8,7 @@ from dataclasses import dataclass
 ACTOR_KINDS = ("expert", "fc")  # ewh_control.learning.ppo.ACTORS implements each
 N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
 QUARTERS_PER_HOUR = 4
+REWARDS = ("eq4", "marginal_bill")  # PPOConfig.reward: Eq. 4, or mdp.marginal_bill_eur (issue #24)
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,22 @@ class PPOConfig:
     # averaged over the hours); from it every hour learns its own online (the test phase). Ours:
     # separate hourly layers from the start learn a time table that ignores PV (docs/learning.md).
     expert_pretrain_shared_head: bool = True
+    # Issue #24 levers, all opt-in (the defaults are the paper's MDP: Eq. 4, 7, 16, 17 as written).
+    # Reward: "eq4" (Eq. 4, fixed P^c) or "marginal_bill" (minus the step's marginal bill in EUR:
+    # energy plus the capacity fee when the step raises the month's peak, mdp.marginal_bill_eur).
+    reward: str = "eq4"
+    # Critic input: Eq. 17 plus the net household load, the month's peak so far, the share of the
+    # month left and recent draws (mdp.EXTRA_FIELDS); the actor keeps Eq. 16.
+    critic_extra_state: bool = False
+    # PPO-Lagrangian comfort (trainer only: it needs the outlet temperature at each draw): the
+    # reward minus lambda per cold-draw step (a draw while the outlet is below T_min); after every
+    # update lambda += comfort_lambda_lr x (rate / target - 1), clipped to [0, comfort_lambda_max],
+    # rate = the rollout's cold-draw steps per step, target = comfort_target_ratio x HC's on the
+    # training house. Online (test phase) lambda stays at its pre-trained value.
+    comfort_lagrangian: bool = False
+    comfort_target_ratio: float = 1.0   # < 1 leaves a margin for houses colder than training
+    comfort_lambda_lr: float = 0.05     # per update, per unit of relative excess of the rate
+    comfort_lambda_max: float = 5.0     # cap of lambda, in the reward's unit per cold-draw step
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -53,6 +70,11 @@ class PPOConfig:
                      "expert_hidden_width"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {list(REWARDS)}, got {self.reward!r}")
+        for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.rollout_steps * self.envs_per_agent < self.minibatches:
             raise ValueError("rollout_steps * envs_per_agent must be >= minibatches")
 
@@ -61,4 +83,5 @@ class PPOConfig:
         keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
                                              ["expert_feature_width", "expert_hidden_width",
                                               "expert_blend_hours"])
+        keys += ["critic_extra_state"] if self.critic_extra_state else []  # old headers lack it
         return {k: getattr(self, k) for k in keys}

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ewh_control.control.decision import Observation
-from ewh_control.learning.mdp import P_C_KW, quarter_of_day, reward_kw, state
+from ewh_control.learning.mdp import (P_C_KW, QUARTERS_PER_DAY, STATE_FIELDS, extra_state, marginal_bill_eur, month_calendar,
+                                      quarter_of_day, reward_kw, state)
 from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.forecast import house_forecast_features
 from ewh_sim.household import HouseholdData
@@ -42,6 +43,7 @@ class StepOutput:
     u: np.ndarray             # applied command u_phys after the backup (Eq. 10)
     p_ewh_w: np.ndarray       # mean element power of the step
     t_outlet_c: np.ndarray    # water leaving the tank during the step (NaN without a draw)
+    cold_draw: np.ndarray     # a draw while the outlet is below T_min (a comfort violation)
     episode_end: np.ndarray   # True where this step was the last of the data year
 
 
@@ -50,7 +52,10 @@ class EWHVecEnv:
 
     def __init__(self, houses: list[HouseholdData], tank: TankParams = TankParams(),
                  band: ComfortBand = ComfortBand(), forecast: str = "perfect",
-                 t_init_c: float = 50.0, p_c_kw: float = P_C_KW):
+                 t_init_c: float = 50.0, p_c_kw: float = P_C_KW, reward: str = "eq4",
+                 extra: bool = False):
+        """reward "eq4" (Eq. 4) or "marginal_bill" (minus mdp.marginal_bill_eur); `extra` appends
+        mdp.EXTRA_FIELDS to the state (PPOConfig.critic_extra_state). Both are issue #24 levers."""
         if not houses:
             raise ValueError("EWHVecEnv needs at least one house")
         lengths = {len(h) for h in houses}
@@ -61,6 +66,8 @@ class EWHVecEnv:
         self.n = len(houses)
         self.n_steps = lengths.pop()
         self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
+        self.reward_kind, self.extra = reward, extra
+        self.tracks_peak = reward == "marginal_bill" or extra  # the month's peak enters the MDP
         # The trainer repeats one house object per agent and env: per-step series that need
         # Python datetime work (forecast features Eq. 8-9, the quarter t of Eq. 7) are computed
         # once per distinct house and per distinct calendar, then indexed out to the rows.
@@ -83,6 +90,16 @@ class EWHVecEnv:
         self.f_e = np.stack([f[0] for f in features])[rows]
         self.f_p_w = np.stack([f[1] for f in features])[rows]
         self.quarter = np.stack(quarters)[rows]
+        if self.tracks_peak:
+            months = {(h.start_s, h.step_s): month_calendar(self.stamp_s[np.flatnonzero(rows == r)[0]])
+                      for r, h in enumerate(distinct)}
+            self.month = np.stack([months[(h.start_s, h.step_s)][0] for h in distinct])[rows]
+            self.month_left = np.stack([months[(h.start_s, h.step_s)][1] for h in distinct])[rows]
+        if extra:  # draws of the last hour and of the coming hour a day ago, the data looped
+            d = np.stack([np.minimum(h.draw_l, tank.max_draw_l_per_step) for h in distinct])
+            hour = sum(np.roll(d, j, axis=1) for j in range(1, 5))  # steps k-4 .. k-1
+            self.draw_last_hour_l = hour[rows]
+            self.draw_next_hour_yesterday_l = np.roll(hour, QUARTERS_PER_DAY - 4, axis=1)[rows]
         self.reset()
 
     def reset(self) -> np.ndarray:
@@ -90,6 +107,8 @@ class EWHVecEnv:
         self.tank = TwoLayerTank(self.tank_params, n=self.n, t_init_c=self.t_init_c)
         self.k = 0  # steps run since reset; the data index is k mod n_steps
         self.mu_history_c = np.repeat(self.tank.t_mean_c[:, None], 4, axis=1)
+        self.month_peak_w = np.zeros(self.n)  # the month's highest offtake so far
+        self.peak_month = np.full(self.n, -1, dtype=np.int64)
         return self.state()
 
     @property
@@ -97,28 +116,50 @@ class EWHVecEnv:
         return self.k % self.n_steps
 
     def state(self) -> np.ndarray:
-        """x_t of Eq. 7, shape (N, 10), observed at the current step's start."""
+        """x_t of Eq. 7, shape (N, 10), observed at the current step's start; with `extra`,
+        mdp.EXTRA_FIELDS follow, shape (N, 15)."""
         i = self.data_index
-        return state(self.mu_history_c, self.tank.t_backup_c, self.band.t_min_c, self.f_e[:, i],
-                     self.pv_w[:, i], self.f_p_w[:, i], self.quarter[:, i])
+        x = state(self.mu_history_c, self.tank.t_backup_c, self.band.t_min_c, self.f_e[:, i],
+                  self.pv_w[:, i], self.f_p_w[:, i], self.quarter[:, i])
+        if not self.extra:
+            return x
+        peak = np.where(self.peak_month == self.month[:, i], self.month_peak_w, 0.0)
+        return np.concatenate([x, extra_state(self.load_w[:, i], self.pv_w[:, i], peak,
+                                              self.month_left[:, i], self.draw_last_hour_l[:, i],
+                                              self.draw_next_hour_yesterday_l[:, i])], axis=1)
 
     def step(self, u_policy) -> StepOutput:
         """Run the current step with the policy's proposals; the backup H has the last word."""
         i = self.data_index
         u = backup_action(self.tank.t_backup_c, u_policy, self.band)
-        result = self.tank.step(u, self.draw_l[:, i])
-        r = reward_kw(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], self.p_c_kw)
+        draw = self.draw_l[:, i]
+        result = self.tank.step(u, draw)
+        if self.tracks_peak:
+            new_month = self.peak_month != self.month[:, i]
+            self.month_peak_w[new_month], self.peak_month[new_month] = 0.0, self.month[new_month, i]
+            peak_before = self.month_peak_w.copy()
+            net_w = result.p_el_w + self.load_w[:, i] - self.pv_w[:, i]  # Eq. 5
+            self.month_peak_w = np.maximum(self.month_peak_w, net_w)
+        if self.reward_kind == "marginal_bill":
+            r = -marginal_bill_eur(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], peak_before,
+                                   self.tank_params.step_s)
+        else:
+            r = reward_kw(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], self.p_c_kw)
+        cold = (draw > 0) & (result.t_outlet_c < self.band.t_min_c)
         self.k += 1
         self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
                                            axis=1)
         end = np.full(self.n, i == self.n_steps - 1)
         return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, t_outlet_c=result.t_outlet_c,
-                          episode_end=end)
+                          cold_draw=cold, episode_end=end)
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Everything that evolves, for a checkpoint (the data and parameters are rebuilt)."""
-        return {"t_top_c": self.tank.t_top_c.copy(), "t_bottom_c": self.tank.t_bottom_c.copy(),
-                "mu_history_c": self.mu_history_c.copy(), "k": np.array([self.k], dtype=np.int64)}
+        out = {"t_top_c": self.tank.t_top_c.copy(), "t_bottom_c": self.tank.t_bottom_c.copy(),
+               "mu_history_c": self.mu_history_c.copy(), "k": np.array([self.k], dtype=np.int64)}
+        if self.tracks_peak:
+            out.update(month_peak_w=self.month_peak_w.copy(), peak_month=self.peak_month.copy())
+        return out
 
     def set_state(self, saved: dict[str, np.ndarray]) -> None:
         for name, shape in (("t_top_c", (self.n,)), ("t_bottom_c", (self.n,)),
@@ -130,6 +171,9 @@ class EWHVecEnv:
         self.tank.t_bottom_c = np.array(saved["t_bottom_c"], dtype=float)
         self.mu_history_c = np.array(saved["mu_history_c"], dtype=float)
         self.k = int(saved["k"][0])
+        if self.tracks_peak:
+            self.month_peak_w = np.array(saved["month_peak_w"], dtype=float).reshape(self.n)
+            self.peak_month = np.array(saved["peak_month"], dtype=np.int64).reshape(self.n)
 
 
 def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:
@@ -139,8 +183,11 @@ def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:
 
 
 def critic_input(x: np.ndarray) -> np.ndarray:
-    """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9)."""
-    return x[:, CRITIC_COLUMNS]
+    """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9); rows with mdp.EXTRA_FIELDS
+    after t (EWHVecEnv with `extra`) keep them: shape (N, 14)."""
+    if x.shape[1] == len(STATE_FIELDS):
+        return x[:, CRITIC_COLUMNS]
+    return np.concatenate([x[:, CRITIC_COLUMNS], x[:, len(STATE_FIELDS):]], axis=1)
 
 
 def new_trace(n_envs: int, n_steps: int) -> dict[str, np.ndarray]:

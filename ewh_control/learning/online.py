@@ -50,6 +50,12 @@ class OnlineLearner:
                  rated_power_w: float = 2400.0, p_c_kw: float = P_C_KW):
         # One thread: bit-identical results in every process, and one core per node on 2 cores.
         torch.set_num_threads(1)
+        levers = [name for name, on in (("reward", cfg.reward != "eq4"),
+                                        ("critic_extra_state", cfg.critic_extra_state),
+                                        ("comfort_lagrangian", cfg.comfort_lagrangian)) if on]
+        if levers:  # they need the month's peak, the draws or the outlet temperature at the agent
+            raise ValueError(f"online learning supports the paper's MDP only; this config sets {levers} "
+                             "(issue #24 levers: the agent node can run such a checkpoint greedily)")
         self.cfg, self.band, self.sampling_seed = cfg, band, int(sampling_seed)
         self.timezone, self.rated_power_w, self.p_c_kw = timezone, rated_power_w, p_c_kw
         self.ppo = PPO(cfg, band, [self.sampling_seed])
@@ -69,6 +75,8 @@ class OnlineLearner:
         weights = {k: torch.from_numpy(v[agent:agent + 1]) for k, v in weights.items()}
         try:
             return cls(cfg, band, weights, sampling_seed, **kwargs)
+        except ValueError as err:
+            raise CheckpointError(f"{path}: {err}") from None
         except RuntimeError as err:
             raise CheckpointError(f"{path}: weights do not fit the architecture in its header ({err})") from None
 

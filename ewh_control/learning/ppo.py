@@ -78,16 +78,18 @@ def _relu_mlp(layers: nn.ModuleList, x: torch.Tensor) -> torch.Tensor:
 
 
 class Critic(nn.Module):
-    """V(x) on the critic state Eq. 17: fully connected 2 x 28 ReLU (paper)."""
+    """V(x) on the critic state Eq. 17: fully connected 2 x 28 ReLU (paper); with
+    PPOConfig.critic_extra_state the 5 mdp.EXTRA_FIELDS (already unit-free) follow (issue #24)."""
 
     def __init__(self, n_agents: int, cfg: PPOConfig, band: ComfortBand):
         super().__init__()
         self.band = band
         h = cfg.critic_hidden
-        self.layers = _two_hidden_layers((n_agents,), 9, h, h, 1.0)
+        self.layers = _two_hidden_layers((n_agents,), 14 if cfg.critic_extra_state else 9, h, h, 1.0)
 
     def forward(self, x_critic: torch.Tensor) -> torch.Tensor:
-        """x_critic (A, B, 9): mu_t..mu_t3 [C], T_b - T_min [K], F_E, P_s, t_cos, t_sin -> (A, B)."""
+        """x_critic (A, B, 9): mu_t..mu_t3 [C], T_b - T_min [K], F_E, P_s, t_cos, t_sin (then the
+        extra fields) -> (A, B)."""
         span = self.band.t_max_c - self.band.t_min_c
         x = torch.cat([_scaled_temperature(x_critic[..., :4], self.band),
                        x_critic[..., 4:5] / span, x_critic[..., 5:]], dim=-1)

@@ -91,21 +91,34 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-def collect(ppo: PPO, env: EWHVecEnv, n_steps: int) -> tuple[Rollout, torch.Tensor, dict]:
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int,
+            cold_penalty: np.ndarray | None = None) -> tuple[Rollout, torch.Tensor, dict]:
     """n_steps of every env under each agent's stochastic policy, and what happened in them.
 
-    The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u.
-    Returns the rollout, V of the state after it (for GAE), and the TRACE_FIELDS arrays
-    (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the outlet temperature.
+    The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u,
+    rewarded with the env's reward minus `cold_penalty` (per agent, PPO-Lagrangian's lambda) at
+    each cold-draw step. Returns the rollout, V of the state after it (for GAE), and the
+    TRACE_FIELDS arrays (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the
+    outlet temperature, plus `cold_draw` (1 at a cold-draw step).
     """
     builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
     trace = new_trace(env.n, n_steps)
+    trace["cold_draw"] = np.zeros((env.n, n_steps))
+    per_env = None if cold_penalty is None else np.repeat(cold_penalty, env.n // ppo.n_agents)
     for k in range(n_steps):
         t_backup_c = env.tank.t_backup_c
         out = env.step(builder.act(env.state()))
-        builder.reward(out.reward_kw)
+        builder.reward(out.reward_kw if per_env is None else out.reward_kw - per_env * out.cold_draw)
         record_step(trace, k, t_backup_c, out)
+        trace["cold_draw"][:, k] = out.cold_draw
     return (*builder.finish(env.state()), trace)
+
+
+def lagrange_step(lam: np.ndarray, cold_rate: np.ndarray, target_rate: float, cfg: PPOConfig) -> np.ndarray:
+    """PPO-Lagrangian's dual ascent on lambda >= 0 (PPOConfig.comfort_lagrangian): up while an
+    agent's cold-draw rate is above the target, down while below, clipped to [0, lambda_max]."""
+    step = cfg.comfort_lambda_lr * (np.asarray(cold_rate, dtype=float) / target_rate - 1.0)
+    return np.clip(lam + step, 0.0, cfg.comfort_lambda_max)
 
 
 # --- Phases -----------------------------------------------------------------------------------
@@ -122,6 +135,11 @@ class Phase:
     reward_history: list = field(default_factory=list)  # mean reward per update, per agent
     stats: dict[str, list] = field(default_factory=lambda: {k: [] for k in UPDATE_STATS})  # PPO.update's
     trace: dict[str, np.ndarray] | None = None  # test phase: TRACE_FIELDS per env and step
+    # PPO-Lagrangian (PPOConfig.comfort_lagrangian): lambda per agent, the cold-draw rate it aims
+    # at, and whether it still learns (pre-training) or stays fixed (the test phase)
+    lagrange: np.ndarray | None = None
+    target_rate: float = 0.0
+    lagrange_learns: bool = False
 
     @property
     def n_updates(self) -> int:
@@ -140,6 +158,8 @@ class Phase:
             out[f"stats.{name}"] = torch.tensor(np.array(history, dtype=np.float64).reshape(-1, self.ppo.n_agents))
         for name, values in (self.trace or {}).items():
             out[f"trace.{name}"] = torch.from_numpy(values)
+        if self.lagrange is not None:
+            out["lagrange"] = torch.from_numpy(self.lagrange.copy())
         return out
 
     def restore(self, path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
@@ -162,6 +182,8 @@ class Phase:
                       for name in UPDATE_STATS}
         if self.trace is not None:
             self.trace = {name: tensors[f"trace.{name}"].numpy().copy() for name in self.trace}
+        if self.lagrange is not None:
+            self.lagrange = tensors["lagrange"].numpy().astype(float).copy()
         self.update = int(meta["update"])
 
 
@@ -199,8 +221,11 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
-            rollout, next_value, trace = collect(phase.ppo, phase.env, n)
+            rollout, next_value, trace = collect(phase.ppo, phase.env, n, phase.lagrange)
             stats = phase.ppo.update(rollout, next_value)
+            if phase.lagrange_learns:
+                rate = trace["cold_draw"].reshape(a_n, -1).mean(1)
+                phase.lagrange = lagrange_step(phase.lagrange, rate, phase.target_rate, cfg)
             phase.reward_history.append(rollout.reward_kw.mean((0, 2)).numpy().astype(np.float64))
             for name in UPDATE_STATS:
                 phase.stats[name].append(stats[name].astype(np.float64))
@@ -223,12 +248,28 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
 
 def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Phase, list[dict]]:
     houses = _houses([run.train_house] * len(run.seeds), run.days, cfg.envs_per_agent)
-    env = EWHVecEnv(houses, band=band)
+    env = _env(houses, cfg, band)
     agents = [{"seed": s, "house": run.train_house} for s in run.seeds]
     ppo = PPO(cfg, band, list(run.seeds))
     ppo.share_hour_heads = cfg.actor == "expert" and cfg.expert_pretrain_shared_head  # pre-training only
     phase = Phase("pretrain", ppo, env, int(round(cfg.pretrain_years * env.n_steps)))
+    if cfg.comfort_lagrangian:
+        phase.lagrange, phase.lagrange_learns = np.zeros(len(run.seeds)), True
+        phase.target_rate = cfg.comfort_target_ratio * hc_cold_draw_rate(houses[0], band)
     return phase, agents
+
+
+def hc_cold_draw_rate(house, band: ComfortBand) -> float:
+    """HC's cold-draw steps per step over one data year of `house` (PPO-Lagrangian's yardstick);
+    at least one per year, so the target stays positive on a house where HC is never cold."""
+    env = EWHVecEnv([house], band=band)
+    trace = run_controllers(env, [HysteresisController()], env.n_steps)
+    cold = np.sum((env.draw_l[0] > 0) & (trace["t_outlet_c"][0] < band.t_min_c))
+    return max(float(cold), 1.0) / env.n_steps
+
+
+def _env(houses, cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
+    return EWHVecEnv(houses, band=band, reward=cfg.reward, extra=cfg.critic_extra_state)
 
 
 def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
@@ -236,14 +277,17 @@ def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
     """One agent per (seed, house), seed-major, from that seed's pre-trained weights."""
     agents = [{"seed": s, "house": h, "pretrained_agent": i, "sampling_seed": s * 1009 + 1 + j}
               for i, s in enumerate(run.seeds) for j, h in enumerate(run.test_houses)]
-    env = EWHVecEnv(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), band=band)
+    env = _env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
     # Test-phase generators are seeded apart from pre-training's (same seed, other stream).
     ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
     rows = torch.tensor([a["pretrained_agent"] for a in agents])
     ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
                             if k.startswith("model.")}, weights_only=True)
     total = int(round(cfg.test_years * env.n_steps))
-    return Phase("test", ppo, env, total, trace=new_trace(env.n, total)), agents
+    phase = Phase("test", ppo, env, total, trace=new_trace(env.n, total))
+    if cfg.comfort_lagrangian:  # each agent keeps its pre-trained lambda, fixed
+        phase.lagrange = pretrained["lagrange"].numpy()[rows.numpy()].astype(float)
+    return phase, agents
 
 
 def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[dict],
@@ -251,7 +295,7 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
     """TRACE_FIELDS (N envs, n_steps) of every test agent's pre-trained actor acting greedily (the
     likelier action, behind the backup H) on its test house without learning, as the agent node
     runs a checkpoint: the deterministic counterpart of the stochastic online test year."""
-    env = EWHVecEnv(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), band=band)
+    env = _env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
     ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
     rows = torch.tensor([a["pretrained_agent"] for a in agents])
     ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
@@ -265,8 +309,11 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
     return trace
 
 
-def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
-    """Tariff monitor figures (Eq. 1-3, 6) and mean reward (Eq. 4) of one env's run."""
+def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray, t_outlet_c: np.ndarray) -> dict:
+    """Tariff monitor figures (Eq. 1-3, 6), mean reward (Eq. 4) and comfort of one env's run:
+    `comfort_violations`, steps with a draw while the outlet is below T_min (as
+    ewh_control.simulation.summarize counts them), and `cold_draw_l`, litres drawn while the
+    outlet is below the tap's 40 C (TankParams.tap_c: the mixing valve cannot reach it)."""
     n = p_ewh_w.size
     idx = np.arange(n) % env.n_steps
     load, pv = env.load_w[row, idx], env.pv_w[row, idx]
@@ -275,9 +322,13 @@ def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray) -> dict:
     loops = np.arange(n) // env.n_steps
     meter.add_many(env.stamp_s[row, idx] + loops * env.n_steps * env.tank_params.step_s,
                    p_ewh_w, load, pv)
+    draw = env.draw_l[row, idx]
+    drawn = draw > 0
     return {"mean_reward_kw": float(reward_kw(p_ewh_w, load, pv, env.p_c_kw).mean()),
             "bill_eur": meter.bill().total_eur, "mmp_kw": meter.mmp_kw,
-            "ewh_kwh": meter.ewh_kwh, "self_consumption_ratio": meter.self_consumption_ratio}
+            "ewh_kwh": meter.ewh_kwh, "self_consumption_ratio": meter.self_consumption_ratio,
+            "comfort_violations": int(np.sum(drawn & (t_outlet_c < env.band.t_min_c))),
+            "cold_draw_l": float(np.sum(draw[drawn & (t_outlet_c < env.tank_params.tap_c)]))}
 
 
 def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
@@ -287,13 +338,12 @@ def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
     pre-training's last year and of the test phase."""
     env = test.env
     e = cfg.envs_per_agent
-    hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)["p_ewh_w"]
+    hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)
     out = []
     for j, agent in enumerate(agents):
         row = j * e  # the agent's first env
-        out.append({**agent, "ppo": _metrics(env, row, test.trace["p_ewh_w"][row]),
-                    "ppo_greedy": _metrics(env, row, greedy["p_ewh_w"][row]),
-                    "hc": _metrics(env, row, hc[row])})
+        out.append({**agent, **{name: _metrics(env, row, trace["p_ewh_w"][row], trace["t_outlet_c"][row])
+                                for name, trace in (("ppo", test.trace), ("ppo_greedy", greedy), ("hc", hc))}})
     history = np.array(pretrain.reward_history)
     per_year = max(1, -(-test.env.n_steps // cfg.rollout_steps))
 
@@ -304,7 +354,9 @@ def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
             "pretrain_mean_reward_kw_first_year": history[:per_year].mean(0).tolist(),
             "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist(),
             "pretrain_update_stats_last_year": mean_stats(pretrain, per_year),
-            "test_update_stats": mean_stats(test, len(test.reward_history))}
+            "test_update_stats": mean_stats(test, len(test.reward_history)),
+            **({"comfort_lambda": pretrain.lagrange.tolist(), "comfort_target_rate": pretrain.target_rate}
+               if pretrain.lagrange is not None else {})}
 
 
 def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
@@ -335,6 +387,8 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
         save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
                         _meta(pretrain, cfg, run, band, agents))
     pre_weights = {k[4:]: v for k, v in pretrain.tensors().items() if k.startswith("ppo.model.")}
+    if pretrain.lagrange is not None:
+        pre_weights["lagrange"] = torch.from_numpy(pretrain.lagrange.copy())
 
     test, test_agents = _test_phase(cfg, run, band, pre_weights)
     if stored is not None and stored[1]["phase"] == "test":
