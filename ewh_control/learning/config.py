@@ -61,6 +61,10 @@ class PPOConfig:
     comfort_target_ratio: float = 1.0   # < 1 leaves a margin for houses colder than training
     comfort_lambda_lr: float = 0.05     # per update, per unit of relative excess of the rate
     comfort_lambda_max: float = 5.0     # cap of lambda, in the reward's unit per cold-draw step
+    # Comfort layer (0 = off): heat while T_b < T_min + comfort_floor_raise_c [K] if the coming
+    # hour drew >= comfort_floor_draw_l [L] a day ago (env.comfort_floor); the backup H stays last.
+    comfort_floor_raise_c: float = 0.0
+    comfort_floor_draw_l: float = 20.0
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -72,6 +76,8 @@ class PPOConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {list(REWARDS)}, got {self.reward!r}")
+        if not (self.comfort_floor_raise_c >= 0 and self.comfort_floor_draw_l >= 0):
+            raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

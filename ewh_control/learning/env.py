@@ -95,11 +95,12 @@ class EWHVecEnv:
                       for r, h in enumerate(distinct)}
             self.month = np.stack([months[(h.start_s, h.step_s)][0] for h in distinct])[rows]
             self.month_left = np.stack([months[(h.start_s, h.step_s)][1] for h in distinct])[rows]
-        if extra:  # draws of the last hour and of the coming hour a day ago, the data looped
-            d = np.stack([np.minimum(h.draw_l, tank.max_draw_l_per_step) for h in distinct])
-            hour = sum(np.roll(d, j, axis=1) for j in range(1, 5))  # steps k-4 .. k-1
-            self.draw_last_hour_l = hour[rows]
-            self.draw_next_hour_yesterday_l = np.roll(hour, QUARTERS_PER_DAY - 4, axis=1)[rows]
+        # Draws of the last hour and of the coming hour a day ago (the data looped): the extra
+        # state and the comfort floor's persistence forecast (issue #24 levers).
+        d = np.stack([np.minimum(h.draw_l, tank.max_draw_l_per_step) for h in distinct])
+        hour = sum(np.roll(d, j, axis=1) for j in range(1, 5))  # steps k-4 .. k-1
+        self.draw_last_hour_l = hour[rows]
+        self.draw_next_hour_yesterday_l = np.roll(hour, QUARTERS_PER_DAY - 4, axis=1)[rows]
         self.reset()
 
     def reset(self) -> np.ndarray:
@@ -174,6 +175,18 @@ class EWHVecEnv:
         if self.tracks_peak:
             self.month_peak_w = np.array(saved["month_peak_w"], dtype=float).reshape(self.n)
             self.peak_month = np.array(saved["peak_month"], dtype=np.int64).reshape(self.n)
+
+
+def comfort_floor(env: EWHVecEnv, raise_c: float, draw_l: float) -> np.ndarray:
+    """PPOConfig.comfort_floor_raise_c's layer, per env (int8): 1 where T_b is below
+    T_min + raise_c while the coming hour drew at least draw_l litres a day ago (a persistence
+    forecast of the draw), else 0; the trainer ORs it into the policy's u before the backup H
+    (Eq. 10), which keeps the last word. HC and RBC never see it."""
+    if raise_c <= 0:
+        return np.zeros(env.n, dtype=np.int8)
+    i = env.data_index
+    expected = env.draw_next_hour_yesterday_l[:, i] >= draw_l
+    return (expected & (env.tank.t_backup_c < env.band.t_min_c + raise_c)).astype(np.int8)
 
 
 def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:

@@ -52,7 +52,8 @@ class OnlineLearner:
         torch.set_num_threads(1)
         levers = [name for name, on in (("reward", cfg.reward != "eq4"),
                                         ("critic_extra_state", cfg.critic_extra_state),
-                                        ("comfort_lagrangian", cfg.comfort_lagrangian)) if on]
+                                        ("comfort_lagrangian", cfg.comfort_lagrangian),
+                                        ("comfort_floor_raise_c", cfg.comfort_floor_raise_c > 0)) if on]
         if levers:  # they need the month's peak, the draws or the outlet temperature at the agent
             raise ValueError(f"online learning supports the paper's MDP only; this config sets {levers} "
                              "(issue #24 levers: the agent node can run such a checkpoint greedily)")

@@ -34,7 +34,8 @@ from tqdm import tqdm
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController
 from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
-from ewh_control.learning.env import EWHVecEnv, actor_input, new_trace, record_step, run_controllers
+from ewh_control.learning.env import (EWHVecEnv, actor_input, comfort_floor, new_trace, record_step,
+                                     run_controllers)
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
 from ewh_control.learning.rollout import RolloutBuilder, agent_view
@@ -91,15 +92,16 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-def collect(ppo: PPO, env: EWHVecEnv, n_steps: int,
-            cold_penalty: np.ndarray | None = None) -> tuple[Rollout, torch.Tensor, dict]:
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int, cold_penalty: np.ndarray | None = None,
+            floor: tuple[float, float] = (0.0, 0.0)) -> tuple[Rollout, torch.Tensor, dict]:
     """n_steps of every env under each agent's stochastic policy, and what happened in them.
 
     The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u,
     rewarded with the env's reward minus `cold_penalty` (per agent, PPO-Lagrangian's lambda) at
     each cold-draw step. Returns the rollout, V of the state after it (for GAE), and the
     TRACE_FIELDS arrays (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the
-    outlet temperature, plus `cold_draw` (1 at a cold-draw step).
+    outlet temperature, plus `cold_draw` (1 at a cold-draw step). `floor` (raise [K], draw [L])
+    ORs env.comfort_floor into the sampled u (PPO still learns from its own u, as under H).
     """
     builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
     trace = new_trace(env.n, n_steps)
@@ -107,7 +109,8 @@ def collect(ppo: PPO, env: EWHVecEnv, n_steps: int,
     per_env = None if cold_penalty is None else np.repeat(cold_penalty, env.n // ppo.n_agents)
     for k in range(n_steps):
         t_backup_c = env.tank.t_backup_c
-        out = env.step(builder.act(env.state()))
+        u = builder.act(env.state())
+        out = env.step(np.maximum(u, comfort_floor(env, *floor)))
         builder.reward(out.reward_kw if per_env is None else out.reward_kw - per_env * out.cold_draw)
         record_step(trace, k, t_backup_c, out)
         trace["cold_draw"][:, k] = out.cold_draw
@@ -221,7 +224,7 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
-            rollout, next_value, trace = collect(phase.ppo, phase.env, n, phase.lagrange)
+            rollout, next_value, trace = collect(phase.ppo, phase.env, n, phase.lagrange, _floor(cfg))
             stats = phase.ppo.update(rollout, next_value)
             if phase.lagrange_learns:
                 rate = trace["cold_draw"].reshape(a_n, -1).mean(1)
@@ -268,6 +271,10 @@ def hc_cold_draw_rate(house, band: ComfortBand) -> float:
     return max(float(cold), 1.0) / env.n_steps
 
 
+def _floor(cfg: PPOConfig) -> tuple[float, float]:
+    return cfg.comfort_floor_raise_c, cfg.comfort_floor_draw_l
+
+
 def _env(houses, cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
     return EWHVecEnv(houses, band=band, reward=cfg.reward, extra=cfg.critic_extra_state)
 
@@ -304,7 +311,8 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
     for k in range(n_steps):
         t_backup_c = env.tank.t_backup_c
         x = agent_view(actor_input(env.state(), band), ppo.n_agents)
-        out = env.step(ppo.act(x, greedy=True).reshape(-1).numpy().astype(np.int8))
+        u = ppo.act(x, greedy=True).reshape(-1).numpy().astype(np.int8)
+        out = env.step(np.maximum(u, comfort_floor(env, *_floor(cfg))))
         record_step(trace, k, t_backup_c, out)
     return trace
 
