@@ -68,7 +68,8 @@ def test_extra_state_has_its_values_and_shapes():
     draw[[0, 1, 100, 101, 102, 103]] = [10.0, 20.0, 5.0, 6.0, 7.0, 8.0]
     env = EWHVecEnv([_house(np.full(192, 1500.0), draw)] * 2, extra=True)
     x = env.state()
-    assert x.shape == (2, 10 + len(EXTRA_FIELDS)) and critic_input(x).shape == (2, 14)
+    assert x.shape == (2, 10 + len(EXTRA_FIELDS)) and critic_input(x, True).shape == (2, 14)
+    assert critic_input(x).shape == (2, 9)
     assert x[0, 10] == pytest.approx(0.3)         # 1.5 kW net load / 5
     assert x[0, 11] == pytest.approx(0.5)         # no peak yet: the 2.5 kW floor / 5
     assert x[0, 12] == pytest.approx(1.0 / 31)    # Jan 31 00:00: one day of 31 left
@@ -140,3 +141,32 @@ def test_the_defaults_are_the_papers_mdp():
     assert "critic_extra_state" not in cfg.architecture()
     with pytest.raises(ValueError, match="reward"):
         PPOConfig(reward="bill")
+
+
+@pytest.mark.parametrize("actor", ["expert", "fc"])
+def test_an_actor_with_the_net_load_runs_alike_in_torch_numpy_and_the_controller(tmp_path, actor):
+    import torch
+
+    from ewh_control.control.decision import Observation
+    from ewh_control.learning.checkpoint import load_policy
+    from ewh_control.learning.numpy_policy import load_numpy_policy
+    from ewh_control.learning.policy import PPOController
+    from ewh_control.learning.ppo import p_on
+    from ewh_control.learning.train import PRETRAINED, RunSpec, train
+
+    cfg = PPOConfig(actor=actor, actor_net_load=True, pretrain_years=1, test_years=0.5, rollout_steps=48)
+    train(cfg, RunSpec(run_dir=str(tmp_path), seeds=(0,), days=2), progress=False)
+    path = tmp_path / PRETRAINED
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(44, 56, 64), rng.uniform(44, 56, 64), rng.uniform(0, 1.5, 64),
+                         rng.uniform(0, 1.2, 64), rng.integers(0, 96, 64), rng.uniform(-1, 1, 64)])
+    with torch.no_grad():
+        expected = p_on(*load_policy(path).model.actor(torch.as_tensor(x, dtype=torch.float32)[None]))[0]
+    policy = load_numpy_policy(path)
+    np.testing.assert_allclose(policy.probabilities(x), expected.numpy(), atol=1e-6)
+    controller = PPOController(checkpoint=str(path))
+    stamp = datetime(2022, 3, 1, 12, tzinfo=TZ).timestamp()
+    for load_w in (0.0, 2000.0, 5000.0):
+        obs = Observation(stamp, 50.0, 50.0, 1000.0, load_w, 0, 0.8, 3000.0)
+        p = policy.p_on(np.array([50.0, 50.0, 0.8, 1000.0 / 3000.0, 48, (load_w - 1000.0) / 5000.0]))
+        assert controller.act(obs) == int(p >= 0.5)

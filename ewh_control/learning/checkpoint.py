@@ -166,8 +166,8 @@ class PolicyController:
         from ewh_control.learning.ppo import p_on
 
         with torch.no_grad():
-            x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, 5)
-            x = x.expand(self.n_agents, 1, 5)  # the stacked layers run every agent of the file
+            x = torch.as_tensor(np.asarray(x_actor, dtype=np.float32)).view(1, 1, -1)
+            x = x.expand(self.n_agents, 1, x.shape[-1])  # the stacked layers run every agent of the file
             logit, forced = self.model.actor(x)
             return float(p_on(logit, forced)[self.agent, 0])
 

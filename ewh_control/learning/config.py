@@ -52,6 +52,9 @@ class PPOConfig:
     # Critic input: Eq. 17 plus the net household load, the month's peak so far, the share of the
     # month left and recent draws (mdp.EXTRA_FIELDS); the actor keeps Eq. 16.
     critic_extra_state: bool = False
+    # Actor input: Eq. 16 plus the step's net household load (P_D - P_PV) / 5 kW, which the agent
+    # node observes (Observation.load_w, pv_w): the actor can then keep off its peaks.
+    actor_net_load: bool = False
     # PPO-Lagrangian comfort (trainer only: it needs the outlet temperature at each draw): the
     # reward minus lambda per cold-draw step (a draw while the outlet is below T_min); after every
     # update lambda += comfort_lambda_lr x (rate / target - 1), clipped to [0, comfort_lambda_max],
@@ -89,5 +92,5 @@ class PPOConfig:
         keys = ["actor", "critic_hidden"] + (["fc_actor_hidden"] if self.actor == "fc" else
                                              ["expert_feature_width", "expert_hidden_width",
                                               "expert_blend_hours"])
-        keys += ["critic_extra_state"] if self.critic_extra_state else []  # old headers lack it
+        keys += [k for k in ("critic_extra_state", "actor_net_load") if getattr(self, k)]  # old headers lack them
         return {k: getattr(self, k) for k in keys}

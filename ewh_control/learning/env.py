@@ -189,16 +189,17 @@ def comfort_floor(env: EWHVecEnv, raise_c: float, draw_l: float) -> np.ndarray:
     return (expected & (env.tank.t_backup_c < env.band.t_min_c + raise_c)).astype(np.int8)
 
 
-def actor_input(x: np.ndarray, band: ComfortBand) -> np.ndarray:
-    """Eq. 16 from Eq. 7 rows: (T_b [C], mu_t [C], F_E, P_PV/F_P, t), shape (N, 5)."""
-    return np.stack([x[:, _DTB] + band.t_min_c, x[:, _MU_T], x[:, _F_E], x[:, _P_S], x[:, _T]],
-                    axis=1)
+def actor_input(x: np.ndarray, band: ComfortBand, net_load: bool = False) -> np.ndarray:
+    """Eq. 16 from Eq. 7 rows: (T_b [C], mu_t [C], F_E, P_PV/F_P, t), shape (N, 5); with
+    `net_load` (PPOConfig.actor_net_load; rows with mdp.EXTRA_FIELDS) (P_D - P_PV) / 5 kW follows."""
+    cols = [x[:, _DTB] + band.t_min_c, x[:, _MU_T], x[:, _F_E], x[:, _P_S], x[:, _T]]
+    return np.stack(cols + ([x[:, len(STATE_FIELDS)]] if net_load else []), axis=1)
 
 
-def critic_input(x: np.ndarray) -> np.ndarray:
-    """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9); rows with mdp.EXTRA_FIELDS
-    after t (EWHVecEnv with `extra`) keep them: shape (N, 14)."""
-    if x.shape[1] == len(STATE_FIELDS):
+def critic_input(x: np.ndarray, extra: bool = False) -> np.ndarray:
+    """Eq. 17 from Eq. 7 rows: every feature but t, shape (N, 9); with `extra`
+    (PPOConfig.critic_extra_state) the rows' mdp.EXTRA_FIELDS after t follow: shape (N, 14)."""
+    if not extra:
         return x[:, CRITIC_COLUMNS]
     return np.concatenate([x[:, CRITIC_COLUMNS], x[:, len(STATE_FIELDS):]], axis=1)
 

@@ -50,6 +50,7 @@ class NumpyPolicy:
         a leading hour axis for the expert actor's output layer and, if `agents`, a leading agent
         axis before it."""
         self.kind, self.agents = cfg.actor, agents
+        self.n_inputs = 5 + cfg.actor_net_load  # Eq. 16, then the net load (PPOConfig.actor_net_load)
         self.t_min_c, self.t_max_c = band.t_min_c, band.t_max_c
         layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in actor_layers]
         if not agents:  # one agent: an agent axis of 1
@@ -114,7 +115,7 @@ class NumpyPolicy:
         """
         x = np.asarray(x_actor, dtype=np.float32)
         if not self.agents:
-            return self._probabilities(x.reshape(1, -1, 5)).reshape(x.shape[:-1])
+            return self._probabilities(x.reshape(1, -1, self.n_inputs)).reshape(x.shape[:-1])
         return self._probabilities(x)
 
     def _probabilities(self, x: np.ndarray) -> np.ndarray:
@@ -126,12 +127,12 @@ class NumpyPolicy:
         scaled = (x[..., :2] - self.t_min_c) / (self.t_max_c - self.t_min_c)
         features = np.concatenate([scaled, x[..., 2:4]], axis=-1)
         if self.kind == "fc":
-            z = np.concatenate([features, x[..., 4:5] / np.float32(QUARTERS_PER_DAY)], axis=-1)
+            z = np.concatenate([features, x[..., 4:5] / np.float32(QUARTERS_PER_DAY), x[..., 5:]], axis=-1)
             (w0, b0), (w1, b1), (w2, b2) = self.layers
             z = _relu(z @ w0 + b0)
             z = _relu(z @ w1 + b1)
             return _sigmoid((z @ w2 + b2)[..., 0])
-        z = np.concatenate([features, quarter[..., None] / np.float32(QUARTERS_PER_DAY)], axis=-1)
+        z = np.concatenate([features, quarter[..., None] / np.float32(QUARTERS_PER_DAY), x[..., 5:]], axis=-1)
         for w, b in self.layers[:2]:
             z = _relu(z @ w + b)  # (A, E, in) @ (A, in, out)
         a = np.arange(x.shape[0])[:, None]
@@ -154,10 +155,10 @@ def load_numpy_policy(path: str | Path, agent: int = 0) -> NumpyPolicy:
     cfg, band, weights, _ = checkpoint_agents(path, agent)
     if cfg.actor == "expert":
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        shapes = [(5, f), (f, h), (N_HOURS, h, 1)]
+        shapes = [(5 + cfg.actor_net_load, f), (f, h), (N_HOURS, h, 1)]
     else:
         h = cfg.fc_actor_hidden
-        shapes = [(5, h), (h, h), (h, 1)]
+        shapes = [(5 + cfg.actor_net_load, h), (h, h), (h, 1)]
     layers = []
     for i, shape in enumerate(shapes):
         w = weights.get(f"model.actor.layers.{i}.weight")

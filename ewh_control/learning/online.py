@@ -52,6 +52,7 @@ class OnlineLearner:
         torch.set_num_threads(1)
         levers = [name for name, on in (("reward", cfg.reward != "eq4"),
                                         ("critic_extra_state", cfg.critic_extra_state),
+                                        ("actor_net_load", cfg.actor_net_load),
                                         ("comfort_lagrangian", cfg.comfort_lagrangian),
                                         ("comfort_floor_raise_c", cfg.comfort_floor_raise_c > 0)) if on]
         if levers:  # they need the month's peak, the draws or the outlet temperature at the agent

@@ -73,8 +73,10 @@ class PPOController:
         if self.learn_online:
             return self._learner.act(obs)
         pv_share = obs.pv_w / obs.f_p_w if obs.f_p_w > 0 else 0.0
-        x = np.array([obs.t_backup_c, obs.t_mean_c, obs.f_e, pv_share,
-                      local_quarter(obs.stamp_s, self._tz)], dtype=np.float32)
+        x = [obs.t_backup_c, obs.t_mean_c, obs.f_e, pv_share, local_quarter(obs.stamp_s, self._tz)]
+        if self._policy.n_inputs == 6:  # PPOConfig.actor_net_load: (P_D - P_PV) / 5 kW, as env.actor_input
+            x.append((obs.load_w - obs.pv_w) / 5000.0)
+        x = np.array(x, dtype=np.float32)
         p_on = self._policy.p_on(x)
         if not math.isfinite(p_on):
             raise ValueError(f"the policy gave P(u=1) = {p_on} for input {x.tolist()}")

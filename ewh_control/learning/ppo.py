@@ -111,11 +111,12 @@ class FCActor(nn.Module):
         super().__init__()
         self.band = band
         h = cfg.fc_actor_hidden
-        self.layers = _two_hidden_layers((n_agents,), 5, h, h, 0.01)
+        self.layers = _two_hidden_layers((n_agents,), 5 + cfg.actor_net_load, h, h, 0.01)
 
     def forward(self, x_actor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(logit, forced) with forced = -1 everywhere: the policy itself forces nothing."""
-        x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0], dim=-1)
+        x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0,
+                       x_actor[..., 5:]], dim=-1)
         logit = _relu_mlp(self.layers, x)
         return logit, torch.full_like(logit, -1.0)
 
@@ -144,7 +145,7 @@ class ExpertActor(nn.Module):
         super().__init__()
         self.band, self.blend = band, cfg.expert_blend_hours
         f, h = cfg.expert_feature_width, cfg.expert_hidden_width
-        self.layers = nn.ModuleList([StackedLinear((n_agents,), 5, f, math.sqrt(2)),
+        self.layers = nn.ModuleList([StackedLinear((n_agents,), 5 + cfg.actor_net_load, f, math.sqrt(2)),
                                      StackedLinear((n_agents,), f, h, math.sqrt(2)),
                                      StackedLinear((n_agents, N_HOURS), h, 1, 0.01)])
         quarter = torch.arange(N_HOURS * QUARTERS_PER_HOUR, dtype=torch.float32)
@@ -168,7 +169,8 @@ class ExpertActor(nn.Module):
         quarter = x_actor[..., 4].long()
         rows = self.rows.gather(1, quarter.unsqueeze(-1).expand(-1, -1, self.rows.shape[-1]))
         mix = self.mix[quarter]
-        x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0], dim=-1)
+        x = torch.cat([_actor_features(x_actor, self.band), x_actor[..., 4:5] / 96.0,
+                       x_actor[..., 5:]], dim=-1)  # PPOConfig.actor_net_load's input last
         x = F.relu(self.layers[1](F.relu(self.layers[0](x))))
         x = x.unsqueeze(2).expand(-1, -1, rows.shape[-1], -1)
         logit = (self.layers[2](x, rows).squeeze(-1) * mix).sum(-1)

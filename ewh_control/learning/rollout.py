@@ -66,11 +66,12 @@ class RolloutBuilder:
         if self.steps == self.n_steps:
             raise RuntimeError("RolloutBuilder.act: the rollout is full; finish() it")
         a_n = self.ppo.n_agents
-        xa = agent_view(actor_input(x_state, self.ppo.band), a_n)
+        cfg = self.ppo.cfg
+        xa = agent_view(actor_input(x_state, self.ppo.band, cfg.actor_net_load), a_n)
         # u = 1 where the step's uniform < P(u=1), as PPO.act samples
         u = (self.uniform[self.steps].numpy() < self.policy.probabilities(xa.numpy())).astype(np.float32)
         self.x_actor.append(xa)
-        self.x_critic.append(agent_view(critic_input(x_state), a_n))
+        self.x_critic.append(agent_view(critic_input(x_state, cfg.critic_extra_state), a_n))
         self.u.append(torch.from_numpy(u))
         return u.reshape(-1).astype(np.int8)
 
@@ -86,7 +87,8 @@ class RolloutBuilder:
         if not self.reward_kw or len(self.reward_kw) != len(self.u):
             raise RuntimeError("RolloutBuilder.finish: every step needs its reward first")
         with torch.no_grad():
-            next_value = self.ppo.model.critic(agent_view(critic_input(x_next_state),
+            next_value = self.ppo.model.critic(agent_view(critic_input(x_next_state,
+                                                                       self.ppo.cfg.critic_extra_state),
                                                           self.ppo.n_agents))
         rollout = Rollout(torch.stack(self.x_actor), torch.stack(self.x_critic),
                           torch.stack(self.u), torch.stack(self.reward_kw))

@@ -276,7 +276,8 @@ def _floor(cfg: PPOConfig) -> tuple[float, float]:
 
 
 def _env(houses, cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
-    return EWHVecEnv(houses, band=band, reward=cfg.reward, extra=cfg.critic_extra_state)
+    return EWHVecEnv(houses, band=band, reward=cfg.reward,
+                     extra=cfg.critic_extra_state or cfg.actor_net_load)
 
 
 def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
@@ -310,7 +311,7 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
     trace = new_trace(env.n, n_steps)
     for k in range(n_steps):
         t_backup_c = env.tank.t_backup_c
-        x = agent_view(actor_input(env.state(), band), ppo.n_agents)
+        x = agent_view(actor_input(env.state(), band, cfg.actor_net_load), ppo.n_agents)
         u = ppo.act(x, greedy=True).reshape(-1).numpy().astype(np.int8)
         out = env.step(np.maximum(u, comfort_floor(env, *_floor(cfg))))
         record_step(trace, k, t_backup_c, out)
