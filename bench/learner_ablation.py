@@ -55,7 +55,8 @@ def cell(values: list[float]) -> str:
 
 def comfort_cell(results: dict, policy: str) -> str:
     """'cold steps / HC's, houses above HC, litres below 40 C / HC's' or – if not recorded."""
-    cold, hc = per_house_mean(results, policy, "comfort_violations"), per_house_mean(results, "hc", "comfort_violations")
+    cold = per_house_mean(results, policy, "comfort_violations")
+    hc = per_house_mean(results, "hc", "comfort_violations")
     if not cold:
         return "–"
     litres, hc_l = per_house_mean(results, policy, "cold_draw_l"), per_house_mean(results, "hc", "cold_draw_l")

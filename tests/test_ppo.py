@@ -23,7 +23,7 @@ def test_gae_is_the_discounted_sum_of_td_errors():
     values = torch.cat([value, next_value.unsqueeze(0)])
     delta = reward + gamma * values[1:] - values[:-1]
     for t in range(7):
-        expected = sum((gamma * lam) ** l * delta[t + l] for l in range(7 - t))
+        expected = sum((gamma * lam) ** j * delta[t + j] for j in range(7 - t))
         torch.testing.assert_close(adv[t], expected)
     torch.testing.assert_close(target, adv + value)
 
@@ -209,7 +209,8 @@ def test_update_statistics_match_an_independent_cleanrl_style_computation():
             logratio = new_lp - old_lp[i]
             ratio = logratio.exp()
             mb_adv = (adv[i] - adv[i].mean()) / (adv[i].std() + 1e-8)
-            pg_loss = torch.max(-mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps)).mean()
+            clipped = torch.clamp(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps)
+            pg_loss = torch.max(-mb_adv * ratio, -mb_adv * clipped).mean()
             v_loss = ((ref.model.critic(xc[i].unsqueeze(0))[0] - returns[i]) ** 2).mean()
             entropy = -(p * torch.log(p) + (1 - p) * torch.log(1 - p)).mean()
             kls.append(((ratio - 1) - logratio).mean().item())

@@ -25,8 +25,9 @@ class PPOController:
     process). The default is the shipped expert actor, pre-trained 15 years on the training set.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
-    (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes in through `observe_power` (the node's
-    /ewh/power or heater record), and PPO updates every `rollout_steps` of the checkpoint's config.
+    (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes
+    in through `observe_power` (the node's /ewh/power or heater record), and PPO updates every
+    `rollout_steps` of the checkpoint's config.
     `sampling_seed` seeds its generator (trainer: seed * 1009 + 1 + test-house index; the default
     is that of seed 0 on the first test house); `rated_power_w` estimates a step's P_EWH from the
     applied command when no power reading came.
