@@ -139,7 +139,9 @@ def test_mpc_plans_for_the_runs_band_and_tank_not_copies():
 
 def test_warm_started_lp_gives_the_cold_lp_optimum_over_rolling_windows():
     """The MPC's HiGHS, warm from the previous window's shifted basis, and scipy's cold milp solve
-    the same programmes to the same optimum (a day of rolling 24-h windows of house1)."""
+    the same programmes to the same optimum (a day of rolling 24-h windows of house1); the MPC's
+    HiGHS is the public highspy package, not scipy's private binding."""
+    import highspy
     from scipy.optimize import Bounds, LinearConstraint, milp
 
     from ewh_control.planning.highs import WarmLP
@@ -150,6 +152,7 @@ def test_warm_started_lp_gives_the_cold_lp_optimum_over_rolling_windows():
     stamps = house.start_s + house.step_s * np.arange(len(house))
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
     warm = WarmLP()
+    assert isinstance(warm._h, highspy.Highs)
     t_c = 47.0
     for k in range(96):
         part = slice(k, k + 96)

@@ -1,10 +1,10 @@
 """LPs straight through HiGHS, kept warm between the MPC's rolling windows.
 
 scipy.optimize.milp builds and checks its inputs in Python on every call (about as long as the
-simplex itself on a day-sized LP). The same HiGHS that scipy ships (scipy.optimize._highspy,
-pinned with scipy in requirements.lock) is driven here directly, and each solve starts from the
-previous window's optimal basis shifted by one step: a window a quarter later is the same
-programme moved along by one step, so its old basis is nearly optimal.
+simplex itself on a day-sized LP). HiGHS's own Python package (highspy, pinned in
+requirements.txt) is driven here directly, and each solve starts from the previous window's
+optimal basis shifted by one step: a window a quarter later is the same programme moved along by
+one step, so its old basis is nearly optimal.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
-from scipy.optimize._highspy import _core as highs
+import highspy as highs
 from scipy.sparse import csr_matrix
 
 
@@ -24,7 +24,7 @@ class WarmLP:
     basis of the previous solve shifted one step along every block (when the layout is the same)."""
 
     def __init__(self) -> None:
-        self._h = highs._Highs()
+        self._h = highs.Highs()
         self._h.setOptionValue("output_flag", False)
         self._h.setOptionValue("presolve", "off")  # 4-5x slower on day-sized LPs, same optimum
         self._basis = None
@@ -80,7 +80,7 @@ def _shift(status: list, blocks: list[tuple[int, int]]) -> list:
 
 @contextmanager
 def c_stdout_silenced() -> Iterator[None]:
-    """fd 1 to /dev/null for the block: the HiGHS in scipy prints
+    """fd 1 to /dev/null for the block: the HiGHS in scipy (1.12, behind scipy.optimize.milp) prints
     "HighsMipSolverData::transformNewIntegerFeasibleSolution tmpSolver.run();" to C stdout during
     MIP solves whatever its output options say (ERGO-Code/HiGHS#2783, fixed upstream after the
     release scipy bundles). Process-wide, so only around a solve."""
