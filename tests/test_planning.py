@@ -11,7 +11,7 @@ from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.mpc import MPCController
-from ewh_control.planning.optimum import realise, score, solve_house
+from ewh_control.planning.optimum import proven_bound, realise, score, solve_house
 from ewh_control.planning.problem import plan, run_window
 from ewh_control.simulation import make_scenario, run_in_process, summarize
 from ewh_sim.comfort import ComfortBand
@@ -54,22 +54,20 @@ def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(first_st
     assert result.bound_eur <= best_bill + 1e-9
 
 
-def test_bound_never_exceeds_a_realised_bill_on_the_first_week():
-    houses = [load_house(f"house{i}", days=7) for i in range(1, 6)]
+def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
+    """The proven bound (the larger of the LP and the Lagrangian day-MILP bound) under every
+    baseline's realised bill, on each house's first two days; the first week's optimum above it."""
+    houses = [load_house(f"house{i}", days=2) for i in range(1, 6)]
     ctrls = [HysteresisController()] + [RuleBasedController(t_rbc_h=float(t)) for t in (10, 11, 12, 13)]
     env = EWHVecEnv([h for h in houses for _ in ctrls])
     out = run_controllers(env, ctrls * len(houses), env.n_steps)
-    model = TankModel.from_params(TANK)
     for i, house in enumerate(houses):
-        stamps = house.start_s + house.step_s * np.arange(len(house))
-        window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF,
-                            house.step_s)
-        bound = plan(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0, integer=False).bound_eur
-        bound += TARIFF.fixed_tax_eur_per_year * 7 / 31 / 12
+        bound, detail = proven_bound(house)
+        assert detail["lagrangian_eur"] >= detail["lp_eur"] - 1e-9
         for j in range(len(ctrls)):
             row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
             assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
-    first = solve_house(houses[0])
+    first = solve_house(load_house("house1", days=7))
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
 

@@ -8,11 +8,21 @@ temperature-dependent volume. For planning, two linear states per step k suffice
         bottom layer) reads T_b = T - f s with f the top layer's volume fraction.
 
   T_{k+1} = T_amb + a (T_k - T_amb) + (1 - a) / UA * (u_k P - E_d,k / dt)      (heat balance)
-  s_{k+1} = max(0, s_k + (E_d,k - u_k P dt) / C_bot)                           (Lindley)
+  s_{k+1} = max(0, r_k s_k + q_k - u_k P dt / C_bot)                          (Lindley)
 
-A draw's cold inlet water enters the bottom layer (T_b drops by E_d / C_bot, the top keeps its
-temperature); heating warms the bottom layer first and mixes the tank once it is no colder than
-the top. E_d = litres at the tap x c (tap_c - inlet_c) is exact while the top is hot enough for
+A draw's cold inlet water enters the bottom layer; the hot water leaving the top is replaced by
+bottom water (plug flow), so the bottom gives the share rho = (T_bot - T_in) / (T_top - T_in) =
+1 - s / (T_top - T_in) of the draw's heat at first, less as it cools during the step (its excess
+over the inlet decays as exp(-x), x the drawn hot volume over the bottom volume): the bottom
+layer falls by (T_bot - T_in)(1 - exp(-x)) = E_d / C_bot rho phi(x), phi(x) = (1 - exp(-x)) / x.
+Both rho and phi fall as T_top - T_in grows, and no layer is hotter than the cut-out, so with
+D = T_cutout - T_in, x_k = E_d,k / (C_bot D) and phi_k = phi(x_k) the model's T_b drop
+E_d / C_bot phi_k (1 - s / D) is never smaller than the plant's. Written on s (T exact):
+
+  r_k = max(0, 1 - phi_k x_k / f),   q_k = E_d,k / C_bot (phi_k - (1 - f)) / f
+
+(a draw into a stratified tank lowers T_b less than into a mixed one). Heating warms the bottom
+layer first and mixes the tank once it is no colder than the top. E_d = litres at the tap x c (tap_c - inlet_c) is exact while the top is hot enough for
 the tap. In a linear programme the max is written s_{k+1} >= both terms: any feasible s is an
 upper bound on the true stratification, so the constraint T_b >= T_min on T - f s stays safe.
 """
@@ -104,6 +114,32 @@ class TankModel:
                              f"one step ({self.max_draw_l_per_step:g} L): comfort is infeasible")
         return draw * heat_capacity_j_per_k(1.0) * (self.tap_c - self.inlet_c)
 
+    @cached_property
+    def draw_span_k(self) -> float:
+        """D: the largest top-minus-inlet difference (no layer is hotter than the cut-out)."""
+        return self.params.cutout_c - self.inlet_c
+
+    def _draw_x_phi(self, e_draw_j) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(e_draw_j, dtype=float) / (self.c_bot_j_per_k * self.draw_span_k)
+        phi = np.where(x > 1e-12, -np.expm1(-x) / np.maximum(x, 1e-12), 1.0)
+        return x, phi
+
+    def strat_keep(self, e_draw_j) -> np.ndarray:
+        """r_k: the share of the stratification a step's draw leaves (module docstring)."""
+        x, phi = self._draw_x_phi(e_draw_j)
+        return np.maximum(0.0, 1.0 - phi * x / self.f_top)
+
+    def strat_draw_k(self, e_draw_j) -> np.ndarray:
+        """q_k [K]: the stratification a step's draw adds to a mixed tank (module docstring)."""
+        x, phi = self._draw_x_phi(e_draw_j)
+        return np.asarray(e_draw_j, dtype=float) / self.c_bot_j_per_k * (phi - (1.0 - self.f_top)) / self.f_top
+
+    def strat_next(self, s_k, e_draw_j, p_el_w) -> np.ndarray:
+        """s_{k+1} from s_k, the step's draw heat and the element's mean power."""
+        return np.maximum(0.0, self.strat_keep(e_draw_j) * np.asarray(s_k, dtype=float)
+                          + self.strat_draw_k(e_draw_j)
+                          - np.asarray(p_el_w, dtype=float) * self.step_s / self.c_bot_j_per_k)
+
     def draw_l_from_energy(self, e_draw_j) -> np.ndarray:
         return np.asarray(e_draw_j, dtype=float) / (heat_capacity_j_per_k(1.0) * (self.tap_c - self.inlet_c))
 
@@ -115,9 +151,11 @@ class TankModel:
         s = np.empty(u.size + 1)
         t[0], s[0] = t0_c, s0_k
         a, g = self.a, self.gain_k_per_w
+        keep, add = self.strat_keep(e), self.strat_draw_k(e)
+        heat = self.p_w * self.step_s / self.c_bot_j_per_k
         for k in range(u.size):
             t[k + 1] = self.ambient_c + a * (t[k] - self.ambient_c) + g * (u[k] * self.p_w - e[k] / self.step_s)
-            s[k + 1] = max(0.0, s[k] + (e[k] - u[k] * self.p_w * self.step_s) / self.c_bot_j_per_k)
+            s[k + 1] = max(0.0, keep[k] * s[k] + add[k] - u[k] * heat)
         return t, s
 
     def backup_c(self, t_c, s_k):

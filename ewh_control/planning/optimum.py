@@ -41,8 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ewh_control.planning.bound import lagrangian_bound
 from ewh_control.planning.model import TankModel
-from ewh_control.planning.problem import Window, local_months, plan, run_window
+from ewh_control.planning.problem import Window, local_months, plan, programme, run_window
 from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams, TwoLayerTank
@@ -79,6 +80,7 @@ class OptimumResult:
     hit_time_limit: bool = False
     cpu_s: float = 0.0               # process CPU time of the solve (solve_s is wall time)
     trace: dict = field(default_factory=dict)  # TRACE_FIELDS of the realisation (EWHVecEnv)
+    bound_detail: dict = field(default_factory=dict)  # the LP and Lagrangian bounds, day MILPs
 
     @property
     def realised_eur(self) -> float:
@@ -94,14 +96,16 @@ class OptimumResult:
                 "gap": self.gap, "solve_s": self.solve_s, "cpu_s": self.cpu_s,
                 "hit_time_limit": self.hit_time_limit,
                 "block_status": self.block_status, "comfort_violations": self.realised["comfort_violations"],
-                "monthly_peaks_kw": self.realised["monthly_peaks_kw"], "calibration": self.calibration}
+                "monthly_peaks_kw": self.realised["monthly_peaks_kw"], "calibration": self.calibration,
+                "bound_detail": self.bound_detail}
 
 
 def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, margin_c: float = 0.2,
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 10.0, mip_rel_gap: float = 1e-3,
-                commit_steps: int = 16, lookahead_steps: int = 96,
-                progress=None) -> OptimumResult:
+                commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 0,
+                bound_block_steps: int = 96,
+                bound_time_limit_s: float = 5.0, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months)."""
     if not time_limit_s > 0 or not block_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
@@ -120,10 +124,9 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     stamps = house.start_s + house.step_s * np.arange(n)
     e_draw = model.draw_energy_j(house.draw_l)   # refuses draws the tank cannot deliver
     year = run_window(stamps, house.pv_w, house.load_w, e_draw, tariff, house.step_s)
-    # The bound: the year LP with the comfort constraint at T_min itself (no margin).
     lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
-    fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
-    bound = lp.bound_eur + fixed_eur
+    bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps, bound_time_limit_s,
+                                       lp_eur=lp.bound_eur)
 
     plant = TwoLayerTank(tank, n=1, t_init_c=t_init_c)
     u_sched = np.zeros(n, dtype=np.int8)
@@ -149,7 +152,7 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
         limit = max(min(block_time_limit_s, left / (len(starts) - 1 - d)), 1e-3)
         t_end = None if end == n else min(float(lp.t_c[end]), band.t_max_c)
         kwargs = dict(margin_c=margin_c, time_limit_s=limit, mip_rel_gap=mip_rel_gap, u_first=forced,
-                      integer_steps=hi - lo)
+                      integer_steps=hi - lo + integer_lookahead_steps)
         try:
             block = plan(model, window, t_m, s0, band, tariff, t_end_min_c=t_end, **kwargs)
         except ValueError:  # the terminal heat is out of reach from this state: plan without it
@@ -166,7 +169,29 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     return OptimumResult(house=house.name, u=u_sched, bound_eur=bound, realised=realised,
                          solve_s=time.perf_counter() - started, block_status=statuses,
                          calibration=calibration(model, house, trace["u"], tank, t_init_c),
-                         hit_time_limit=hit, cpu_s=time.process_time() - started_cpu, trace=trace)
+                         hit_time_limit=hit, cpu_s=time.process_time() - started_cpu, trace=trace,
+                         bound_detail=bound_detail)
+
+
+def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
+                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, block_steps: int = 96,
+                 time_limit_s: float = 5.0, lp_eur: float | None = None) -> tuple[float, dict]:
+    """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
+    (no margin), the larger of its LP relaxation and its Lagrangian bound (day MILPs priced by
+    the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of the covered share."""
+    model = TankModel.from_params(tank)
+    n = len(house)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
+    fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+    p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
+    lag = lagrangian_bound(programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0),
+                           np.arange(n) // block_steps, np.full(len(year.peak_floor_kw), p_upper_kw),
+                           time_limit_s=time_limit_s)
+    lp_eur = lag.lp_eur if lp_eur is None else lp_eur
+    detail = {"lp_eur": lp_eur + fixed_eur, "lagrangian_eur": lag.bound_eur + fixed_eur, "day_milps": lag.blocks,
+              "day_milps_time_limit": lag.not_optimal, "bound_solve_s": lag.solve_s}
+    return max(lp_eur, lag.bound_eur) + fixed_eur, detail
 
 
 def _covered_fraction(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:
@@ -210,7 +235,7 @@ def calibration(model: TankModel, house: HouseholdData, u_applied, tank: TankPar
     e = model.draw_energy_j(draw)
     s = np.maximum(0.0, (t_m - t_b) / model.f_top)
     t_next = model.ambient_c + model.a * (t_m[:-1] - model.ambient_c) + model.gain_k_per_w * (p - e / model.step_s)
-    s_next = np.maximum(0.0, s[:-1] + (e - p * model.step_s) / model.c_bot_j_per_k)
+    s_next = model.strat_next(s[:-1], e, p)
     one_b = model.backup_c(t_next, s_next) - t_b[1:]
     one_m = t_next - t_m[1:]
     ahead_b, ahead_m = [], []
@@ -240,7 +265,8 @@ def write_outputs(out: Path, result: OptimumResult, house: HouseholdData) -> Non
 
 
 SOLVER_DEFAULTS = {"t_init_c": 50.0, "margin_c": 0.2, "time_limit_s": 3600.0, "block_time_limit_s": 5.0,
-                   "mip_rel_gap": 1e-3, "commit_steps": 16, "lookahead_steps": 96}
+                   "mip_rel_gap": 1e-3, "commit_steps": 16, "lookahead_steps": 96, "bound_block_steps": 96,
+                   "bound_time_limit_s": 5.0}
 
 
 def cache_key(house: HouseholdData, tank: TankParams, band: ComfortBand, tariff: TariffParams,
@@ -274,7 +300,7 @@ def _load_cached(cache: Path, house: HouseholdData, key: str) -> OptimumResult |
     return OptimumResult(house=house.name, u=u, bound_eur=meta["bound_eur"], realised=meta["realised"],
                          solve_s=meta["solve_s"], block_status=meta["block_status"],
                          calibration=meta["calibration"], hit_time_limit=meta["hit_time_limit"],
-                         cpu_s=meta["cpu_s"], trace=trace)
+                         cpu_s=meta["cpu_s"], trace=trace, bound_detail=meta.get("bound_detail", {}))
 
 
 def solve_cached(house: HouseholdData, cache: Path | None, tank: TankParams = TankParams(),

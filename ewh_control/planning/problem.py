@@ -73,10 +73,12 @@ def self_heating_backup_c(model: TankModel, t0_c: float, s0_k: float, e_draw_j, 
     out = np.empty(e.size + 1)
     out[0] = t - model.f_top * s
     a, g = model.a, model.gain_k_per_w
+    keep, add = model.strat_keep(e), model.strat_draw_k(e)
+    heat = model.p_w * model.step_s / model.c_bot_j_per_k
     for k in range(e.size):
         u = (u_first if u_first is not None else float(t <= band.t_max_c)) if k == 0 else float(t <= band.t_max_c)
         t = model.ambient_c + a * (t - model.ambient_c) + g * (u * model.p_w - e[k] / model.step_s)
-        s = max(0.0, s + (e[k] - u * model.p_w * model.step_s) / model.c_bot_j_per_k)
+        s = max(0.0, keep[k] * s + add[k] - u * heat)
         out[k + 1] = t - model.f_top * s
     return out
 
@@ -139,10 +141,12 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
     rhs = m.ambient_c * (1 - a) - g * e / dt
     rhs[0] += a * t0_c
     block([(k, it + k, 1.0), (k[1:], it + k[1:] - 1, -a), (k, iu + k, -g * m.p_w)], rhs, rhs)
-    # 2. stratification (Lindley, relaxed): s_{k+1} - s_k + P dt / C_bot u_k >= e_k / C_bot
-    rhs = e / m.c_bot_j_per_k
-    rhs[0] += s0_k
-    block([(k, is_ + k, 1.0), (k[1:], is_ + k[1:] - 1, -1.0),
+    # 2. stratification (Lindley, relaxed): s_{k+1} - r_k s_k + P dt / C_bot u_k >= q_k
+    # (r_k, q_k: what a draw leaves of s and adds to it, TankModel.strat_keep / strat_draw_k)
+    rhs = m.strat_draw_k(e)
+    keep = m.strat_keep(e)
+    rhs[0] += keep[0] * s0_k
+    block([(k, is_ + k, 1.0), (k[1:], is_ + k[1:] - 1, -keep[1:]),
            (k, iu + k, m.p_w * dt / m.c_bot_j_per_k)], rhs, inf)
     # 3. backup sensor above T_min + margin at every later step start (T - f s >= t_lo), or, where
     # a draw is too big for that, as high as full heating can keep it

@@ -1,0 +1,125 @@
+"""The optimum's cost terms pinned: a bill by hand, and the bound two-sided against brute force.
+
+Each cost term of the optimum's programme and bound (energy price and tax, fixed tax, the
+capacity weight per month, the programme's constant) changes these numbers: a hand-written bill
+of Eq. 1-3 on a window across a month boundary, and tiny windows where the capacity fee binds,
+whose proven bound must equal the best of every on/off schedule run through the plant, backup H
+and meter (so a bound that drops a term, too low, fails as surely as one too high).
+"""
+
+import itertools
+from datetime import datetime
+from zoneinfo import ZoneInfo
+
+import numpy as np
+import pytest
+
+from ewh_control.planning.optimum import solve_house
+from ewh_sim.comfort import ComfortBand
+from ewh_sim.household import HouseholdData
+from ewh_sim.tank import TankParams, TwoLayerTank
+from tariff_monitor.tariff import TariffMeter, TariffParams
+
+BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
+TZ = ZoneInfo("Europe/Brussels")
+# 30 November 2021, 23:30 local: two quarters in November, the rest in December (no DST change)
+NOV_END_S = datetime(2021, 11, 30, 23, 30, tzinfo=TZ).timestamp()
+
+
+def _house(load_kw, pv_kw=None, draw_l=None, start_s=NOV_END_S) -> HouseholdData:
+    n = len(load_kw)
+    return HouseholdData(name="tiny", start_s=start_s, load_w=1000.0 * np.asarray(load_kw, float),
+                         pv_w=1000.0 * np.asarray(pv_kw if pv_kw is not None else np.zeros(n), float),
+                         draw_l=np.asarray(draw_l if draw_l is not None else np.zeros(n), float))
+
+
+def _brute_force(house: HouseholdData, t_init_c: float) -> float:
+    """Lowest bill over every schedule H never overrides (T_b above T_min at every step start,
+    below T_max where it heats), each through the two-layer plant and the TariffMeter."""
+    n = len(house)
+    schedules = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
+    tank = TwoLayerTank(TANK, n=len(schedules), t_init_c=t_init_c)
+    p = np.zeros(schedules.shape)
+    ok = np.ones(len(schedules), dtype=bool)
+    for k in range(n):
+        t_b = tank.t_backup_c
+        ok &= (t_b > BAND.t_min_c) & ((schedules[:, k] == 0) | (t_b < BAND.t_max_c))
+        p[:, k] = tank.step(schedules[:, k], house.draw_l[k]).p_el_w
+    ok &= tank.t_backup_c > BAND.t_min_c
+    stamps = house.start_s + house.step_s * np.arange(n)
+    best = np.inf
+    for i in np.flatnonzero(ok):
+        meter = TariffMeter(TARIFF, step_s=house.step_s)
+        meter.add_many(stamps, p[i], house.load_w, house.pv_w)
+        best = min(best, meter.bill().total_eur)
+    return best
+
+
+def test_a_tiny_bill_by_hand_is_the_optimum_and_its_bound():
+    """Four quarters across 30 Nov / 1 Dec, a warm tank and no draws: the heater stays off, and
+    realised bill and bound are Eq. 3 written out: (lambda_E + lambda_tax^E) E + lambda_P x MMP x
+    covered share of a year + lambda_tax x that share, MMP the mean of the two months' peaks, each
+    floored at 2.5 kW (Eq. 1)."""
+    house = _house(load_kw=[3.0, 1.0, 0.5, 2.0], pv_kw=[0.0, 2.0, 0.0, 0.0])
+    result = solve_house(house, t_init_c=50.0, margin_c=0.0)
+    assert result.u.tolist() == [0, 0, 0, 0]
+    offtake_kwh = (3.0 + 0.0 + 0.5 + 2.0) * 0.25             # the PV quarter injects 1 kW, unpaid
+    energy = 0.20 * offtake_kwh + 0.0524 * offtake_kwh
+    share = (2 * 900 / (30 * 86400) + 2 * 900 / (31 * 86400)) / 12   # of November, of December
+    mmp_kw = (max(2.5, 3.0) + max(2.5, 2.0)) / 2
+    hand = energy + 47.78 * mmp_kw * share + 80.0 * share
+    assert result.realised_eur == pytest.approx(hand, rel=1e-12)
+    assert result.bound_eur == pytest.approx(hand, rel=1e-9)
+
+
+# Windows of 12 quarters across the November / December boundary where the capacity fee decides
+# when to heat: draws force about two quarters of heating, the load leaves some quarters near or
+# above the 2.5 kW floor (heating there sets a peak) and others low.
+CAPACITY_CASES = {
+    "evening peak before midnight": dict(
+        load_kw=[2.6, 0.3, 2.2, 0.4, 0.6, 2.8, 0.2, 0.3, 1.9, 0.5, 2.7, 0.3],
+        draw_l=[0, 0, 25, 0, 0, 0, 0, 0, 30, 0, 0, 0], t_init_c=46.5),
+    "high load everywhere": dict(
+        load_kw=[2.4, 2.7, 2.5, 3.1, 2.6, 2.45, 2.9, 2.55, 2.7, 2.5, 3.0, 2.6],
+        draw_l=[0, 20, 0, 0, 0, 0, 0, 35, 0, 0, 0, 0], t_init_c=46.0),
+}
+
+
+@pytest.mark.parametrize("case", CAPACITY_CASES, ids=list(CAPACITY_CASES))
+def test_bound_and_realised_optimum_equal_brute_force_where_the_capacity_fee_binds(case):
+    spec = dict(CAPACITY_CASES[case])
+    t_init = spec.pop("t_init_c")
+    house = _house(**spec, start_s=NOV_END_S - 4 * 900)    # 6 quarters in each month
+    best = _brute_force(house, t_init)
+    result = solve_house(house, t_init_c=t_init, margin_c=0.0)
+    assert result.realised_eur == pytest.approx(best, rel=1e-12)
+    assert result.bound_eur == pytest.approx(best, rel=1e-6)
+    # the fee binds: the cheapest schedule's peaks are above the floor in both months
+    peaks = [kw for _, kw in result.realised["monthly_peaks_kw"]]
+    assert len(peaks) == 2 and min(peaks) > TARIFF.peak_floor_kw
+
+
+@pytest.mark.parametrize("block_steps", [1, 3, 5])
+def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above_it(block_steps):
+    """Weak duality, both ways: priced by the LP's own duals, blocks solved as LPs add up to the
+    LP optimum exactly (every term of L(y) in place), and as MILPs to no less; a peak's price is
+    split between its blocks and what is left for p_j itself."""
+    from ewh_control.planning.bound import lagrangian_bound
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.problem import programme, run_window
+
+    spec = dict(CAPACITY_CASES["evening peak before midnight"])
+    t_init = spec.pop("t_init_c")
+    house = _house(**spec, start_s=NOV_END_S - 4 * 900)
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(len(house))
+    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF,
+                        house.step_s)
+    prog = programme(model, window, t_init, 0.0, BAND, TARIFF, margin_c=0.0)
+    blocks = np.arange(len(house)) // block_steps
+    upper = np.full(prog.j, 6.0)
+    relaxed = lagrangian_bound(prog, blocks, upper, integer=False)
+    assert relaxed.bound_eur == pytest.approx(relaxed.lp_eur, rel=1e-9)
+    binary = lagrangian_bound(prog, blocks, upper)
+    fixed = 80.0 * (6 * 900 / (30 * 86400) + 6 * 900 / (31 * 86400)) / 12
+    assert relaxed.lp_eur - 1e-9 <= binary.bound_eur <= _brute_force(house, t_init) - fixed + 1e-9
