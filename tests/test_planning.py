@@ -14,7 +14,7 @@ from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import proven_bound, realise, score, solve_house
 from ewh_control.planning.problem import plan, run_window
 from ewh_control.simulation import make_scenario, run_in_process, summarize
-from ewh_sim.comfort import ComfortBand
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
 from ewh_sim.tank import TankParams, TwoLayerTank
@@ -253,3 +253,42 @@ def test_the_commands_write_their_outputs(tmp_path):
                          "--out", str(tmp_path / "cmp")]) == 0
     lines = (tmp_path / "cmp" / "compare.csv").read_text().splitlines()
     assert lines[1].startswith("house1,mpc_persistence,")
+
+
+
+def _lp_or_inf(model, window, t, s, band, **kwargs) -> float:
+    """The window LP's optimum, inf where it is infeasible (that command cannot keep comfort)."""
+    try:
+        return plan(model, window, t, s, band, TARIFF, **kwargs).bound_eur
+    except ValueError:
+        return np.inf
+
+
+def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional():
+    """December evenings of house2, MPC learning from scratch: where the LP's u_0 is fractional
+    (heating a fraction that fills the month's peak so far, or just the heat a forecast draw
+    needs), rounding at 0.5 is not the cheaper command. MPC's command must be the cheaper of
+    u_0 = 0 and u_0 = 1 in its own programme (the rest relaxed, the same comfort floors), and
+    heat where not heating cannot keep them."""
+    house = load_house("house2", days=64).window(61 * 96, 280)
+    ctrl = MPCController()
+    band, tank = ComfortBand(), TwoLayerTank(TANK)
+    model = TankModel.from_params(TANK)
+    u_prev, fractional, rounding_differs = 0, 0, 0
+    for k in range(len(house)):
+        obs = Observation(house.stamp_s(k), float(tank.t_backup_c[0]), float(tank.t_mean_c[0]),
+                          float(house.pv_w[k]), float(house.load_w[k]), u_prev)
+        u = ctrl.act(obs)
+        window = ctrl.window(obs)
+        t, s = model.state_from_readings(obs.t_backup_c, obs.t_mean_c)
+        kwargs = dict(margin_c=ctrl.margin_c, integer=False)
+        relaxed = plan(model, window, t, s, band, TARIFF, **kwargs)
+        if 1e-6 < relaxed.u[0] < 1 - 1e-6:
+            fractional += 1
+            off, on = (_lp_or_inf(model, window, t, s, band, fix_first=u0, **kwargs) for u0 in (0, 1))
+            cheaper = int(on < off - 1e-7)
+            assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
+            rounding_differs += int(relaxed.u[0] >= 0.5) != cheaper
+        u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
+        tank.step(u_prev, min(house.draw_l[k], TANK.max_draw_l_per_step))
+    assert fractional >= 10 and rounding_differs >= 1

@@ -33,9 +33,10 @@ class WarmLP:
 
     def solve(self, cost: np.ndarray, a: csr_matrix, row_lo: np.ndarray, row_hi: np.ndarray,
               col_lo: np.ndarray, col_hi: np.ndarray, col_blocks: list[tuple[int, int]],
-              row_blocks: list[tuple[int, int]]) -> tuple[np.ndarray | None, float, str]:
+              row_blocks: list[tuple[int, int]], shift: bool = True) -> tuple[np.ndarray | None, float, str]:
         """(x, objective, HiGHS model status); x is None unless the LP was solved to optimality.
-        `*_blocks` are the (start, stop) ranges indexed by step, shifted for the warm start."""
+        `*_blocks` are the (start, stop) ranges indexed by step, shifted for the warm start
+        (`shift` False: the same window again, e.g. with other bounds, from the basis as it is)."""
         lp = highs.HighsLp()
         lp.num_col_, lp.num_row_ = a.shape[1], a.shape[0]
         lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, col_lo, col_hi
@@ -49,8 +50,9 @@ class WarmLP:
         warm = False
         if self._basis is not None and layout == self._layout:
             basis = self._basis
-            basis.col_status = _shift(list(basis.col_status), col_blocks)
-            basis.row_status = _shift(list(basis.row_status), row_blocks)
+            if shift:
+                basis.col_status = _shift(list(basis.col_status), col_blocks)
+                basis.row_status = _shift(list(basis.row_status), row_blocks)
             warm = self._h.setBasis(basis) == highs.HighsStatus.kOk
         self._h.run()
         status = self._h.getModelStatus()

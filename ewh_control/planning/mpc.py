@@ -96,6 +96,7 @@ class MPCController:
             raise ValueError(f"parameter margin_c must be >= 0 K, got {self.margin_c!r}")
         if not (math.isfinite(self.draw_sigmas) and self.draw_sigmas >= 0):
             raise ValueError(f"parameter draw_sigmas must be >= 0, got {self.draw_sigmas!r}")
+
         if not self.solver_time_limit_s > 0:
             raise ValueError(f"parameter solver_time_limit_s must be > 0 s, got {self.solver_time_limit_s!r}")
         try:
@@ -201,9 +202,12 @@ class MPCController:
         if not 0 <= age < min(self.replan_steps, len(st.plan_u) if st.plan_u is not None else 0):
             t, s = self._model.state_from_readings(obs.t_backup_c, obs.t_mean_c)
             try:
-                result = plan(self._model, self.window(obs), t, s, self._band, self._tariff,
+                window = self.window(obs)
+                result = plan(self._model, window, t, s, self._band, self._tariff,
                               margin_c=self.margin_c, integer=self.integer,
                               time_limit_s=self.solver_time_limit_s, warm=st.warm)
+                if not self.integer and 1e-6 < result.u[0] < 1.0 - 1e-6:
+                    result = self._binary_first(window, t, s, result)
             except (ValueError, RuntimeError) as err:
                 # No plan (HiGHS found the window infeasible or ran out of time): heat, and let
                 # the backup H stop it at T_max; counted, and the next step plans again.
@@ -213,6 +217,23 @@ class MPCController:
                 return 1
             st.plan_u, st.plan_stamp_s, age = np.asarray(result.u, dtype=float), obs.stamp_s, 0
         return int(st.plan_u[age] >= 0.5)
+
+    def _binary_first(self, window: Window, t: float, s: float, relaxed):
+        """The LP's u_0 is fractional: re-solve with u_0 = 0 and u_0 = 1 (the rest relaxed, the
+        same comfort floors) and keep the cheaper. Rounding instead sets new month peaks: with a
+        flat energy price the LP heats a fraction that just fills the month's peak so far (free
+        in its peak term), and u_0 >= 0.5 rounded up adds the element's full power on top."""
+        best = None
+        for u0 in (0, 1):
+            try:
+                option = plan(self._model, window, t, s, self._band, self._tariff, margin_c=self.margin_c,
+                              integer=False, time_limit_s=self.solver_time_limit_s, warm=self._state.warm,
+                              fix_first=u0, warm_shift=False)
+            except (ValueError, RuntimeError):
+                continue   # u_0 = 0 cannot keep the comfort floors: heat
+            if best is None or option.bound_eur < best.bound_eur - 1e-9:
+                best = option
+        return relaxed if best is None else best
 
     # --- state for the agent node's state file ---
 

@@ -157,11 +157,15 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
             block = plan(model, window, t_m, s0, band, tariff, t_end_min_c=t_end, **kwargs)
         except ValueError:  # the terminal heat is out of reach from this state: plan without it
             block = plan(model, window, t_m, s0, band, tariff, **kwargs)
-        statuses[block.status] = statuses.get(block.status, 0) + 1
-        hit |= block.status != "optimal"
+        except RuntimeError:  # HiGHS failed on this block's LP both ways: heat as H would
+            block = None
+        status = "no plan (H)" if block is None else block.status
+        statuses[status] = statuses.get(status, 0) + 1
+        hit |= status != "optimal"
+        block_u = np.zeros(hi - lo, dtype=np.int8) if block is None else block.u
         for k in range(lo, hi):
-            u_sched[k] = block.u[k - lo]
-            u = backup_action(plant.t_backup_c, block.u[k - lo], band)
+            u_sched[k] = block_u[k - lo]
+            u = backup_action(plant.t_backup_c, block_u[k - lo], band)
             p = plant.step(u, min(house.draw_l[k], tank.max_draw_l_per_step)).p_el_w[0]
             off_kw = max(0.0, (house.load_w[k] + p - house.pv_w[k]) / 1000.0)
             peak_so_far[month[k]] = max(peak_so_far[month[k]], off_kw)

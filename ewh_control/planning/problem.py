@@ -111,7 +111,8 @@ class Programme:
 
 def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: ComfortBand,
               tariff: TariffParams = TariffParams(), *, margin_c: float = 0.5,
-              t_end_min_c: float | None = None, u_first: int | None = None) -> Programme:
+              t_end_min_c: float | None = None, u_first: int | None = None,
+              fix_first: int | None = None) -> Programme:
     """The window programme (see plan) as arrays, one row per step in every row block."""
     if tariff.injection_price_eur_per_kwh > tariff.energy_price_eur_per_kwh + tariff.energy_tax_eur_per_kwh:
         raise ValueError("injection_price_eur_per_kwh above the offtake price is not supported")
@@ -187,8 +188,8 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
     ub[iu:iu + n] = 1.0
     lb[it:it + n], ub[it:it + n] = -np.inf, t_hi
     lb[ip:ip + j] = floor
-    if u_first is not None:
-        lb[iu] = ub[iu] = float(u_first)
+    if u_first is not None or fix_first is not None:
+        lb[iu] = ub[iu] = float(u_first if u_first is not None else fix_first)
     if t_end_min_c is not None:
         lb[it + n - 1] = t_end_min_c
     return Programme(cost=cost, a=a_matrix, row_lo=lo, row_hi=np.ascontiguousarray(hi), col_lo=lb, col_hi=ub,
@@ -198,7 +199,8 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
 def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: ComfortBand,
          tariff: TariffParams = TariffParams(), *, margin_c: float = 0.5, t_end_min_c: float | None = None,
          integer: bool = True, time_limit_s: float = 60.0, mip_rel_gap: float = 1e-4,
-         u_first: int | None = None, integer_steps: int | None = None, warm: WarmLP | None = None) -> Plan:
+         u_first: int | None = None, integer_steps: int | None = None, warm: WarmLP | None = None,
+         fix_first: int | None = None, warm_shift: bool = True) -> Plan:
     """The schedule minimising the model's bill terms over `window` from the state (t0_c, s0_k).
 
     With `integer`, the first `integer_steps` commands (all by default) are binary and the rest
@@ -210,17 +212,19 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
     `time_limit_s` bounds the MILP: on it, HiGHS's best schedule is returned with its proven
     bound; when it found none, the rounded LP relaxation (status "rounded LP") with the LP bound.
     `warm` (LP only) solves through a WarmLP, from the previous window's basis (the MPC, which
-    needs u only: that Plan has no model trajectory, t_c and s_k empty, and cost_eur nan).
+    needs u only: that Plan has no model trajectory, t_c and s_k empty, and cost_eur nan;
+    `warm_shift` False re-solves the same window). `fix_first` fixes the first command and
+    nothing else (the comfort floors stay those of the free programme, unlike `u_first`).
     """
     if not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be > 0 s, got {time_limit_s!r}")
     started = time.perf_counter()
     prog = programme(model, window, t0_c, s0_k, band, tariff, margin_c=margin_c, t_end_min_c=t_end_min_c,
-                     u_first=u_first)
+                     u_first=u_first, fix_first=fix_first)
     n, nv, ip = prog.n, prog.cost.size, 3 * prog.n
     if warm is not None and not integer:
         x, fun, status = warm.solve(prog.cost, prog.a, prog.row_lo, prog.row_hi, prog.col_lo, prog.col_hi,
-                                    prog.col_blocks, prog.row_blocks)
+                                    prog.col_blocks, prog.row_blocks, shift=warm_shift)
         if x is None:
             raise ValueError(f"the window programme has no optimal solution (HiGHS: {status})")
         u = x[:n]
@@ -231,6 +235,9 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
     # HiGHS's presolve costs more than it saves on a day-sized LP (4-5x slower, same optimum)
     lp = milp(prog.cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints,
               options={"presolve": n > 1000})
+    if lp.x is None and lp.status != 2:   # HiGHS's simplex gave up (status unknown): once more the other way
+        lp = milp(prog.cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints,
+                  options={"presolve": n <= 1000})
     if lp.status == 2:
         raise ValueError("the window programme is infeasible: no schedule meets the terminal heat "
                          f"t_end_min_c={t_end_min_c!r} C from T = {t0_c:.2f} C")
