@@ -107,9 +107,9 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                 bound_block_steps: int = 96,
                 bound_time_limit_s: float = 5.0, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months)."""
-    if not time_limit_s > 0 or not block_time_limit_s > 0:
+    if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
-                         f"block_time_limit_s={block_time_limit_s!r}")
+                         f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
     if commit_steps < 1 or lookahead_steps < 0:
         raise ValueError(f"commit_steps must be >= 1 and lookahead_steps >= 0, got {commit_steps}, "
                          f"{lookahead_steps}")
@@ -363,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-limit", type=float, default=3600.0, help="solver seconds per house")
     parser.add_argument("--block-time-limit", type=float, default=5.0, help="solver seconds per block MILP")
     parser.add_argument("--mip-gap", type=float, default=1e-3, help="relative MILP gap HiGHS stops at")
+    parser.add_argument("--bound-time-limit", type=float, default=5.0,
+                        help="solver seconds per day MILP of the Lagrangian bound (its proven dual bound counts)")
     parser.add_argument("--margin", type=float, default=0.2, help="K kept above T_min on the backup sensor")
     parser.add_argument("--jobs", type=int, default=2, help="houses solved at once (worker processes)")
     parser.add_argument("--cache", type=Path, help="cache of solved houses (default OUT/cache); "
@@ -377,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         houses = {h.name: h for h in (load_house(name, days=args.days) for name in args.house)}
         settings = dict(margin_c=args.margin, time_limit_s=args.time_limit,
-                        block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap)
+                        block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
+                        bound_time_limit_s=args.bound_time_limit)
 
         def done(result: OptimumResult) -> None:
             write_outputs(args.out, result, houses[result.house])
