@@ -41,6 +41,7 @@ class LagrangianBound:
 def _highs(quiet: bool = True) -> highspy.Highs:
     h = highspy.Highs()
     h.setOptionValue("output_flag", not quiet)
+    h.setOptionValue("threads", 1)   # one core per house: houses run in parallel (solve_many)
     return h
 
 
