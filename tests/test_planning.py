@@ -11,11 +11,11 @@ from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.mpc import MPCController
-from ewh_control.planning.optimum import realise, score, solve_house
+from ewh_control.planning.optimum import proven_bound, realise, score, solve_house
 from ewh_control.planning.problem import plan, run_window
 from ewh_control.scoring.summary import summarize
 from ewh_control.simulation.in_process import make_scenario, run_in_process
-from ewh_sim.comfort import ComfortBand
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
 from ewh_sim.tank import TankParams, TwoLayerTank
@@ -55,22 +55,20 @@ def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(first_st
     assert result.bound_eur <= best_bill + 1e-9
 
 
-def test_bound_never_exceeds_a_realised_bill_on_the_first_week():
-    houses = [load_house(f"house{i}", days=7) for i in range(1, 6)]
+def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
+    """The proven bound (the larger of the LP and the Lagrangian day-MILP bound) under every
+    baseline's realised bill, on each house's first two days; the first week's optimum above it."""
+    houses = [load_house(f"house{i}", days=2) for i in range(1, 6)]
     ctrls = [HysteresisController()] + [RuleBasedController(t_rbc_h=float(t)) for t in (10, 11, 12, 13)]
     env = EWHVecEnv([h for h in houses for _ in ctrls])
     out = run_controllers(env, ctrls * len(houses), env.n_steps)
-    model = TankModel.from_params(TANK)
     for i, house in enumerate(houses):
-        stamps = house.start_s + house.step_s * np.arange(len(house))
-        window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF,
-                            house.step_s)
-        bound = plan(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0, integer=False).bound_eur
-        bound += TARIFF.fixed_tax_eur_per_year * 7 / 31 / 12
+        bound, detail = proven_bound(house)
+        assert detail["lagrangian_eur"] >= detail["lp_eur"] - 1e-9
         for j in range(len(ctrls)):
             row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
             assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
-    first = solve_house(houses[0])
+    first = solve_house(load_house("house1", days=7))
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
 
@@ -140,7 +138,9 @@ def test_mpc_plans_for_the_runs_band_and_tank_not_copies():
 
 def test_warm_started_lp_gives_the_cold_lp_optimum_over_rolling_windows():
     """The MPC's HiGHS, warm from the previous window's shifted basis, and scipy's cold milp solve
-    the same programmes to the same optimum (a day of rolling 24-h windows of house1)."""
+    the same programmes to the same optimum (a day of rolling 24-h windows of house1); the MPC's
+    HiGHS is the public highspy package, not scipy's private binding."""
+    import highspy
     from scipy.optimize import Bounds, LinearConstraint, milp
 
     from ewh_control.planning.highs import WarmLP
@@ -151,6 +151,7 @@ def test_warm_started_lp_gives_the_cold_lp_optimum_over_rolling_windows():
     stamps = house.start_s + house.step_s * np.arange(len(house))
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
     warm = WarmLP()
+    assert isinstance(warm._h, highspy.Highs)
     t_c = 47.0
     for k in range(96):
         part = slice(k, k + 96)
@@ -252,3 +253,42 @@ def test_the_commands_write_their_outputs(tmp_path):
                          "--out", str(tmp_path / "cmp")]) == 0
     lines = (tmp_path / "cmp" / "compare.csv").read_text().splitlines()
     assert lines[1].startswith("house1,mpc_persistence,")
+
+
+
+def _lp_or_inf(model, window, t, s, band, **kwargs) -> float:
+    """The window LP's optimum, inf where it is infeasible (that command cannot keep comfort)."""
+    try:
+        return plan(model, window, t, s, band, TARIFF, **kwargs).bound_eur
+    except ValueError:
+        return np.inf
+
+
+def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional():
+    """December evenings of house2, MPC learning from scratch: where the LP's u_0 is fractional
+    (heating a fraction that fills the month's peak so far, or just the heat a forecast draw
+    needs), rounding at 0.5 is not the cheaper command. MPC's command must be the cheaper of
+    u_0 = 0 and u_0 = 1 in its own programme (the rest relaxed, the same comfort floors), and
+    heat where not heating cannot keep them."""
+    house = load_house("house2", days=64).window(61 * 96, 280)
+    ctrl = MPCController()
+    band, tank = ComfortBand(), TwoLayerTank(TANK)
+    model = TankModel.from_params(TANK)
+    u_prev, fractional, rounding_differs = 0, 0, 0
+    for k in range(len(house)):
+        obs = Observation(house.stamp_s(k), float(tank.t_backup_c[0]), float(tank.t_mean_c[0]),
+                          float(house.pv_w[k]), float(house.load_w[k]), u_prev)
+        u = ctrl.act(obs)
+        window = ctrl.window(obs)
+        t, s = model.state_from_readings(obs.t_backup_c, obs.t_mean_c)
+        kwargs = dict(margin_c=ctrl.margin_c, integer=False)
+        relaxed = plan(model, window, t, s, band, TARIFF, **kwargs)
+        if 1e-6 < relaxed.u[0] < 1 - 1e-6:
+            fractional += 1
+            off, on = (_lp_or_inf(model, window, t, s, band, fix_first=u0, **kwargs) for u0 in (0, 1))
+            cheaper = int(on < off - 1e-7)
+            assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
+            rounding_differs += int(relaxed.u[0] >= 0.5) != cheaper
+        u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
+        tank.step(u_prev, min(house.draw_l[k], TANK.max_draw_l_per_step))
+    assert fractional >= 10 and rounding_differs >= 1

@@ -38,7 +38,8 @@ def weekday_quarters(stamps_s: np.ndarray, tz: ZoneInfo) -> tuple[np.ndarray, np
         return wq[:, 0], wq[:, 1]
     local = np.asarray(stamps_s, dtype=float) + first
     days = np.floor_divide(local, 86400.0)
-    return ((days + 3) % 7).astype(int), (np.floor_divide(local - days * 86400.0, 900.0)).astype(int)  # 1970-01-01: a Thursday
+    weekday = ((days + 3) % 7).astype(int)  # 1970-01-01: a Thursday
+    return weekday, (np.floor_divide(local - days * 86400.0, 900.0)).astype(int)
 
 
 class Profile:

@@ -73,10 +73,12 @@ def self_heating_backup_c(model: TankModel, t0_c: float, s0_k: float, e_draw_j, 
     out = np.empty(e.size + 1)
     out[0] = t - model.f_top * s
     a, g = model.a, model.gain_k_per_w
+    keep, add = model.strat_keep(e), model.strat_draw_k(e)
+    heat = model.p_w * model.step_s / model.c_bot_j_per_k
     for k in range(e.size):
         u = (u_first if u_first is not None else float(t <= band.t_max_c)) if k == 0 else float(t <= band.t_max_c)
         t = model.ambient_c + a * (t - model.ambient_c) + g * (u * model.p_w - e[k] / model.step_s)
-        s = max(0.0, s + (e[k] - u * model.p_w * model.step_s) / model.c_bot_j_per_k)
+        s = max(0.0, keep[k] * s + add[k] - u * heat)
         out[k + 1] = t - model.f_top * s
     return out
 
@@ -109,7 +111,8 @@ class Programme:
 
 def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: ComfortBand,
               tariff: TariffParams = TariffParams(), *, margin_c: float = 0.5,
-              t_end_min_c: float | None = None, u_first: int | None = None) -> Programme:
+              t_end_min_c: float | None = None, u_first: int | None = None,
+              fix_first: int | None = None) -> Programme:
     """The window programme (see plan) as arrays, one row per step in every row block."""
     if tariff.injection_price_eur_per_kwh > tariff.energy_price_eur_per_kwh + tariff.energy_tax_eur_per_kwh:
         raise ValueError("injection_price_eur_per_kwh above the offtake price is not supported")
@@ -139,10 +142,12 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
     rhs = m.ambient_c * (1 - a) - g * e / dt
     rhs[0] += a * t0_c
     block([(k, it + k, 1.0), (k[1:], it + k[1:] - 1, -a), (k, iu + k, -g * m.p_w)], rhs, rhs)
-    # 2. stratification (Lindley, relaxed): s_{k+1} - s_k + P dt / C_bot u_k >= e_k / C_bot
-    rhs = e / m.c_bot_j_per_k
-    rhs[0] += s0_k
-    block([(k, is_ + k, 1.0), (k[1:], is_ + k[1:] - 1, -1.0),
+    # 2. stratification (Lindley, relaxed): s_{k+1} - r_k s_k + P dt / C_bot u_k >= q_k
+    # (r_k, q_k: what a draw leaves of s and adds to it, TankModel.strat_keep / strat_draw_k)
+    rhs = m.strat_draw_k(e)
+    keep = m.strat_keep(e)
+    rhs[0] += keep[0] * s0_k
+    block([(k, is_ + k, 1.0), (k[1:], is_ + k[1:] - 1, -keep[1:]),
            (k, iu + k, m.p_w * dt / m.c_bot_j_per_k)], rhs, inf)
     # 3. backup sensor above T_min + margin at every later step start (T - f s >= t_lo), or, where
     # a draw is too big for that, as high as full heating can keep it
@@ -183,8 +188,8 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
     ub[iu:iu + n] = 1.0
     lb[it:it + n], ub[it:it + n] = -np.inf, t_hi
     lb[ip:ip + j] = floor
-    if u_first is not None:
-        lb[iu] = ub[iu] = float(u_first)
+    if u_first is not None or fix_first is not None:
+        lb[iu] = ub[iu] = float(u_first if u_first is not None else fix_first)
     if t_end_min_c is not None:
         lb[it + n - 1] = t_end_min_c
     return Programme(cost=cost, a=a_matrix, row_lo=lo, row_hi=np.ascontiguousarray(hi), col_lo=lb, col_hi=ub,
@@ -194,7 +199,8 @@ def programme(model: TankModel, window: Window, t0_c: float, s0_k: float, band: 
 def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: ComfortBand,
          tariff: TariffParams = TariffParams(), *, margin_c: float = 0.5, t_end_min_c: float | None = None,
          integer: bool = True, time_limit_s: float = 60.0, mip_rel_gap: float = 1e-4,
-         u_first: int | None = None, integer_steps: int | None = None, warm: WarmLP | None = None) -> Plan:
+         u_first: int | None = None, integer_steps: int | None = None, warm: WarmLP | None = None,
+         fix_first: int | None = None, warm_shift: bool = True) -> Plan:
     """The schedule minimising the model's bill terms over `window` from the state (t0_c, s0_k).
 
     With `integer`, the first `integer_steps` commands (all by default) are binary and the rest
@@ -206,17 +212,19 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
     `time_limit_s` bounds the MILP: on it, HiGHS's best schedule is returned with its proven
     bound; when it found none, the rounded LP relaxation (status "rounded LP") with the LP bound.
     `warm` (LP only) solves through a WarmLP, from the previous window's basis (the MPC, which
-    needs u only: that Plan has no model trajectory, t_c and s_k empty, and cost_eur nan).
+    needs u only: that Plan has no model trajectory, t_c and s_k empty, and cost_eur nan;
+    `warm_shift` False re-solves the same window). `fix_first` fixes the first command and
+    nothing else (the comfort floors stay those of the free programme, unlike `u_first`).
     """
     if not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be > 0 s, got {time_limit_s!r}")
     started = time.perf_counter()
     prog = programme(model, window, t0_c, s0_k, band, tariff, margin_c=margin_c, t_end_min_c=t_end_min_c,
-                     u_first=u_first)
+                     u_first=u_first, fix_first=fix_first)
     n, nv, ip = prog.n, prog.cost.size, 3 * prog.n
     if warm is not None and not integer:
         x, fun, status = warm.solve(prog.cost, prog.a, prog.row_lo, prog.row_hi, prog.col_lo, prog.col_hi,
-                                    prog.col_blocks, prog.row_blocks)
+                                    prog.col_blocks, prog.row_blocks, shift=warm_shift)
         if x is None:
             raise ValueError(f"the window programme has no optimal solution (HiGHS: {status})")
         u = x[:n]
@@ -227,6 +235,9 @@ def plan(model: TankModel, window: Window, t0_c: float, s0_k: float, band: Comfo
     # HiGHS's presolve costs more than it saves on a day-sized LP (4-5x slower, same optimum)
     lp = milp(prog.cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints,
               options={"presolve": n > 1000})
+    if lp.x is None and lp.status != 2:   # HiGHS's simplex gave up (status unknown): once more the other way
+        lp = milp(prog.cost, integrality=np.zeros(nv), bounds=bounds, constraints=constraints,
+                  options={"presolve": n <= 1000})
     if lp.status == 2:
         raise ValueError("the window programme is infeasible: no schedule meets the terminal heat "
                          f"t_end_min_c={t_end_min_c!r} C from T = {t0_c:.2f} C")
