@@ -20,7 +20,7 @@
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- scipy: the planner (MPC, optimum) the agent resolves at start-up -->
+  <!-- scipy: the planner (MPC, optimum; its HiGHS LPs through the pip-only highspy) -->
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- the bridge uses paho-mqtt's 2.x API (CallbackAPIVersion.VERSION2): Debian 12's
@@ -36,7 +36,7 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-gymnasium-pip</exec_depend>
   <!-- pip only (no rosdep key), pinned in requirements.txt:
-       pip-only: safetensors mcap mcap-ros2-support pvlib demandlib pyarrow dsmr-parser tzdata
+       pip-only: safetensors mcap mcap-ros2-support pvlib demandlib pyarrow dsmr-parser tzdata highspy
        foxglove-sdk foxglove-websocket websockets
        (foxglove-sdk, foxglove-websocket and websockets: the optional live view; tests/test_package_xml.py checks this list against
        the code's imports); stable-baselines3 only for bench/ppo_vs_sb3.py. -->

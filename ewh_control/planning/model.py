@@ -24,8 +24,9 @@ E_d / C_bot phi_k (1 - s / D) is never smaller than the plant's. Written on s (T
 
 (a draw into a stratified tank lowers T_b less than into a mixed one). Heating warms the bottom
 layer first and mixes the tank once it is no colder than the top. E_d = litres at the tap x c
-(tap_c - inlet_c) is exact while the top is hot enough for the tap. In a linear programme the max is written s_{k+1} >= both terms: any feasible s is an
-upper bound on the true stratification, so the constraint T_b >= T_min on T - f s stays safe.
+(tap_c - inlet_c) is exact while the top is hot enough for the tap. In a linear programme the
+max is written s_{k+1} >= both terms: any feasible s is an upper bound on the true
+stratification, so the constraint T_b >= T_min on T - f s stays safe.
 """
 
 from __future__ import annotations
