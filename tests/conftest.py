@@ -441,3 +441,44 @@ def run_node():
         return subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT)
 
     return run
+
+
+# --- the optimum's yardstick: every schedule through the plant --------------------------------
+
+@pytest.fixture
+def brute_force():
+    """best(house, t_init_c) -> (lowest bill [EUR], its schedule) over every on/off schedule the
+    backup H never overrides (T_b above T_min at every step start, below T_max where it heats),
+    each through the two-layer plant and the TariffMeter with the default tank, band and tariff."""
+    import itertools
+
+    import numpy as np
+
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.tank import TankParams, TwoLayerTank
+    from tariff_monitor.tariff import TariffMeter, TariffParams
+
+    band, tank_params, tariff = ComfortBand(), TankParams(), TariffParams()
+
+    def best(house, t_init_c: float):
+        n = len(house)
+        schedules = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
+        tank = TwoLayerTank(tank_params, n=len(schedules), t_init_c=t_init_c)
+        p = np.zeros(schedules.shape)
+        ok = np.ones(len(schedules), dtype=bool)
+        for k in range(n):
+            t_b = tank.t_backup_c
+            ok &= (t_b > band.t_min_c) & ((schedules[:, k] == 0) | (t_b < band.t_max_c))
+            p[:, k] = tank.step(schedules[:, k], house.draw_l[k]).p_el_w
+        ok &= tank.t_backup_c > band.t_min_c
+        stamps = house.start_s + house.step_s * np.arange(n)
+        bills = np.full(len(schedules), np.inf)
+        for i in np.flatnonzero(ok):
+            meter = TariffMeter(tariff, step_s=house.step_s)
+            meter.add_many(stamps, p[i], house.load_w, house.pv_w)
+            bills[i] = meter.bill().total_eur
+        i = int(np.argmin(bills))
+        return float(bills[i]), schedules[i]
+
+    return best
+

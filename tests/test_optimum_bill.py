@@ -7,7 +7,6 @@ whose proven bound must equal the best of every on/off schedule run through the 
 and meter (so a bound that drops a term, too low, fails as surely as one too high).
 """
 
-import itertools
 from datetime import datetime
 from zoneinfo import ZoneInfo
 
@@ -17,8 +16,8 @@ import pytest
 from ewh_control.planning.optimum import solve_house
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import HouseholdData
-from ewh_sim.tank import TankParams, TwoLayerTank
-from tariff_monitor.tariff import TariffMeter, TariffParams
+from ewh_sim.tank import TankParams
+from tariff_monitor.tariff import TariffParams
 
 BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
 TZ = ZoneInfo("Europe/Brussels")
@@ -31,28 +30,6 @@ def _house(load_kw, pv_kw=None, draw_l=None, start_s=NOV_END_S) -> HouseholdData
     return HouseholdData(name="tiny", start_s=start_s, load_w=1000.0 * np.asarray(load_kw, float),
                          pv_w=1000.0 * np.asarray(pv_kw if pv_kw is not None else np.zeros(n), float),
                          draw_l=np.asarray(draw_l if draw_l is not None else np.zeros(n), float))
-
-
-def _brute_force(house: HouseholdData, t_init_c: float) -> float:
-    """Lowest bill over every schedule H never overrides (T_b above T_min at every step start,
-    below T_max where it heats), each through the two-layer plant and the TariffMeter."""
-    n = len(house)
-    schedules = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
-    tank = TwoLayerTank(TANK, n=len(schedules), t_init_c=t_init_c)
-    p = np.zeros(schedules.shape)
-    ok = np.ones(len(schedules), dtype=bool)
-    for k in range(n):
-        t_b = tank.t_backup_c
-        ok &= (t_b > BAND.t_min_c) & ((schedules[:, k] == 0) | (t_b < BAND.t_max_c))
-        p[:, k] = tank.step(schedules[:, k], house.draw_l[k]).p_el_w
-    ok &= tank.t_backup_c > BAND.t_min_c
-    stamps = house.start_s + house.step_s * np.arange(n)
-    best = np.inf
-    for i in np.flatnonzero(ok):
-        meter = TariffMeter(TARIFF, step_s=house.step_s)
-        meter.add_many(stamps, p[i], house.load_w, house.pv_w)
-        best = min(best, meter.bill().total_eur)
-    return best
 
 
 def test_a_tiny_bill_by_hand_is_the_optimum_and_its_bound():
@@ -86,11 +63,11 @@ CAPACITY_CASES = {
 
 
 @pytest.mark.parametrize("case", CAPACITY_CASES, ids=list(CAPACITY_CASES))
-def test_bound_and_realised_optimum_equal_brute_force_where_the_capacity_fee_binds(case):
+def test_bound_and_realised_optimum_equal_brute_force_where_the_capacity_fee_binds(brute_force, case):
     spec = dict(CAPACITY_CASES[case])
     t_init = spec.pop("t_init_c")
     house = _house(**spec, start_s=NOV_END_S - 4 * 900)    # 6 quarters in each month
-    best = _brute_force(house, t_init)
+    best, _ = brute_force(house, t_init)
     result = solve_house(house, t_init_c=t_init, margin_c=0.0)
     assert result.realised_eur == pytest.approx(best, rel=1e-12)
     assert result.bound_eur == pytest.approx(best, rel=1e-6)
@@ -100,7 +77,7 @@ def test_bound_and_realised_optimum_equal_brute_force_where_the_capacity_fee_bin
 
 
 @pytest.mark.parametrize("block_steps", [1, 3, 5])
-def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above_it(block_steps):
+def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above_it(brute_force, block_steps):
     """Weak duality, both ways: priced by the LP's own duals, blocks solved as LPs add up to the
     LP optimum exactly (every term of L(y) in place), and as MILPs to no less; a peak's price is
     split between its blocks and what is left for p_j itself."""
@@ -122,4 +99,4 @@ def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above
     assert relaxed.bound_eur == pytest.approx(relaxed.lp_eur, rel=1e-9)
     binary = lagrangian_bound(prog, blocks, upper)
     fixed = 80.0 * (6 * 900 / (30 * 86400) + 6 * 900 / (31 * 86400)) / 12
-    assert relaxed.lp_eur - 1e-9 <= binary.bound_eur <= _brute_force(house, t_init) - fixed + 1e-9
+    assert relaxed.lp_eur - 1e-9 <= binary.bound_eur <= brute_force(house, t_init)[0] - fixed + 1e-9

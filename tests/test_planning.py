@@ -1,6 +1,5 @@
 """The perfect-foresight optimum and the MPC controller (ewh_control.planning)."""
 
-import itertools
 
 import numpy as np
 import pytest
@@ -19,38 +18,16 @@ from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.importer import load_house
 from ewh_sim.tank import TankParams, TwoLayerTank
-from tariff_monitor.tariff import TariffMeter, TariffParams
+from tariff_monitor.tariff import TariffParams
 
 BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
 
 
-def _brute_force(house: HouseholdData, t_init_c: float) -> tuple[float, np.ndarray]:
-    """Lowest bill over every schedule the backup H never overrides, each run through the plant."""
-    n = len(house)
-    schedules = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int8)
-    tank = TwoLayerTank(TANK, n=len(schedules), t_init_c=t_init_c)
-    p = np.zeros(schedules.shape)
-    ok = np.ones(len(schedules), dtype=bool)
-    for k in range(n):
-        t_b = tank.t_backup_c
-        ok &= (t_b > BAND.t_min_c) & ((schedules[:, k] == 0) | (t_b < BAND.t_max_c))
-        p[:, k] = tank.step(schedules[:, k], house.draw_l[k]).p_el_w
-    ok &= tank.t_backup_c > BAND.t_min_c
-    stamps = house.start_s + house.step_s * np.arange(n)
-    bills = np.full(len(schedules), np.inf)
-    for i in np.flatnonzero(ok):
-        meter = TariffMeter(TARIFF, step_s=house.step_s)
-        meter.add_many(stamps, p[i], house.load_w, house.pv_w)
-        bills[i] = meter.bill().total_eur
-    best = int(np.argmin(bills))
-    return float(bills[best]), schedules[best]
-
-
 @pytest.mark.parametrize("first_step", [36, 70])  # house1's day 0: morning PV, evening draws
-def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(first_step):
+def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(brute_force, first_step):
     house = load_house("house1", days=1).window(first_step, 10)
     result = solve_house(house, margin_c=0.0, t_init_c=48.5)
-    best_bill, _ = _brute_force(house, 48.5)
+    best_bill, _ = brute_force(house, 48.5)
     assert result.realised_eur == pytest.approx(best_bill, abs=1e-9)
     assert result.bound_eur <= best_bill + 1e-9
 
