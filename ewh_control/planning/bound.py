@@ -26,6 +26,7 @@ import highspy
 import numpy as np
 from scipy.sparse import csc_matrix, csr_matrix
 
+from ewh_control.planning.highs import highs_lp
 from ewh_control.planning.problem import Programme
 
 
@@ -46,18 +47,7 @@ def _highs(quiet: bool = True) -> highspy.Highs:
 
 
 def _pass(h: highspy.Highs, cost, a: csr_matrix, row_lo, row_hi, col_lo, col_hi, integrality=None) -> None:
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = a.shape[1], a.shape[0]
-    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, col_lo, col_hi
-    lp.row_lower_, lp.row_upper_ = row_lo, row_hi
-    m = lp.a_matrix_
-    m.format_ = highspy.MatrixFormat.kRowwise
-    m.num_col_, m.num_row_ = a.shape[1], a.shape[0]
-    m.start_, m.index_, m.value_ = a.indptr, a.indices, a.data
-    if integrality is not None:
-        lp.integrality_ = [highspy.HighsVarType.kInteger if i else highspy.HighsVarType.kContinuous
-                           for i in integrality]
-    h.passModel(lp)
+    h.passModel(highs_lp(cost, a, row_lo, row_hi, col_lo, col_hi, integrality))
 
 
 def lp_duals(prog: Programme) -> tuple[float, np.ndarray]:

@@ -19,6 +19,23 @@ import numpy as np
 from scipy.sparse import csr_matrix
 
 
+def highs_lp(cost, a: csr_matrix, row_lo, row_hi, col_lo, col_hi, integrality=None) -> highs.HighsLp:
+    """min cost x s.t. row_lo <= a x <= row_hi, col_lo <= x <= col_hi as HiGHS's model (row-wise
+    matrix); `integrality` marks integer columns (a MILP)."""
+    lp = highs.HighsLp()
+    lp.num_col_, lp.num_row_ = a.shape[1], a.shape[0]
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, col_lo, col_hi
+    lp.row_lower_, lp.row_upper_ = row_lo, row_hi
+    m = lp.a_matrix_
+    m.format_ = highs.MatrixFormat.kRowwise
+    m.num_col_, m.num_row_ = a.shape[1], a.shape[0]
+    m.start_, m.index_, m.value_ = a.indptr, a.indices, a.data
+    if integrality is not None:
+        lp.integrality_ = [highs.HighsVarType.kInteger if i else highs.HighsVarType.kContinuous
+                           for i in integrality]
+    return lp
+
+
 class WarmLP:
     """Solves LPs of a fixed block layout (step-indexed column and row blocks), each from the
     basis of the previous solve shifted one step along every block (when the layout is the same)."""
@@ -37,15 +54,7 @@ class WarmLP:
         """(x, objective, HiGHS model status); x is None unless the LP was solved to optimality.
         `*_blocks` are the (start, stop) ranges indexed by step, shifted for the warm start
         (`shift` False: the same window again, e.g. with other bounds, from the basis as it is)."""
-        lp = highs.HighsLp()
-        lp.num_col_, lp.num_row_ = a.shape[1], a.shape[0]
-        lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, col_lo, col_hi
-        lp.row_lower_, lp.row_upper_ = row_lo, row_hi
-        m = lp.a_matrix_
-        m.format_ = highs.MatrixFormat.kRowwise
-        m.num_col_, m.num_row_ = a.shape[1], a.shape[0]
-        m.start_, m.index_, m.value_ = a.indptr, a.indices, a.data
-        self._h.passModel(lp)
+        self._h.passModel(highs_lp(cost, a, row_lo, row_hi, col_lo, col_hi))
         layout = (a.shape, tuple(col_blocks), tuple(row_blocks))
         warm = False
         if self._basis is not None and layout == self._layout:
