@@ -77,7 +77,6 @@ class AgentNode(Node):
         for command in commands:
             self.command_pub.publish(to_cdr(EWH_COMMAND, command))
 
-
     def destroy_node(self) -> None:
         self.core.close()
         super().destroy_node()
