@@ -1,7 +1,9 @@
 """Shipped household datasets matching Table 1 of Peirelinck et al., and their command line.
 
 ``training`` (one year from 1 January 2021, local time) and ``house1`` .. ``house5`` (one year
-from 1 October 2021, local time, as the paper's test data) each combine three generators:
+from 1 October 2021, local time, as the paper's test data), and the held-out ``heldout1`` ..
+``heldout3`` (from 1 October 2021, TRY region 7, other seeds; never used for tuning) each
+combine three generators:
 PV from pvlib on DWD TRY 2010 weather (``ewh_sim.pv``; Deutscher Wetterdienst, via demandlib;
 region 5 for the test houses, region 1 for training, so training does not see the test weather),
 the project's load model (``ewh_sim.load``), and DHWcalc-style draws
@@ -38,7 +40,7 @@ from ewh_sim.load import LOCAL_TZ, STEP_S, load_w, local_time, size_for_kwh, utc
 DATA_DIR = Path(__file__).resolve().parent / "data"
 _J_PER_KWH = 3.6e6
 _DAYS = 365
-_TRY_STATIONS = {1: "Bremerhaven", 5: "Essen"}
+_TRY_STATIONS = {1: "Bremerhaven", 5: "Essen", 7: "Kassel"}
 _SOURCE = ("synthetic: PV pvlib on DWD TRY 2010 region {region} ({station}), Deutscher Wetterdienst, "
            "via demandlib; load ewh_sim.load; DHW DHWcalc-style ewh_sim.dhw; totals scaled to "
            "Peirelinck et al. Table 1")
@@ -71,6 +73,12 @@ SPECS = {s.name: s for s in (
     DatasetSpec("house3", "2021-10-01", 1003, 33.03, 3627.04, 7467.20, 9.0, 7500.0, 40.0, 180.0),
     DatasetSpec("house4", "2021-10-01", 1004, 29.05, 3761.71, 8296.90, 10.5, 8500.0, 25.0, 210.0),
     DatasetSpec("house5", "2021-10-01", 1005, 185.98, 5335.82, 7920.31, 9.5, 8000.0, 35.0, 150.0),
+    # Held-out houses (issue #24): never used for a tuning choice. Other generator seeds and
+    # another weather (TRY region 7, Kassel) than training and house1-5; sizes within Table 1's
+    # range, orientations east to west of south.
+    DatasetSpec("heldout1", "2021-10-01", 2001, 90.0, 4200.0, 6000.0, 7.0, 6000.0, 30.0, 180.0, try_region=7),
+    DatasetSpec("heldout2", "2021-10-01", 2002, 150.0, 4800.0, 9000.0, 11.0, 9000.0, 35.0, 135.0, try_region=7),
+    DatasetSpec("heldout3", "2021-10-01", 2003, 45.0, 3300.0, 5000.0, 6.0, 5000.0, 20.0, 240.0, try_region=7),
 )}
 
 
@@ -225,7 +233,8 @@ def _format_summary(row: dict) -> str:
              f"P_inv {row['inverter_w']:.0f} W{generated}"]
     if "table1" in row:
         t = row["table1"]
-        lines.append(f"  Table 1: PV {t['pv_kwh']:.2f} kWh, load {t['load_kwh']:.2f} kWh, "
+        label = "held-out target" if row["name"] in HELDOUT_HOUSES else "Table 1"
+        lines.append(f"  {label}: PV {t['pv_kwh']:.2f} kWh, load {t['load_kwh']:.2f} kWh, "
                      f"DHW {t['draw_l_per_day']:.2f} l/day")
     lines.append("  monthly peak of load - PV [kW]: "
                  + ", ".join(f"{m} {p:.2f}" for m, p in row["monthly_net_peaks_kw"]))
@@ -316,10 +325,11 @@ def _shipped_house(name: str, days: int | None = None, seed: int = 0) -> Househo
 
 
 SHIPPED_HOUSES = ("training", "house1", "house2", "house3", "house4", "house5")
+HELDOUT_HOUSES = ("heldout1", "heldout2", "heldout3")
 
 BUILTIN_HOUSES: dict[str, Callable[..., HouseholdData]] = {
     "default": default_house,
-    **{name: partial(_shipped_house, name) for name in SHIPPED_HOUSES},
+    **{name: partial(_shipped_house, name) for name in SHIPPED_HOUSES + HELDOUT_HOUSES},
 }
 
 

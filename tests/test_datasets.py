@@ -8,7 +8,7 @@ import pytest
 
 from ewh_control.simulation.in_process import make_scenario
 from ewh_sim import datasets
-from ewh_sim.datasets import BUILTIN_HOUSES, SHIPPED_HOUSES, builtin_house
+from ewh_sim.datasets import BUILTIN_HOUSES, HELDOUT_HOUSES, SHIPPED_HOUSES, builtin_house
 
 BRUSSELS = ZoneInfo("Europe/Brussels")
 # Peirelinck et al., Table 1: DHW l/day, sum E^D kWh, sum E^PV kWh.
@@ -23,8 +23,20 @@ TABLE_1 = {
 
 
 def test_specs_and_registry_name_the_same_datasets():
-    assert tuple(datasets.SPECS) == SHIPPED_HOUSES == tuple(TABLE_1)
-    assert set(BUILTIN_HOUSES) == {"default", *TABLE_1}
+    assert tuple(datasets.SPECS) == SHIPPED_HOUSES + HELDOUT_HOUSES
+    assert SHIPPED_HOUSES == tuple(TABLE_1)
+    assert set(BUILTIN_HOUSES) == {"default", *TABLE_1, *HELDOUT_HOUSES}
+
+
+@pytest.mark.parametrize("name", HELDOUT_HOUSES)
+def test_heldout_houses_have_their_own_weather_seed_and_totals(name):
+    """Held-out houses: another TRY region than training (1) and house1-5 (5), their own seed."""
+    meta, spec = datasets.dataset_meta(name), datasets.SPECS[name]
+    assert meta["pv"]["try_region"] not in (1, 5) and "Kassel" in meta["source"]
+    assert spec.seed not in {datasets.SPECS[h].seed for h in SHIPPED_HOUSES}
+    s = builtin_house(name).summary()
+    assert s["days"] == 365 and s["pv_kwh"] == pytest.approx(spec.pv_kwh, rel=0.01)
+    assert s["draw_l_per_day"] == pytest.approx(spec.draw_l_per_day, rel=0.01)
 
 
 @pytest.mark.parametrize("name", TABLE_1)
