@@ -6,7 +6,7 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_control.learning.env import EWHVecEnv, comfort_floor, critic_input
+from ewh_control.learning.env import EWHVecEnv, critic_input
 from ewh_control.learning.mdp import EXTRA_FIELDS, marginal_bill_eur, month_calendar
 from ewh_control.learning.online import OnlineLearner
 from ewh_control.learning.ppo import PPO, PPOConfig
@@ -86,24 +86,6 @@ def test_extra_state_has_its_values_and_shapes():
     x = env.state()  # step 104
     assert x[0, 13] == pytest.approx(26.0 / 100)  # steps 100..103
     assert EWHVecEnv([_house(np.full(192, 1500.0), draw)]).state().shape == (1, 10)  # the default
-
-
-def test_the_comfort_floor_heats_below_the_raised_floor_before_an_expected_draw():
-    draw = np.zeros(192)
-    draw[[4, 5]] = 15.0  # yesterday 01:00-01:30: 30 L in the hour starting at 01:00
-    env = EWHVecEnv([_house(np.zeros(192), draw)] * 3)
-    for k in range(100):  # to day 2, 01:00; the tanks coast (H acts only below 45 C)
-        env.step(np.zeros(3))
-    env.tank.t_bottom_c[:] = env.tank.t_top_c[:] = [47.0, 49.9, 50.1]
-    np.testing.assert_array_equal(comfort_floor(env, 5.0, 20.0), [1, 1, 0])
-    np.testing.assert_array_equal(comfort_floor(env, 5.0, 31.0), [0, 0, 0])  # less drawn than that
-    np.testing.assert_array_equal(comfort_floor(env, 0.0, 20.0), [0, 0, 0])  # off
-    env.step(np.zeros(3))
-    np.testing.assert_array_equal(comfort_floor(env, 5.0, 20.0), [0, 0, 0])  # 01:15: 15 L to come
-    np.testing.assert_array_equal(comfort_floor(env, 5.0, 10.0), [1, 1, 0])
-    for k in range(4):
-        env.step(np.zeros(3))
-    np.testing.assert_array_equal(comfort_floor(env, 5.0, 1.0), [0, 0, 0])  # 02:15: nothing to come
 
 
 def test_lagrange_multiplier_rises_above_target_falls_below_and_is_clipped():

@@ -268,3 +268,33 @@ def test_pretraining_keeps_the_expert_hours_one_output_layer_and_the_test_year_p
     for name, shared in ((PRETRAINED, True), (FINAL, False)):
         w = load_file(run_dir / name)["ppo.model.actor.layers.2.weight"]  # (agent, hour, in, 1)
         assert torch.equal(w, w[:, :1].expand_as(w)) == shared, name
+
+
+def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path):
+    """A checkpoint trained with the comfort floor, its actor then silenced (asks for heat never,
+    so every heating is the floor's or the backup's): the `ppo` controller (numpy, greedy, its own
+    draw estimate from the readings) decides as the trainer's greedy run, one for one, and the
+    floor heats where the actor alone would not."""
+    from ewh_control.learning.env import EWHVecEnv, run_controllers
+    from ewh_control.learning.policy import PPOController
+    from ewh_control.learning.train import greedy_traces
+    from ewh_sim.comfort import ComfortBand
+    from ewh_sim.datasets import builtin_house
+
+    cfg = dataclasses.replace(CFG, comfort_floor_raise_c=8.0, comfort_floor_draw_l=5.0)
+    run = RunSpec(run_dir=str(tmp_path), seeds=(0,), test_houses=("house5",), days=3)
+    train(cfg, run, progress=False)
+    tensors, meta = load_checkpoint(tmp_path / PRETRAINED)
+    tensors["ppo.model.actor.layers.2.bias"] = torch.full_like(tensors["ppo.model.actor.layers.2.bias"], -50.0)
+    silenced = tmp_path / "silenced.safetensors"
+    save_checkpoint(silenced, tensors, meta)
+    weights = {k[4:]: v for k, v in tensors.items() if k.startswith("ppo.model.")}
+    agents = [{"seed": 0, "house": "house5", "pretrained_agent": 0, "sampling_seed": 1}]
+    n = 3 * 96
+    greedy = {r: greedy_traces(dataclasses.replace(cfg, comfort_floor_raise_c=r), run, ComfortBand(),
+                               agents, weights, n) for r in (8.0, 0.0)}
+    env = EWHVecEnv([builtin_house("house5", days=3)])
+    trace = run_controllers(env, [PPOController(checkpoint=str(silenced))], n)
+    np.testing.assert_array_equal(trace["u"], greedy[8.0]["u"])
+    floor_only = (greedy[8.0]["u"] == 1) & (greedy[0.0]["u"] == 0)
+    assert floor_only[:, 96:].sum() >= 4 and not floor_only[:, :96].any()  # from day 2 on

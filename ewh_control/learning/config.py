@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ewh_control.control.comfort_floor import FloorParams
+
 ACTOR_KINDS = ("expert", "fc")  # ewh_control.learning.ppo.ACTORS implements each
 N_HOURS = 24  # expert actor: one sub-network per hour of the day (Sec. 2.3)
 QUARTERS_PER_HOUR = 4
@@ -64,10 +66,18 @@ class PPOConfig:
     comfort_target_ratio: float = 1.0   # < 1 leaves a margin for houses colder than training
     comfort_lambda_lr: float = 0.05     # per update, per unit of relative excess of the rate
     comfort_lambda_max: float = 5.0     # cap of lambda, in the reward's unit per cold-draw step
-    # Comfort layer (0 = off): heat while T_b < T_min + comfort_floor_raise_c [K] if the coming
-    # hour drew >= comfort_floor_draw_l [L] a day ago (env.comfort_floor); the backup H stays last.
+    # Comfort floor (0 = off; control.comfort_floor): heat while T_b < T_min + comfort_floor_raise_c
+    # [K] if the coming hour drew >= comfort_floor_draw_l tap litres a day ago, as estimated from
+    # the tank's heat balance (the agent node runs it too), unless the step's net household load
+    # exceeds comfort_floor_guard_kw; the backup H stays last.
     comfort_floor_raise_c: float = 0.0
     comfort_floor_draw_l: float = 20.0
+    comfort_floor_guard_kw: float = float("inf")
+
+    @property
+    def floor(self) -> FloorParams:
+        """The comfort floor's parameters (control.comfort_floor.FloorParams)."""
+        return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -79,8 +89,10 @@ class PPOConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {list(REWARDS)}, got {self.reward!r}")
-        if not (self.comfort_floor_raise_c >= 0 and self.comfort_floor_draw_l >= 0):
-            raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0")
+        if not (self.comfort_floor_raise_c >= 0 and self.comfort_floor_draw_l >= 0
+                and self.comfort_floor_guard_kw > 0):
+            raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0, "
+                             "comfort_floor_guard_kw > 0")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

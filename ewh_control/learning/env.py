@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ewh_control.control.comfort_floor import ComfortFloor, FloorParams
 from ewh_control.control.decision import Observation
 from ewh_control.learning.mdp import (
     P_C_KW,
@@ -62,9 +63,10 @@ class EWHVecEnv:
     def __init__(self, houses: list[HouseholdData], tank: TankParams = TankParams(),
                  band: ComfortBand = ComfortBand(), forecast: str = "perfect",
                  t_init_c: float = 50.0, p_c_kw: float = P_C_KW, reward: str = "eq4",
-                 extra: bool = False):
+                 extra: bool = False, floor: FloorParams = FloorParams()):
         """reward "eq4" (Eq. 4) or "marginal_bill" (minus mdp.marginal_bill_eur); `extra` appends
-        mdp.EXTRA_FIELDS to the state (PPOConfig.critic_extra_state). Both are issue #24 levers."""
+        mdp.EXTRA_FIELDS to the state (PPOConfig.critic_extra_state); `floor` the comfort floor's
+        parameters (control.comfort_floor; off by default). All three are issue #24 levers."""
         if not houses:
             raise ValueError("EWHVecEnv needs at least one house")
         lengths = {len(h) for h in houses}
@@ -75,7 +77,7 @@ class EWHVecEnv:
         self.n = len(houses)
         self.n_steps = lengths.pop()
         self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
-        self.reward_kind, self.extra = reward, extra
+        self.reward_kind, self.extra, self.floor_params = reward, extra, floor
         self.tracks_peak = reward == "marginal_bill" or extra  # the month's peak enters the MDP
         # The trainer repeats one house object per agent and env: per-step series that need
         # Python datetime work (forecast features Eq. 8-9, the quarter t of Eq. 7) are computed
@@ -119,6 +121,8 @@ class EWHVecEnv:
         self.mu_history_c = np.repeat(self.tank.t_mean_c[:, None], 4, axis=1)
         self.month_peak_w = np.zeros(self.n)  # the month's highest offtake so far
         self.peak_month = np.full(self.n, -1, dtype=np.int64)
+        self.floor = ComfortFloor(self.n, self.floor_params, self.tank_params)
+        self.floor.observe(0, self.tank.t_mean_c, np.zeros(self.n))
         return self.state()
 
     @property
@@ -159,6 +163,7 @@ class EWHVecEnv:
         self.k += 1
         self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
                                            axis=1)
+        self.floor.observe(self.k, self.tank.t_mean_c, u)
         end = np.full(self.n, i == self.n_steps - 1)
         return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, t_outlet_c=result.t_outlet_c,
                           cold_draw=cold, episode_end=end)
@@ -167,6 +172,8 @@ class EWHVecEnv:
         """Everything that evolves, for a checkpoint (the data and parameters are rebuilt)."""
         out = {"t_top_c": self.tank.t_top_c.copy(), "t_bottom_c": self.tank.t_bottom_c.copy(),
                "mu_history_c": self.mu_history_c.copy(), "k": np.array([self.k], dtype=np.int64)}
+        if self.floor_params.raise_c > 0:
+            out.update({f"floor.{k}": v for k, v in self.floor.get_state().items()})
         if self.tracks_peak:
             out.update(month_peak_w=self.month_peak_w.copy(), peak_month=self.peak_month.copy())
         return out
@@ -181,21 +188,20 @@ class EWHVecEnv:
         self.tank.t_bottom_c = np.array(saved["t_bottom_c"], dtype=float)
         self.mu_history_c = np.array(saved["mu_history_c"], dtype=float)
         self.k = int(saved["k"][0])
+        if self.floor_params.raise_c > 0:
+            self.floor.set_state({k[len("floor."):]: v for k, v in saved.items() if k.startswith("floor.")})
         if self.tracks_peak:
             self.month_peak_w = np.array(saved["month_peak_w"], dtype=float).reshape(self.n)
             self.peak_month = np.array(saved["peak_month"], dtype=np.int64).reshape(self.n)
 
 
-def comfort_floor(env: EWHVecEnv, raise_c: float, draw_l: float) -> np.ndarray:
-    """PPOConfig.comfort_floor_raise_c's layer, per env (int8): 1 where T_b is below
-    T_min + raise_c while the coming hour drew at least draw_l litres a day ago (a persistence
-    forecast of the draw), else 0; the trainer ORs it into the policy's u before the backup H
-    (Eq. 10), which keeps the last word. HC and RBC never see it."""
-    if raise_c <= 0:
-        return np.zeros(env.n, dtype=np.int8)
+def comfort_floor(env: EWHVecEnv) -> np.ndarray:
+    """The comfort floor's request per env (int8, control.comfort_floor): 1 where T_b is below
+    T_min + raise_c before a draw the house took a day ago (estimated from the tank's heat balance,
+    as the agent node estimates it) and the net load is within the guard; the trainer ORs it into
+    the policy's u before the backup H (Eq. 10), which keeps the last word. HC and RBC never see it."""
     i = env.data_index
-    expected = env.draw_next_hour_yesterday_l[:, i] >= draw_l
-    return (expected & (env.tank.t_backup_c < env.band.t_min_c + raise_c)).astype(np.int8)
+    return env.floor.u(env.tank.t_backup_c, env.band.t_min_c, env.load_w[:, i] - env.pv_w[:, i])
 
 
 def actor_input(x: np.ndarray, band: ComfortBand, net_load: bool = False) -> np.ndarray:

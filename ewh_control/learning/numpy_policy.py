@@ -50,6 +50,7 @@ class NumpyPolicy:
         a leading hour axis for the expert actor's output layer and, if `agents`, a leading agent
         axis before it."""
         self.kind, self.agents = cfg.actor, agents
+        self.floor = cfg.floor  # the comfort floor the actor was trained with (control.comfort_floor)
         self.n_inputs = 5 + cfg.actor_net_load  # Eq. 16, then the net load (PPOConfig.actor_net_load)
         self.t_min_c, self.t_max_c = band.t_min_c, band.t_max_c
         layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in actor_layers]

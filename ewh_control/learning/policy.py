@@ -10,8 +10,10 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 
+from ewh_control.control.comfort_floor import ComfortFloor
 from ewh_control.control.decision import Observation
 from ewh_control.learning.mdp import local_quarter
+from ewh_sim.tank import TankParams
 
 SHIPPED_POLICY = str(Path(__file__).resolve().parent / "policies" / "expert_ppo.safetensors")
 
@@ -23,6 +25,11 @@ class PPOController:
     Greedy on the actor input of Eq. 16: (T_b, mu, F_E, P_PV / F_P, t), t the local quarter of the
     day, through the actor's numpy forward (ewh_control.learning.numpy_policy: no torch in the
     process). The default is the shipped expert actor, pre-trained 15 years on the training set.
+
+    A checkpoint trained with the comfort floor (PPOConfig.comfort_floor_raise_c) runs it too, as
+    the trainer does: the floor estimates each step's tap draw from the mean temperature's heat
+    balance (a tank of `rated_power_w` and the default 200 L) and heats ahead of yesterday's draws;
+    a step missing from the stamps counts as one without a draw.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
     (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes
@@ -62,7 +69,10 @@ class PPOController:
                     self.checkpoint, agent=self.agent, sampling_seed=self.sampling_seed,
                     timezone=self.timezone, rated_power_w=self.rated_power_w))
             else:
-                object.__setattr__(self, "_policy", load_numpy_policy(self.checkpoint, agent=self.agent))
+                policy = load_numpy_policy(self.checkpoint, agent=self.agent)
+                object.__setattr__(self, "_policy", policy)
+                object.__setattr__(self, "_floor", ComfortFloor(
+                    1, policy.floor, TankParams(rated_power_w=self.rated_power_w)))
         except (CheckpointError, OSError) as err:
             raise ValueError(f"parameter checkpoint: {err}") from None
         try:
@@ -81,7 +91,16 @@ class PPOController:
         p_on = self._policy.p_on(x)
         if not math.isfinite(p_on):
             raise ValueError(f"the policy gave P(u=1) = {p_on} for input {x.tolist()}")
-        return int(p_on >= 0.5)
+        return max(int(p_on >= 0.5), self._floor_u(obs))
+
+    def _floor_u(self, obs: Observation) -> int:
+        """The comfort floor's request for this step (0 when the checkpoint has none)."""
+        floor = self._floor
+        if floor.params.raise_c <= 0:
+            return 0
+        floor.observe(round(obs.stamp_s / floor.tank.step_s), np.array([obs.t_mean_c]), np.array([obs.u_prev]))
+        return int(floor.u(np.array([obs.t_backup_c]), self._policy.t_min_c,
+                           np.array([obs.load_w - obs.pv_w]))[0])
 
     # --- online learning (no-ops for the greedy actor) ---
 

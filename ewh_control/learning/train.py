@@ -91,16 +91,16 @@ def _run_key(run: RunSpec) -> dict:
 
 # --- Rollout ----------------------------------------------------------------------------------
 
-def collect(ppo: PPO, env: EWHVecEnv, n_steps: int, cold_penalty: np.ndarray | None = None,
-            floor: tuple[float, float] = (0.0, 0.0)) -> tuple[Rollout, torch.Tensor, dict]:
+def collect(ppo: PPO, env: EWHVecEnv, n_steps: int,
+            cold_penalty: np.ndarray | None = None) -> tuple[Rollout, torch.Tensor, dict]:
     """n_steps of every env under each agent's stochastic policy, and what happened in them.
 
     The env applies the backup H to the sampled u (Eq. 10); PPO learns from the policy's own u,
     rewarded with the env's reward minus `cold_penalty` (per agent, PPO-Lagrangian's lambda) at
     each cold-draw step. Returns the rollout, V of the state after it (for GAE), and the
     TRACE_FIELDS arrays (N envs, n_steps): T_b at the step's start, applied u, P_EWH and the
-    outlet temperature, plus `cold_draw` (1 at a cold-draw step). `floor` (raise [K], draw [L])
-    ORs env.comfort_floor into the sampled u (PPO still learns from its own u, as under H).
+    outlet temperature, plus `cold_draw` (1 at a cold-draw step). The env's comfort floor
+    (env.comfort_floor) is ORed into the sampled u (PPO still learns from its own u, as under H).
     """
     builder = RolloutBuilder(ppo, n_steps, env.n // ppo.n_agents)
     trace = new_trace(env.n, n_steps)
@@ -109,7 +109,7 @@ def collect(ppo: PPO, env: EWHVecEnv, n_steps: int, cold_penalty: np.ndarray | N
     for k in range(n_steps):
         t_backup_c = env.tank.t_backup_c
         u = builder.act(env.state())
-        out = env.step(np.maximum(u, comfort_floor(env, *floor)))
+        out = env.step(np.maximum(u, comfort_floor(env)))
         builder.reward(out.reward_kw if per_env is None else out.reward_kw - per_env * out.cold_draw)
         record_step(trace, k, t_backup_c, out)
         trace["cold_draw"][:, k] = out.cold_draw
@@ -223,7 +223,7 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
                 return False
             start = phase.steps_done
             n = min(cfg.rollout_steps, phase.total_steps - start)
-            rollout, next_value, trace = collect(phase.ppo, phase.env, n, phase.lagrange, _floor(cfg))
+            rollout, next_value, trace = collect(phase.ppo, phase.env, n, phase.lagrange)
             stats = phase.ppo.update(rollout, next_value)
             if phase.lagrange_learns:
                 rate = trace["cold_draw"].reshape(a_n, -1).mean(1)
@@ -270,13 +270,9 @@ def hc_cold_draw_rate(house, band: ComfortBand) -> float:
     return max(float(cold), 1.0) / env.n_steps
 
 
-def _floor(cfg: PPOConfig) -> tuple[float, float]:
-    return cfg.comfort_floor_raise_c, cfg.comfort_floor_draw_l
-
-
 def _env(houses, cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
     return EWHVecEnv(houses, band=band, reward=cfg.reward,
-                     extra=cfg.critic_extra_state or cfg.actor_net_load)
+                     extra=cfg.critic_extra_state or cfg.actor_net_load, floor=cfg.floor)
 
 
 def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
@@ -312,7 +308,7 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
         t_backup_c = env.tank.t_backup_c
         x = agent_view(actor_input(env.state(), band, cfg.actor_net_load), ppo.n_agents)
         u = ppo.act(x, greedy=True).reshape(-1).numpy().astype(np.int8)
-        out = env.step(np.maximum(u, comfort_floor(env, *_floor(cfg))))
+        out = env.step(np.maximum(u, comfort_floor(env)))
         record_step(trace, k, t_backup_c, out)
     return trace
 

@@ -1,0 +1,112 @@
+"""The comfort floor: heat ahead of the draws a house usually takes, from what the agent observes.
+
+The backup H (Eq. 10) heats only once T_b reaches T_min, which is too late for a large draw: the
+tank then has too little hot water left and the outlet falls below T_min mid-draw (a cold draw).
+The floor raises the threshold to T_min + `raise_c` during the hours before the draws it expects,
+and only there, so the learner keeps its freedom the rest of the day.
+
+What it expects comes from the tank's own heat balance, not from a flow meter (the agent node has
+none): over a step the mean temperature mu (Eq. 7) changes by
+
+    C dmu = P u dt - UA (mu - T_amb) dt - E_draw,     E_draw = rho c_p V_tap (T_tap - T_in)
+
+(ewh_sim.tank's energy balance; the mixing valve delivers V_tap litres at T_tap), so the litres
+drawn at the tap in the step just past follow from two readings of mu and the command. A day of
+those estimates is kept per house; the draws of the coming hour a day ago are the forecast
+(persistence). The trainer and the agent node run the same code (N houses at once, or one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ewh_sim.tank import TankParams, heat_capacity_j_per_k
+
+QUARTERS_PER_DAY = 96
+HOUR_STEPS = 4
+
+
+def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np.ndarray:
+    """Litres drawn at the tap (at tank.tap_c) over one step, from the heat balance of the whole
+    tank: mean temperatures [C] at the step's start and end, the applied command u (0/1) with the
+    element at its rated power. The loss uses the step's mean temperature and the tank's total
+    UA; clipped at 0 (a reading's noise never makes a negative draw)."""
+    before, after = np.asarray(t_mean_before_c, dtype=float), np.asarray(t_mean_after_c, dtype=float)
+    c_j_per_k = heat_capacity_j_per_k(tank.volume_l)
+    ua_w_per_k = tank.ua_top_w_per_k + tank.ua_bottom_w_per_k
+    e_el_j = np.asarray(u, dtype=float) * tank.rated_power_w * tank.step_s
+    e_loss_j = ua_w_per_k * (0.5 * (before + after) - tank.ambient_c) * tank.step_s
+    e_draw_j = e_el_j - e_loss_j - c_j_per_k * (after - before)
+    per_litre_j = heat_capacity_j_per_k(1.0) * (tank.tap_c - tank.inlet_c)
+    return np.maximum(e_draw_j / per_litre_j, 0.0)
+
+
+@dataclass(frozen=True)
+class FloorParams:
+    """PPOConfig.comfort_floor_raise_c / comfort_floor_draw_l / comfort_floor_guard_kw."""
+
+    raise_c: float = 0.0       # K above T_min; 0 switches the floor off
+    draw_l: float = 20.0       # tap litres the coming hour drew a day ago that call for the floor
+    guard_kw: float = np.inf   # no floor heating in a step whose net household load exceeds this
+
+
+class ComfortFloor:
+    """The floor's state for N houses: the last day's estimated tap draws, per step.
+
+    Steps are numbered by the caller (the trainer's step counter, the node's stamp / step_s): a
+    slot holds the estimate of one numbered step, so a gap in the readings leaves holes (read as
+    no draw) instead of shifting the day."""
+
+    def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams()) -> None:
+        self.params, self.tank = params, tank
+        self.drawn_l = np.zeros((n, QUARTERS_PER_DAY))                     # slot step % 96
+        self.slot_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)     # the step each slot holds
+        self.last_mu_c = np.full(n, np.nan)        # mu at the last observed step's start
+        self.last_step = -1                        # that step's number
+        self.step = -1                             # the step about to run
+
+    def observe(self, step: int, t_mean_c, u_prev) -> None:
+        """The readings at the start of step `step`: mu now and the command applied during the step
+        before (its draw is estimated only if that step's start was observed too)."""
+        if self.params.raise_c <= 0:
+            return
+        mu = np.asarray(t_mean_c, dtype=float)
+        if step - 1 == self.last_step:
+            slot = (step - 1) % QUARTERS_PER_DAY
+            self.drawn_l[:, slot] = np.nan_to_num(tap_litres_drawn(self.last_mu_c, mu, u_prev, self.tank))
+            self.slot_step[slot] = step - 1
+        self.last_mu_c, self.last_step, self.step = mu.copy(), step, step
+
+    def expected_l(self) -> np.ndarray:
+        """Tap litres of the coming hour a day ago: steps k-96 .. k-93 for the step k about to run
+        (a step not observed counts as no draw)."""
+        steps = self.step - QUARTERS_PER_DAY + np.arange(HOUR_STEPS)
+        slots = steps % QUARTERS_PER_DAY
+        held = self.slot_step[slots] == steps
+        return self.drawn_l[:, slots[held]].sum(axis=1)
+
+    def u(self, t_backup_c, t_min_c: float, net_load_w) -> np.ndarray:
+        """1 where the floor asks for heat this step (ORed into the policy's proposal; the backup H
+        of Eq. 10 keeps the last word), else 0; int8, one per house. Call after observe()."""
+        p = self.params
+        if p.raise_c <= 0:
+            return np.zeros(self.drawn_l.shape[0], dtype=np.int8)
+        low = np.asarray(t_backup_c, dtype=float) < t_min_c + p.raise_c
+        calm = np.asarray(net_load_w, dtype=float) <= p.guard_kw * 1000.0
+        return (low & calm & (self.expected_l() >= p.draw_l)).astype(np.int8)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {"drawn_l": self.drawn_l.copy(), "slot_step": self.slot_step.copy(),
+                "last_mu_c": self.last_mu_c.copy(),
+                "steps": np.array([self.last_step, self.step], dtype=np.int64)}
+
+    def set_state(self, saved: dict[str, np.ndarray]) -> None:
+        if tuple(saved["drawn_l"].shape) != self.drawn_l.shape:
+            raise ValueError(f"comfort floor state drawn_l has shape {tuple(saved['drawn_l'].shape)}, "
+                             f"this one needs {self.drawn_l.shape}")
+        self.drawn_l = np.array(saved["drawn_l"], dtype=float)
+        self.slot_step = np.array(saved["slot_step"], dtype=np.int64)
+        self.last_mu_c = np.array(saved["last_mu_c"], dtype=float)
+        self.last_step, self.step = (int(v) for v in saved["steps"])
