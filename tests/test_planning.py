@@ -1,5 +1,6 @@
 """The perfect-foresight optimum and the MPC controller (ewh_control.planning)."""
 
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ from ewh_control.agent.registry import make_controller
 from ewh_control.control.decision import Observation
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.env import EWHVecEnv, run_controllers
+from ewh_control.planning import optimum
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import proven_bound, realise, score, solve_house
@@ -269,3 +271,21 @@ def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional()
         u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
         tank.step(u_prev, min(house.draw_l[k], TANK.max_draw_l_per_step))
     assert fractional >= 10 and rounding_differs >= 1
+
+
+def test_the_optimums_cache_key_hashes_every_planning_module_it_runs():
+    """OPTIMUM_SOURCES is optimum.py and the planning modules it imports, transitively (so an MPC
+    change keeps the cache, a change to what the optimum runs solves again)."""
+    import ast
+
+    here = Path(optimum.__file__).parent
+    seen, todo = set(), ["optimum.py"]
+    while todo:
+        name = todo.pop()
+        seen.add(name)
+        for node in ast.walk(ast.parse((here / name).read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("ewh_control.planning."):
+                module = node.module.rsplit(".", 1)[1] + ".py"
+                if module not in seen:
+                    todo.append(module)
+    assert seen == set(optimum.OPTIMUM_SOURCES)

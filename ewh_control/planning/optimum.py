@@ -273,12 +273,18 @@ SOLVER_DEFAULTS = {"t_init_c": 50.0, "margin_c": 0.2, "time_limit_s": 3600.0, "b
                    "bound_time_limit_s": 5.0}
 
 
+# The modules the optimum runs (the MPC's own, mpc.py and forecasts.py, do not change it).
+OPTIMUM_SOURCES = ("bound.py", "highs.py", "model.py", "optimum.py", "problem.py")
+
+
 def cache_key(house: HouseholdData, tank: TankParams, band: ComfortBand, tariff: TariffParams,
-              settings: dict) -> str:
-    """Hash of everything a house's optimum depends on: its data, the plant, comfort and tariff
-    parameters, the solver settings and the source of this package (a code change re-solves)."""
+              settings: dict, sources: tuple[str, ...] | None = None) -> str:
+    """Hash of everything a house's result depends on: its data, the plant, comfort and tariff
+    parameters, the solver settings and the source of this package's `sources` (default all:
+    a code change re-solves)."""
     digest = hashlib.sha256()
-    source = sorted(Path(__file__).parent.glob("*.py"))
+    here = Path(__file__).parent
+    source = sorted(here.glob("*.py")) if sources is None else [here / name for name in sorted(sources)]
     meta = {"house": house.name, "start_s": house.start_s, "step_s": house.step_s, "tank": asdict(tank),
             "band": asdict(band), "tariff": asdict(tariff), "settings": settings,
             "source": [hashlib.sha256(f.read_bytes()).hexdigest() for f in source]}
@@ -312,7 +318,7 @@ def solve_cached(house: HouseholdData, cache: Path | None, tank: TankParams = Ta
                  **settings) -> OptimumResult:
     """solve_house, or its earlier result from `cache` (None: always solve) if the key matches."""
     settings = {**SOLVER_DEFAULTS, **settings}
-    key = cache_key(house, tank, band, tariff, settings)
+    key = cache_key(house, tank, band, tariff, settings, OPTIMUM_SOURCES)
     if cache is not None and (hit := _load_cached(Path(cache), house, key)) is not None:
         return hit
     result = solve_house(house, tank, band, tariff, progress=progress, **settings)
