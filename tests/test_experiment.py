@@ -55,6 +55,9 @@ def test_report_files_exist_and_are_linked(grid):
         png = (out / name).read_bytes()
         assert png.startswith(b"\x89PNG") and len(png) < 150_000, name
     assert "preset `quick`" in report and "wall time" in report
+    goals = report.split("## Issue #24 goals")[1]   # the shipped learner's, online and greedy
+    assert "shipped, online" in goals and "shipped, greedy" in goals
+    assert all(f"- L{i} " in goals for i in range(1, 5))
     assert json.loads((out / "config.json").read_text())["preset"] == "quick"
     versions = json.loads((out / "versions.json").read_text())   # what a re-run is compared on
     assert {"cpu", "cpu_simd", "numpy", "torch", "git_commit"} <= versions.keys()
@@ -67,7 +70,7 @@ def test_controllers_and_runs_as_the_preset_says(grid):
     for house in PRESET.houses:
         for c in ["hc"] + [f"rbc{t:g}" for t in PRESET.t_rbc_h] + YARDSTICKS + ["optimum_bound"]:
             expected[(house, c, "0", "")] += 1
-        for c in ("ppo", "expert_ppo", "ppo_greedy", "expert_ppo_greedy"):
+        for c in [a + mode for a in experiment.ACTORS for mode in ("", "_greedy")]:
             for run, seed in enumerate(PRESET.seeds):
                 expected[(house, c, str(run), str(seed))] += 1
     assert runs == expected
@@ -105,12 +108,12 @@ def test_comfort_violations_in_runs_csv_are_each_traces_cold_draws(grid):
     t_min = ComfortBand().t_min_c
     draws = {h: builtin_house(h, days=PRESET.days).draw_l for h in PRESET.houses}
     expected = {}
-    with np.load(work / "baselines.npz") as z:
+    with np.load(experiment._baseline_path(PRESET, work)) as z:
         for h in PRESET.houses:
             for c in ["hc"] + [f"rbc{t:g}" for t in PRESET.t_rbc_h]:
                 expected[(h, c, "0")] = int(np.sum((draws[h] > 0) & (z[f"{h}.{c}.t_outlet_c"] < t_min)))
-    for controller, actor in experiment.ACTORS.items():
-        tensors, meta = load_checkpoint(work / "train" / actor / "final.safetensors")
+    for controller, run_dir in experiment.RUN_DIRS.items():
+        tensors, meta = load_checkpoint(work / "train" / run_dir / "final.safetensors")
         outlet = tensors["trace.t_outlet_c"].numpy()
         per_agent = len(outlet) // len(meta["agents"])
         for j, agent in enumerate(meta["agents"]):

@@ -8,7 +8,8 @@ import pandas as pd
 
 MAIN = ("hc", "rbc", "ppo", "expert_ppo")  # the compared four; "rbc" is each house's best t_RBC
 LABELS = {"expert_ppo": "expert PPO", "ppo": "PPO", "expert_ppo_greedy": "expert PPO, greedy",
-          "ppo_greedy": "PPO, greedy", "hc": "HC", "optimum": "optimum", "rbc": "RBC"}
+          "ppo_greedy": "PPO, greedy", "hc": "HC", "optimum": "optimum", "rbc": "RBC",
+          "shipped": "shipped", "shipped_greedy": "shipped, greedy"}
 YARDSTICK_LABELS = {"mpc_persistence": "MPC persistence", "mpc_clearsky": "MPC clear-sky",
                     "mpc_perfect": "MPC perfect PV", "optimum": "optimum"}
 # column -> (heading, scale to the shown unit, decimals)

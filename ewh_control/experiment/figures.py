@@ -40,7 +40,8 @@ from ewh_sim.household import HouseholdData
 from ewh_sim.load import LOCAL_TZ
 from tariff_monitor.tariff import ewh_self_consumption_w, net_power_w
 
-COLORS = {"hc": "tab:blue", "rbc": "tab:orange", "ppo": "tab:green", "expert_ppo": "tab:red"}
+COLORS = {"hc": "tab:blue", "rbc": "tab:orange", "ppo": "tab:green", "expert_ppo": "tab:red",
+          "shipped": "black"}
 YARD_COLORS = {"mpc_persistence": "tab:purple", "mpc_clearsky": "tab:brown", "mpc_perfect": "tab:pink"}
 EXAMPLE_DAYS = (("first test days", None), ("winter days", (1, 15)), ("spring days", (4, 15)))
 WINDOW_DAYS = 3  # as in the paper's Fig. 2

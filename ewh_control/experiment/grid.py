@@ -41,6 +41,7 @@ import numpy as np
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint
+from ewh_control.learning.config import SHIPPED_LEVERS
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
@@ -49,12 +50,18 @@ from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import SOLVER_DEFAULTS
 from ewh_control.scoring.summary import summarize_arrays
 from ewh_sim.comfort import ComfortBand
-from ewh_sim.datasets import builtin_house
+from ewh_sim.datasets import HELDOUT_HOUSES, builtin_house
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
 
-ACTORS = {"ppo": "fc", "expert_ppo": "expert"}  # controller name in the report -> PPOConfig.actor
+ACTORS = {  # controller name in the report -> its PPOConfig fields (its run folder: WORK/train/<run_dir>)
+    "ppo": {"actor": "fc"},               # the paper's non-expert actor, Eq. 4, 7, 16 as written
+    "expert_ppo": {"actor": "expert"},    # the paper's expert actor
+    "shipped": SHIPPED_LEVERS,            # the project's learner (issue #24), what the agent ships
+}
+RUN_DIRS = {"ppo": "fc", "expert_ppo": "expert", "shipped": "shipped"}
+ON_HELDOUT = ("shipped",)  # the actors also tested on the held-out houses (the paper's stay on theirs)
 GREEDY = "_greedy"  # controller suffix of a PPO row whose pre-trained actor acted greedily, unlearning
 OPTIMUM_DIR = "optimum"  # the optimum's cache in the work folder
 
@@ -73,11 +80,21 @@ class Preset:
     # house-years of LPs, ~12 min of CPU, to a grid whose PPO part is ~11 (docs/planning.md)
     mpc_forecasts: tuple[str, ...] = ("persistence",)
     optimum: bool = True  # the perfect-foresight optimum and its bound
+    # Houses no tuning choice ever saw (issue #24): the shipped learner and every baseline and
+    # yardstick run there too; the paper's actors stay on `houses`.
+    heldout: tuple[str, ...] = ()
+
+    @property
+    def all_houses(self) -> tuple[str, ...]:
+        return self.houses + self.heldout
+
+    def test_houses(self, controller: str) -> tuple[str, ...]:
+        return self.all_houses if controller in ON_HELDOUT else self.houses
 
 
 PRESETS = {
     "full": Preset(seeds=tuple(range(10)), houses=tuple(f"house{i}" for i in range(1, 6)),
-                   pretrain_years=15.0),
+                   pretrain_years=15.0, heldout=HELDOUT_HOUSES),
     # Two seeds, two houses, four weeks of data pre-trained 8 times: seconds, for a quick look and
     # the test suite; the numbers mean little.
     "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28),
@@ -127,6 +144,7 @@ def csv_row(house: str, controller: str, run: int, seed: int | str, summary: dic
         "capacity_eur": bill["capacity_eur"], "energy_tax_eur": bill["energy_tax_eur"],
         "fixed_tax_eur": bill["fixed_tax_eur"],
         "comfort_violations": summary["comfort_violations"],
+        "cold_tap_l": summary["cold_tap_l"],
         "pretrain_final_year_reward_kw": pretrain_reward_kw,
         "test_mean_reward_kw": summary["mean_reward_kw"],
     })
@@ -135,20 +153,32 @@ def csv_row(house: str, controller: str, run: int, seed: int | str, summary: dic
 
 # --- Jobs (each runs in a worker process) ----------------------------------------------------
 
-def _train_job(actor: str, preset: Preset, work: str, position: int) -> str:
-    run_dir = Path(work) / "train" / actor
+def actor_config(controller: str, preset: Preset) -> PPOConfig:
+    return PPOConfig(**ACTORS[controller], pretrain_years=preset.pretrain_years)
+
+
+def _train_job(controller: str, preset: Preset, work: str, position: int) -> str:
+    run_dir = Path(work) / "train" / RUN_DIRS[controller]
     if not (run_dir / "results.json").exists():
-        cfg = PPOConfig(actor=actor, pretrain_years=preset.pretrain_years)
-        spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.houses,
+        spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.test_houses(controller),
                        days=preset.days)
-        train(cfg, spec, progress=Progress(position=position, label=f"{actor} "))
+        train(actor_config(controller, preset), spec,
+              progress=Progress(position=position, label=f"{RUN_DIRS[controller]} "))
     return str(run_dir)
 
 
+def _baseline_path(preset: Preset, work: Path) -> Path:
+    """WORK/baselines-<key>.npz, keyed by the houses, days and t_RBC it holds."""
+    import hashlib
+
+    key = hashlib.sha256(json.dumps([preset.all_houses, preset.days, preset.t_rbc_h]).encode()).hexdigest()[:12]
+    return work / f"baselines-{key}.npz"
+
+
 def _baseline_job(preset: Preset, work: str) -> str:
-    path = Path(work) / "baselines.npz"
+    path = _baseline_path(preset, Path(work))
     if not path.exists():
-        houses = [builtin_house(h, days=preset.days) for h in preset.houses]
+        houses = [builtin_house(h, days=preset.days) for h in preset.all_houses]
         traces = baseline_traces(houses, preset, ComfortBand())
         buf = io.BytesIO()
         np.savez(buf, **{f"{h}.{c}.{f}": v for (h, c), tr in traces.items() for f, v in tr.items()})
@@ -236,8 +266,8 @@ def learning_curves(work: Path) -> dict[str, dict[str, np.ndarray]]:
     """Per PPO controller, pre-training's per-update mean reward [kW] and policy entropy, (updates,
     seeds), and the simulated years at each update's end (the trainer's pretrained.safetensors)."""
     out = {}
-    for controller, actor in ACTORS.items():
-        tensors, meta = load_checkpoint(work / "train" / actor / PRETRAINED)
+    for controller in ACTORS:
+        tensors, meta = load_checkpoint(work / "train" / RUN_DIRS[controller] / PRETRAINED)
         reward = tensors["reward_history"].numpy()
         steps_per_year = meta["steps_done"] / meta["config"]["pretrain_years"]
         steps = np.minimum(np.arange(1, len(reward) + 1) * meta["config"]["rollout_steps"],
@@ -250,16 +280,16 @@ def learning_curves(work: Path) -> dict[str, dict[str, np.ndarray]]:
 def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffParams,
                  tank: TankParams) -> tuple[list[dict], dict]:
     """runs.csv rows of the whole grid and the run-0 traces the figures plot."""
-    houses = {h: builtin_house(h, days=preset.days) for h in preset.houses}
+    houses = {h: builtin_house(h, days=preset.days) for h in preset.all_houses}
     rows, traces = [], {}
-    with np.load(work / "baselines.npz") as z:
-        for h in preset.houses:
+    with np.load(_baseline_path(preset, work)) as z:
+        for h in preset.all_houses:
             for name, _ in _controllers(preset):
                 trace = {f: z[f"{h}.{name}.{f}"] for f in TRACE_FIELDS}
                 rows.append(csv_row(h, name, 0, "", run_metrics(houses[h], trace, band, tariff, tank)))
                 traces[(h, name)] = trace
-    for controller, actor in ACTORS.items():
-        for h, run, seed, trace, greedy, pre in _ppo_runs(work / "train" / actor, preset):
+    for controller in ACTORS:
+        for h, run, seed, trace, greedy, pre in _ppo_runs(work / "train" / RUN_DIRS[controller], preset):
             rows.append(csv_row(h, controller, run, seed,
                                 run_metrics(houses[h], trace, band, tariff, tank), pre))
             if greedy is not None:
@@ -278,7 +308,7 @@ def collect_yardsticks(preset: Preset, work: Path, houses: dict[str, HouseholdDa
     from ewh_control.planning.optimum import solve_cached
 
     rows, traces = [], {}
-    for h in preset.houses:
+    for h in preset.all_houses:
         if preset.optimum:
             result = solve_cached(houses[h], work / OPTIMUM_DIR)
             row = csv_row(h, "optimum", 0, "", run_metrics(houses[h], result.trace, band, tariff, tank))
@@ -348,8 +378,7 @@ def software_versions() -> dict:
 def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: TariffParams,
                 tank: TankParams) -> dict:
     return {"preset": preset_name, "grid": asdict(preset),
-            "ppo": {c: asdict(PPOConfig(actor=a, pretrain_years=preset.pretrain_years))
-                    for c, a in ACTORS.items()},
+            "ppo": {c: asdict(actor_config(c, preset)) for c in ACTORS},
             "band": asdict(band), "tariff": asdict(tariff), "tank": asdict(tank),
             "train_house": "training", "forecast": "perfect", "optimum": dict(SOLVER_DEFAULTS),
             "mpc": {f.name: f.default for f in fields(MPCController)   # band, tank: the grid's own
@@ -370,11 +399,10 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     versions = software_versions()  # the code that runs, before anything (e.g. this report) changes
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_train_job, actor, preset, str(work), i)
-                   for i, actor in enumerate(ACTORS.values())]
+        futures = [pool.submit(_train_job, c, preset, str(work), i) for i, c in enumerate(ACTORS)]
         futures.append(pool.submit(_baseline_job, preset, str(work)))
-        futures += [pool.submit(_optimum_job, h, preset, str(work)) for h in preset.houses if preset.optimum]
-        futures += [pool.submit(_mpc_job, h, f, preset, str(work)) for h in preset.houses
+        futures += [pool.submit(_optimum_job, h, preset, str(work)) for h in preset.all_houses if preset.optimum]
+        futures += [pool.submit(_mpc_job, h, f, preset, str(work)) for h in preset.all_houses
                     for f in preset.mpc_forecasts]
         for f in futures:
             f.result()
@@ -391,7 +419,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     write_atomically(out / "versions.json", json.dumps({**versions, **timings}, indent=1))
     from ewh_control.experiment.report import write_report
 
-    write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.houses},
+    write_report(out, rows, traces, {h: builtin_house(h, days=preset.days) for h in preset.all_houses},
                  config, curves=learning_curves(work))
     return timings
 

@@ -27,7 +27,6 @@ import pandas as pd
 
 from ewh_control.experiment import figures, grid
 from ewh_control.experiment.report import best_rbc, main_runs
-from ewh_control.learning.config import PPOConfig
 from ewh_control.learning.train import RunSpec, train
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
@@ -56,8 +55,8 @@ def example_traces(frame: pd.DataFrame, work: Path, band: ComfortBand) -> tuple[
     baselines = grid.baseline_traces([houses[h] for h in shown], PRESET, band)
     for h in shown:
         traces[(h, "hc")], traces[(h, best[h])] = baselines[(h, "hc")], baselines[(h, best[h])]
-    run_dir = work / "train" / grid.ACTORS["expert_ppo"]
-    train(PPOConfig(actor=grid.ACTORS["expert_ppo"], pretrain_years=PRESET.pretrain_years),
+    run_dir = work / "train" / grid.RUN_DIRS["expert_ppo"]
+    train(grid.actor_config("expert_ppo", PRESET),
           RunSpec(run_dir=str(run_dir), seeds=PRESET.seeds, test_houses=PRESET.houses, days=PRESET.days))
     for h, run, _, trace, _, _ in grid._ppo_runs(run_dir, PRESET):
         if run == 0 and h in shown:

@@ -32,6 +32,7 @@ from ewh_control.experiment.common import (
     yard_label,
 )
 from ewh_control.experiment.goals import FAMILIES, best_variant, goal_section
+from ewh_control.experiment.learner_goals import learner_section
 from ewh_sim.household import HouseholdData
 
 # Sec. 3.2: expert PPO's change vs (metric, baseline) in %, averaged over the five houses
@@ -267,6 +268,7 @@ def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, Ho
     frame["pretrain_final_year_reward_kw"] = pd.to_numeric(frame.pretrain_final_year_reward_kw,
                                                             errors="coerce")
     names = list(config["grid"]["houses"])
+    houses = {h: houses[h] for h in names}  # the figures show the test houses (held-out: the table)
     best = best_rbc(frame)
     runs = main_runs(frame, best)
     stats = run_stats(runs)
@@ -302,6 +304,9 @@ def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, Ho
     sections[sections.index("## Figures"):sections.index("## Figures")] = yardstick_sections(
         out, frame, names, best)
     sections.insert(sections.index("## Figures"), goal_section(frame, names))  # issue #15's goals
+    if (frame.controller == "shipped").any():  # issue #24's goals, test and held-out houses
+        sections.insert(sections.index("## Figures"),
+                        learner_section(frame, names, list(config["grid"].get("heldout", []))))
     if curves:
         figures.curves_figure(out / "learning.png", curves)
         sections += ["Pre-training learning curves.", "![learning curves](learning.png)"]

@@ -66,11 +66,14 @@ def meter_trace(trace: Trace, params: TariffParams, step_s: float) -> TariffMete
 
 
 
-def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float) -> dict:
+def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float,
+              tap_c: float = TankParams().tap_c) -> dict:
     """Run metrics: energy, monthly peaks, MMP, bill, self-consumption, comfort violations, and
     the steps the agent did not decide (DecidedBy: published again, or the backup's).
 
-    A comfort violation is a step in which hot water was drawn below T_min at the outlet.
+    A comfort violation is a step in which hot water was drawn below T_min at the outlet;
+    `cold_tap_l` the litres drawn while the outlet was below the tap's `tap_c` (the mixing valve
+    then cannot deliver it: cold water at the tap itself).
     """
     h = step_s / 3600.0
     drawn = trace.draw_l > 0
@@ -90,6 +93,7 @@ def summarize(trace: Trace, meter: TariffMeter, band: ComfortBand, step_s: float
         "self_consumed_kwh": meter.self_consumed_kwh,
         "self_consumption_ratio": meter.self_consumption_ratio,
         "comfort_violations": int(np.sum(drawn & (trace.t_outlet_c < band.t_min_c))),
+        "cold_tap_l": float(np.sum(trace.draw_l[drawn & (trace.t_outlet_c < tap_c)])),
         "fallback_steps": int(np.nansum(trace.fallback)),
         "cutout_steps": int(np.nansum(trace.cutout)),
         "asked_again_steps": int(np.sum(trace.decided_by == DecidedBy.ASKED_AGAIN)),
@@ -123,7 +127,8 @@ def format_summary(summary: dict) -> str:
         f"injection credit {b['injection_credit_eur']:.2f})",
         f"EWH self-consumption {summary['self_consumed_kwh']:.1f} kWh, "
         f"ratio {summary['self_consumption_ratio']:.3f}",
-        f"comfort violations {summary['comfort_violations']} steps; fallback steps "
+        f"comfort violations {summary['comfort_violations']} steps "
+        f"({summary.get('cold_tap_l', float('nan')):.0f} L drawn below the tap's 40 C); fallback steps "
         f"{summary['fallback_steps']}; safety cut-out steps {summary['cutout_steps']}",
         "lockstep: " + (undecided_steps(summary) or "the agent decided every step, as first asked"),
     ]
@@ -144,4 +149,4 @@ def summarize_arrays(house: HouseholdData, trace: dict[str, np.ndarray], band: C
     t.draw_l[:] = np.minimum(house.draw_l, tank.max_draw_l_per_step)  # what the plant admits
     for name, values in trace.items():
         getattr(t, name)[:] = values
-    return summarize(t, meter_trace(t, tariff, house.step_s), band, house.step_s)
+    return summarize(t, meter_trace(t, tariff, house.step_s), band, house.step_s, tank.tap_c)
