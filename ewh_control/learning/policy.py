@@ -15,7 +15,12 @@ from ewh_control.control.decision import Observation
 from ewh_control.learning.mdp import local_quarter
 from ewh_sim.tank import TankParams
 
-SHIPPED_POLICY = str(Path(__file__).resolve().parent / "policies" / "expert_ppo.safetensors")
+POLICIES = Path(__file__).resolve().parent / "policies"
+# The agent's default: the project's learner (learning.config.SHIPPED_LEVERS), greedy.
+SHIPPED_POLICY = str(POLICIES / "shipped.safetensors")
+# The paper's expert PPO (Eq. 4, 7, 16 as written): what online learning starts from by default,
+# since it learns from the paper's MDP only.
+PAPER_POLICY = str(POLICIES / "expert_ppo.safetensors")
 
 
 @dataclass(frozen=True)
@@ -41,7 +46,7 @@ class PPOController:
     """
 
     name: ClassVar[str] = "ppo"
-    checkpoint: str = SHIPPED_POLICY
+    checkpoint: str = ""
     agent: int = 0
     timezone: str = "Europe/Brussels"
     learn_online: bool = False
@@ -61,6 +66,8 @@ class PPOController:
                 raise ValueError(f"parameter {name} must be an int, got {type(value).__name__} {value!r}")
         if not (math.isfinite(self.rated_power_w) and self.rated_power_w > 0):
             raise ValueError(f"parameter rated_power_w must be > 0 W, got {self.rated_power_w!r}")
+        if not self.checkpoint:
+            object.__setattr__(self, "checkpoint", PAPER_POLICY if self.learn_online else SHIPPED_POLICY)
         try:
             if self.learn_online:
                 from ewh_control.learning.online import OnlineLearner
