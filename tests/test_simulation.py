@@ -49,18 +49,20 @@ def _house(draw_l, start_s=1_600_000_200.0) -> HouseholdData:
 
 def test_the_summary_counts_exactly_the_cold_draws_and_the_fallback_steps():
     """Six hand-made steps: only a draw below T_min at the outlet is a comfort violation (not a
-    cold tank top without a draw, not a draw at exactly T_min); only flagged steps are fallbacks."""
+    cold tank top without a draw, not a draw at exactly T_min), only one below 40 C counts its
+    litres as cold at the tap; only flagged steps are fallbacks."""
     trace = Trace.empty(6)
     trace.stamp_s[:] = 1_600_000_200.0 - 1_600_000_200.0 % 900 + 900.0 * np.arange(6)
     trace.pv_w[:], trace.load_w[:], trace.p_ewh_w[:] = 0.0, 300.0, 0.0
     trace.draw_l[:] = [0.0, 10.0, 10.0, 0.0, 5.0, 5.0]
     trace.t_top_c[:] = [30.0, 50.0, 50.0, 30.0, 50.0, 50.0]      # cold at steps 0 and 3: no draw
-    trace.t_outlet_c[:] = [np.nan, 40.0, 50.0, np.nan, 44.99, 45.0]  # cold draws: steps 1 and 4
+    trace.t_outlet_c[:] = [np.nan, 39.0, 50.0, np.nan, 44.99, 45.0]  # cold draws: steps 1 and 4
     trace.fallback[:] = [0.0, 1.0, 1.0, 0.0, np.nan, 1.0]          # step 4 not recorded
     summary = summarize(trace, meter_trace(trace, TariffParams(), 900.0), ComfortBand(), 900.0)
     assert summary["comfort_violations"] == 2
     assert summary["fallback_steps"] == 3
-    assert "comfort violations 2 steps; fallback steps 3;" in format_summary(summary)
+    assert summary["cold_tap_l"] == 10.0  # step 1 only: below the tap's 40 C
+    assert "comfort violations 2 steps (10 L drawn below the tap's 40 C); fallback steps 3;" in format_summary(summary)
 
 
 def test_a_cold_start_violates_comfort_once_and_readings_out_of_range_fall_back():

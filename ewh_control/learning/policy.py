@@ -33,7 +33,7 @@ class PPOController:
 
     A checkpoint trained with the comfort floor (PPOConfig.comfort_floor_raise_c) runs it too, as
     the trainer does: the floor estimates each step's tap draw from the mean temperature's heat
-    balance (a tank of `rated_power_w` and the default 200 L) and heats ahead of yesterday's draws;
+    balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of yesterday's draws;
     a step missing from the stamps counts as one without a draw.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
@@ -52,6 +52,7 @@ class PPOController:
     learn_online: bool = False
     sampling_seed: int = 1
     rated_power_w: float = 2400.0  # ewh_sim.tank.TankParams' default element
+    volume_l: float = 200.0        # the tank, for the comfort floor's draw estimate
 
     def __post_init__(self) -> None:
         from ewh_control.learning.checkpoint import CheckpointError
@@ -64,8 +65,10 @@ class PPOController:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ValueError(f"parameter {name} must be an int, got {type(value).__name__} {value!r}")
-        if not (math.isfinite(self.rated_power_w) and self.rated_power_w > 0):
-            raise ValueError(f"parameter rated_power_w must be > 0 W, got {self.rated_power_w!r}")
+        for name in ("rated_power_w", "volume_l"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"parameter {name} must be > 0, got {value!r}")
         if not self.checkpoint:
             object.__setattr__(self, "checkpoint", PAPER_POLICY if self.learn_online else SHIPPED_POLICY)
         try:
@@ -79,7 +82,7 @@ class PPOController:
                 policy = load_numpy_policy(self.checkpoint, agent=self.agent)
                 object.__setattr__(self, "_policy", policy)
                 object.__setattr__(self, "_floor", ComfortFloor(
-                    1, policy.floor, TankParams(rated_power_w=self.rated_power_w)))
+                    1, policy.floor, TankParams(rated_power_w=self.rated_power_w, volume_l=self.volume_l)))
         except (CheckpointError, OSError) as err:
             raise ValueError(f"parameter checkpoint: {err}") from None
         try:
