@@ -50,6 +50,22 @@ _domains = itertools.count(1)
 os.environ["ROS_DOMAIN_ID"] = str(_DOMAINS[_start])  # for tests that take no fixture
 
 
+@pytest.fixture(scope="session")
+def quick_grid(tmp_path_factory):
+    """The experiment's quick grid, run once per session on the local executor: (report folder,
+    work folder, runs.csv rows as dicts). test_experiment checks it, test_grid_ray compares
+    Ray's grid with it."""
+    import csv
+
+    from ewh_control.experiment.grid import run_grid
+
+    out, work = tmp_path_factory.mktemp("report"), tmp_path_factory.mktemp("work")
+    run_grid("quick", out, work, jobs=2)
+    with open(out / "runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return out, work, rows
+
+
 @pytest.fixture
 def ros_domain(monkeypatch):
     """A ROS domain of the suite's range that no other test of this run uses (until it wraps)."""

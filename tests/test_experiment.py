@@ -1,7 +1,6 @@
 """The experiment grid end to end (quick preset, run once): report files, numbers consistent
 with the tariff, resume without retraining, and a work dir of another configuration refused."""
 
-import csv
 import hashlib
 import json
 import re
@@ -24,13 +23,9 @@ YARDSTICKS = ["optimum"] + [f"mpc_{f}" for f in PRESET.mpc_forecasts]  # rows wi
 
 
 @pytest.fixture(scope="module")
-def grid(tmp_path_factory):
-    """The quick grid, run once: (report folder, work folder, runs.csv as dicts)."""
-    out, work = tmp_path_factory.mktemp("report"), tmp_path_factory.mktemp("work")
-    experiment.run_grid("quick", out, work, jobs=2)
-    with open(out / "runs.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    return out, work, rows
+def grid(quick_grid):
+    """The quick grid, run once (conftest): (report folder, work folder, runs.csv as dicts)."""
+    return quick_grid
 
 
 def covered_year_fraction(house) -> float:

@@ -14,9 +14,13 @@ monitor's TariffMeter (capacity price 47.78 EUR/kW) and summarised by simulation
 launcher's own summary, so a number here means what it means after `make run`.
 
 Work (checkpoints, per-step traces) goes to WORK (default runs/experiment-PRESET); the report
-folder OUT gets runs.csv, config.json, versions.json, report.md and the figures. The two training
-jobs run in parallel worker processes (one per core) while the baselines run; an interrupted grid
-resumes from the trainers' checkpoints and skips what is finished.
+folder OUT gets runs.csv, config.json, versions.json, report.md and the figures. The grid's
+independent jobs (a training per actor, the baselines, an optimum and an MPC run per house) run
+in `--jobs` worker processes (`--executor local`) or as Ray tasks (`--executor ray`, on a local
+Ray instance or the cluster at `--address`; ewh_control.experiment.executor), the same job
+functions either way, so both give the same runs.csv; one bar counts the jobs done. An
+interrupted grid (Ctrl-C: exit status 130) resumes from the trainers' checkpoints and skips what
+is finished.
 """
 
 from __future__ import annotations
@@ -30,16 +34,16 @@ import platform
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import MISSING, asdict, dataclass, fields
 from importlib import metadata
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController, RuleBasedController
+from ewh_control.experiment.executor import EXECUTORS, make_executor
 from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
@@ -57,6 +61,7 @@ from tariff_monitor.tariff import TariffParams
 ACTORS = {"ppo": "fc", "expert_ppo": "expert"}  # controller name in the report -> PPOConfig.actor
 GREEDY = "_greedy"  # controller suffix of a PPO row whose pre-trained actor acted greedily, unlearning
 OPTIMUM_DIR = "optimum"  # the optimum's cache in the work folder
+INTERRUPTED = 130  # exit status after Ctrl-C (128 + SIGINT, the launcher's too)
 
 
 @dataclass(frozen=True)
@@ -135,13 +140,16 @@ def csv_row(house: str, controller: str, run: int, seed: int | str, summary: dic
 
 # --- Jobs (each runs in a worker process) ----------------------------------------------------
 
-def _train_job(actor: str, preset: Preset, work: str, position: int) -> str:
+def _train_job(actor: str, preset: Preset, work: str, position: int | None) -> str:
+    """Every seed of one actor, pre-trained and tested in one vectorised batch (the trainer's);
+    its own bar at terminal line `position`, none when None (a Ray worker's, not the driver's)."""
     run_dir = Path(work) / "train" / actor
     if not (run_dir / "results.json").exists():
         cfg = PPOConfig(actor=actor, pretrain_years=preset.pretrain_years)
         spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.houses,
                        days=preset.days)
-        train(cfg, spec, progress=Progress(position=position, label=f"{actor} "))
+        progress = Progress(enabled=position is not None, position=position or 0, label=f"{actor} ")
+        train(cfg, spec, progress=progress)
     return str(run_dir)
 
 
@@ -356,8 +364,34 @@ def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: Tar
                     if f.name not in ("pv_forecast", "house") and f.default is not MISSING}}
 
 
-def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
-    """Run (or resume) the grid and write the report folder; returns the timings."""
+def grid_jobs(preset: Preset, work: str, trainer_bars: bool) -> list[tuple]:
+    """(job function, args) of every independent piece of the grid: the baselines (seconds)
+    first, then the longest. One training per actor, not per seed: the trainer steps every seed
+    in one batch, and a seed trained alone ends elsewhere (docs/scale.md)."""
+    jobs = [(_baseline_job, preset, work)]
+    jobs += [(_train_job, actor, preset, work, i + 1 if trainer_bars else None)
+             for i, actor in enumerate(ACTORS.values())]
+    jobs += [(_optimum_job, h, preset, work) for h in preset.houses if preset.optimum]
+    jobs += [(_mpc_job, h, f, preset, work) for h in preset.houses for f in preset.mpc_forecasts]
+    return jobs
+
+
+def run_jobs(preset: Preset, work: Path, jobs: int, executor: str, address: str | None) -> None:
+    """Every job of the grid on `executor`, one bar (jobs done of all) on this process's stderr;
+    with the local executor the trainers' own bars go below it, Ray's workers print none."""
+    pieces = grid_jobs(preset, str(work.resolve()), trainer_bars=executor == "local")
+    with make_executor(executor, jobs, address) as pool, \
+            tqdm(total=len(pieces), desc="grid", unit="job", position=0, dynamic_ncols=True) as bar:
+        for fn, *args in pieces:
+            pool.submit(fn, *args)
+        for _ in pool.as_completed():
+            bar.update()
+
+
+def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2, executor: str = "local",
+             address: str | None = None) -> dict:
+    """Run (or resume) the grid on `executor` (EXECUTORS) and write the report folder; returns
+    the timings. `jobs`: worker processes, or the CPUs of a local Ray instance."""
     preset = PRESETS[preset_name]
     band, tariff, tank = ComfortBand(), TariffParams(), TankParams()
     work.mkdir(parents=True, exist_ok=True)
@@ -369,15 +403,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     write_atomically(stored, json.dumps(config, indent=1))
     versions = software_versions()  # the code that runs, before anything (e.g. this report) changes
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_train_job, actor, preset, str(work), i)
-                   for i, actor in enumerate(ACTORS.values())]
-        futures.append(pool.submit(_baseline_job, preset, str(work)))
-        futures += [pool.submit(_optimum_job, h, preset, str(work)) for h in preset.houses if preset.optimum]
-        futures += [pool.submit(_mpc_job, h, f, preset, str(work)) for h in preset.houses
-                    for f in preset.mpc_forecasts]
-        for f in futures:
-            f.result()
+    run_jobs(preset, work, jobs, executor, address)
     # Wall time of every invocation of this grid (a resumed grid took the sum).
     log = work / "wall_s.json"
     invocations = json.loads(log.read_text()) if log.exists() else []
@@ -387,7 +413,8 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "runs.csv", rows)
     write_atomically(out / "config.json", json.dumps(config, indent=1))
-    timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs}
+    timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs,
+               "executor": executor}
     write_atomically(out / "versions.json", json.dumps({**versions, **timings}, indent=1))
     from ewh_control.experiment.report import write_report
 
@@ -403,16 +430,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="report folder (default docs/experiment for full, "
                                                "runs/experiment-quick-report for quick)")
     p.add_argument("--work", default=None, help="checkpoints and traces (default runs/experiment-PRESET)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (cores) to use")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="worker processes, or a local Ray instance's CPUs (default: this machine's cores)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where the jobs run: worker processes here, or Ray tasks (docs/scale.md)")
+    p.add_argument("--address", default=None,
+                   help="the Ray cluster to join (HOST:PORT; default RAY_ADDRESS, else a local instance)")
     args = p.parse_args(argv)
+    if args.address and args.executor != "ray":
+        p.error("--address joins a Ray cluster: it needs --executor ray")
     out = Path(args.out or ("docs/experiment" if args.preset == "full"
                             else f"runs/experiment-{args.preset}-report"))
     work = Path(args.work or f"runs/experiment-{args.preset}")
     try:
-        timings = run_grid(args.preset, out, work, args.jobs)
+        timings = run_grid(args.preset, out, work, args.jobs, args.executor, args.address)
     except CheckpointError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # the executor has stopped every job: what finished is in WORK
+        print(f"\ninterrupted: the grid stopped; run it again to resume from {work}", file=sys.stderr)
+        return INTERRUPTED
     print(f"grid done in {timings['grid_wall_s']:.0f} s; report in {out / 'report.md'}")
     return 0
 

@@ -1,0 +1,153 @@
+"""Where a study's independent jobs run: a local process pool or Ray tasks, behind one interface.
+
+    with make_executor("ray", workers=2) as pool:   # or "local"; address="HOST:PORT" joins a cluster
+        for x in xs:
+            pool.submit(job, x)                     # job: a module-level function, x picklable
+        for result in pool.as_completed():          # each job's return value, as jobs finish
+            ...
+
+Both executors call the same function with the same arguments in a fresh worker process, so a
+job gives the same result on either; a job's exception is raised by as_completed(). Leaving the
+block on an exception (Ctrl-C's KeyboardInterrupt too) stops every job still running or queued
+and, for Ray, shuts the local instance down; a job must therefore write its outputs atomically
+(ewh_control.atomic) so that a rerun resumes from what finished.
+
+Ray (`--executor ray`) retries a task whose worker process died (killed, out of memory) up to
+MAX_RETRIES times; an exception the job raises is not retried. Without an address (or
+RAY_ADDRESS) a private local instance is started, sized to `workers` CPUs, bound to 127.0.0.1
+only, without its dashboard, its session files in a temporary folder removed at the end. With an
+address the driver joins that cluster; every node must then have this checkout at the same path
+(its workers import the code from it) and see the jobs' work folder at the same path (a shared
+file system), as docs/scale.md says.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import tempfile
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+EXECUTORS = ("local", "ray")
+MAX_RETRIES = 3  # Ray's retries of a task whose worker process died
+ROOT = Path(__file__).resolve().parents[2]  # the checkout Ray's workers import the code from
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the driver, which stops them (no traceback per worker)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class LocalExecutor:
+    """`workers` spawned processes of this machine (concurrent.futures.ProcessPoolExecutor)."""
+
+    def __init__(self, workers: int) -> None:
+        self._pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=get_context("spawn"),
+                                         initializer=_ignore_sigint)
+        self._pending: set = set()
+
+    def submit(self, fn: Callable, *args: Any) -> None:
+        self._pending.add(self._pool.submit(fn, *args))
+
+    def as_completed(self) -> Iterator[Any]:
+        while self._pending:
+            done, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                yield future.result()
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self._pool.shutdown(wait=True)
+            return
+        # Stop the running jobs too: shutdown() alone would wait for them. Python 3.14 has
+        # terminate_workers(); before it, the pool's own table of its processes.
+        processes = list(getattr(self._pool, "_processes", None) or {})
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for pid in processes:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        self._pool.shutdown(wait=True)  # the pool, broken now, cleans up what they held
+
+
+class RayExecutor:
+    """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`."""
+
+    def __init__(self, workers: int, address: str | None = None) -> None:
+        address = address or os.environ.get("RAY_ADDRESS") or None
+        self._temp_dir = None
+        if address is None or _loopback(address):
+            # This machine alone: Ray takes its node address to be the loopback one (every server
+            # binds 127.0.0.1, a driver finds a loopback cluster's raylet) only when told it is
+            # no cluster. Read when ray is imported, so set first.
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        import ray
+
+        self._ray = ray  # before init: _cleanup() needs it
+        python_path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+        options = dict(logging_level=logging.ERROR, log_to_driver=False,
+                       runtime_env={"env_vars": {"PYTHONPATH": python_path}})
+        if address is None:
+            self._temp_dir = tempfile.mkdtemp(prefix="ewh-ray-")
+            options.update(num_cpus=max(1, workers), include_dashboard=False, _temp_dir=self._temp_dir)
+        try:
+            ray.init(address=address, **options)
+        except BaseException:
+            self._cleanup()
+            raise
+        self._remote: dict[Callable, Any] = {}
+        self._pending: list = []
+
+    def submit(self, fn: Callable, *args: Any) -> None:
+        if fn not in self._remote:
+            self._remote[fn] = self._ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(fn)
+        self._pending.append(self._remote[fn].remote(*args))
+
+    def as_completed(self) -> Iterator[Any]:
+        while self._pending:
+            done, self._pending = self._ray.wait(self._pending, num_returns=1)
+            yield self._ray.get(done[0])
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            for ref in self._pending:  # an interrupted or failed study: stop the other jobs too
+                self._ray.cancel(ref, force=True)
+        finally:
+            self._cleanup()
+
+    def _cleanup(self) -> None:
+        try:
+            if self._ray.is_initialized():
+                self._ray.shutdown()
+        finally:
+            if self._temp_dir is not None:
+                shutil.rmtree(self._temp_dir, ignore_errors=True)
+
+
+def _loopback(address: str) -> bool:
+    """Whether a Ray address (HOST:PORT) is this machine's loopback interface."""
+    host = address.rpartition(":")[0] or address
+    return host == "localhost" or host.startswith("127.")
+
+
+def make_executor(name: str, workers: int, address: str | None = None) -> LocalExecutor | RayExecutor:
+    """The executor `name` (EXECUTORS) with `workers` processes (CPUs); `address`: Ray only."""
+    if name == "local":
+        if address:
+            raise ValueError("--address joins a Ray cluster: it needs --executor ray")
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(workers, address)
+    raise ValueError(f"unknown executor {name!r}; known: {', '.join(EXECUTORS)}")
