@@ -28,6 +28,7 @@ import os
 import shutil
 import signal
 import tempfile
+import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
@@ -43,6 +44,10 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
 class LocalExecutor:
     """`workers` spawned processes of this machine (concurrent.futures.ProcessPoolExecutor)."""
 
@@ -52,7 +57,14 @@ class LocalExecutor:
         self._pending: set = set()
 
     def submit(self, fn: Callable, *args: Any) -> None:
-        self._pending.add(self._pool.submit(fn, *args))
+        # The pool spawns its workers here: one that starts while SIGINT is ignored ignores it
+        # from its first instruction (kept across exec), not only once its initializer has run.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        try:
+            self._pending.add(self._pool.submit(fn, *args))
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
 
     def as_completed(self) -> Iterator[Any]:
         while self._pending:
