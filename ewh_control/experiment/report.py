@@ -240,7 +240,8 @@ def header(out: Path, config: dict) -> str:
     if versions.exists():
         v = json.loads(versions.read_text())
         runs = len(v.get("invocations_wall_s", [v["grid_wall_s"]]))
-        lines.append(f"Grid wall time {v['grid_wall_s']:.0f} s with {v['jobs']} jobs"
+        on = f" on the {v['executor']} executor" if v.get("executor") else ""
+        lines.append(f"Grid wall time {v['grid_wall_s']:.0f} s with {v['jobs']} jobs{on}"
                      f"{f' (summed over {runs} invocations: it was resumed)' if runs > 1 else ''}; "
                      f"commit `{v.get('git_commit')}`{' (dirty)' if v.get('git_dirty') else ''}.")
     return "\n".join(lines)
