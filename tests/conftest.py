@@ -5,7 +5,7 @@ on one machine, each given its own range, never share a domain.
 
 Shared fixtures of the real-heater tests: a mosquitto broker (skipping only the tests that take
 it when mosquitto is missing), the bridge's YAML on it, a Shelly-like simulated heater, and the
-nodes started as processes.
+nodes started as processes; and the experiment's quick grid, run once per session.
 """
 
 import itertools

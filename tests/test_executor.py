@@ -5,6 +5,7 @@ The grid through both executors is tests/test_grid_ray.py's."""
 import math
 import operator
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -38,17 +39,13 @@ def test_local_executor_gives_every_result_and_raises_a_jobs_error():
 @pytest.mark.slow
 def test_ray_executor_gives_every_result_raises_a_jobs_error_and_leaves_nothing(monkeypatch):
     ray_tmp = tempfile.mkdtemp(prefix="rg", dir="/tmp")  # short: Ray's socket paths have 107 bytes
-    monkeypatch.setenv("TMPDIR", ray_tmp)
+    monkeypatch.setattr(tempfile, "tempdir", ray_tmp)   # where the executor makes Ray's session folder
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    tempfile.tempdir = None  # re-read TMPDIR
     try:
         check_results_and_errors("ray")
-        assert [p for p in os.listdir(ray_tmp) if p.startswith("ewh-ray-")] == []
+        assert os.listdir(ray_tmp) == []
     finally:
-        tempfile.tempdir = None
-        monkeypatch.undo()
-        tempfile.tempdir = None
-        os.rmdir(ray_tmp)
+        shutil.rmtree(ray_tmp, ignore_errors=True)
 
 
 def test_address_without_ray_is_refused():
