@@ -2,11 +2,10 @@
 finish, a job's exception raised to the caller as its own type, and Ctrl-C stopping running jobs.
 The grid through both executors is tests/test_grid_ray.py's."""
 
-import math
-import operator
 import os
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -22,13 +21,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def check_results_and_errors(name: str) -> None:
+    """Jobs are module-level Python functions (as the grid's): statistics' are."""
     with make_executor(name, workers=2) as pool:
         for n in range(6):
-            pool.submit(math.factorial, n)
-        assert sorted(pool.as_completed()) == [1, 1, 2, 6, 24, 120]
-    with pytest.raises(ZeroDivisionError):
+            pool.submit(statistics.median, [n, 10 * n, 100 * n])
+        assert sorted(pool.as_completed()) == [0, 10, 20, 30, 40, 50]
+    with pytest.raises(statistics.StatisticsError, match="no median for empty data"):
         with make_executor(name, workers=2) as pool:
-            pool.submit(operator.truediv, 1, 0)
+            pool.submit(statistics.median, [1])
+            pool.submit(statistics.median, [])
             list(pool.as_completed())
 
 

@@ -47,6 +47,28 @@ def processes_with(marker: str) -> dict[int, str]:
     return found
 
 
+LOOPBACK = ("0100007F", "00000000000000000000000001000000", "0000000000000000FFFF00000100007F")
+
+
+def listening_beyond_loopback(pids) -> list[str]:
+    """TCP sockets of `pids` that listen on an address other than 127.0.0.1 / ::1."""
+    inodes = set()
+    for pid in pids:
+        try:
+            inodes |= {os.readlink(fd)[8:-1] for fd in Path(f"/proc/{pid}/fd").iterdir()
+                       if os.readlink(fd).startswith("socket:[")}
+        except OSError:  # gone
+            continue
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            cols = line.split()
+            address, state, inode = cols[1], cols[3], cols[9]
+            if state == "0A" and inode in inodes and address.split(":")[0] not in LOOPBACK:
+                found.append(address)
+    return found
+
+
 def wait_until(predicate, timeout_s: float, what: str, proc: subprocess.Popen, log: Path):
     """Poll `predicate` until it returns something true; fail if `proc` exits first."""
     deadline = time.monotonic() + timeout_s
@@ -89,6 +111,9 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
         wait_until(lambda: (work / "baselines.npz").exists() and checkpoints(), 600,
                    "the baselines and a trainer's checkpoint", first, log)
         finished = fingerprints([work / "baselines.npz"])
+        ours = processes_with(ray_tmp)
+        assert any(title.startswith("ray::") for title in ours.values())
+        assert listening_beyond_loopback(ours) == []
         os.killpg(first.pid, signal.SIGINT)
         assert first.wait(timeout=120) == 130, log.read_text()[-3000:]
         text = log.read_text()
@@ -111,6 +136,7 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
             return next((pid for pid, title in processes_with(ray_tmp).items() if title == "ray::_train_job"), None)
 
         victim = wait_until(trainer, 600, "a worker running a training job", second, log)
+        assert listening_beyond_loopback(processes_with(ray_tmp)) == []
         os.kill(victim, signal.SIGKILL)
         assert second.wait(timeout=1200) == 0, log.read_text()[-3000:]  # Ray ran that task again
         assert victim not in processes_with(ray_tmp)
