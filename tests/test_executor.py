@@ -5,6 +5,7 @@ The grid through both executors is tests/test_grid_ray.py's."""
 import os
 import shutil
 import signal
+import socket
 import statistics
 import subprocess
 import sys
@@ -52,6 +53,19 @@ def test_ray_executor_gives_every_result_raises_a_jobs_error_and_leaves_nothing(
 def test_address_without_ray_is_refused():
     with pytest.raises(ValueError, match="--address joins a Ray cluster"):
         make_executor("local", workers=1, address="127.0.0.1:6379")
+
+
+def test_an_address_nobody_listens_on_is_one_line_and_exit_2(tmp_path):
+    with socket.socket() as s:  # a port just free: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = subprocess.run([sys.executable, "-m", "ewh_control.experiment.grid", "--preset", "quick",
+                          "--executor", "ray", "--address", f"127.0.0.1:{port}", "--work", str(tmp_path / "w"),
+                          "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith(f"error: --address 127.0.0.1:{port}: no Ray cluster")
+    assert "Traceback" not in out.stderr  # and at once: Ray alone retries for minutes (the timeout)
+    assert not (tmp_path / "o").exists()
 
 
 DRIVER = textwrap.dedent("""

@@ -6,8 +6,9 @@
         for result in pool.as_completed():          # each job's return value, as jobs finish
             ...
 
-Both executors call the same function with the same arguments in a fresh worker process, so a
-job gives the same result on either; a job's exception is raised by as_completed(). Leaving the
+A job is a module-level Python function (Ray takes no builtin) and picklable arguments. Both
+executors call the same function with the same arguments in a worker process, so a job gives the
+same result on either; a job's exception is raised by as_completed(). Leaving the
 block on an exception (Ctrl-C's KeyboardInterrupt too) stops every job still running or queued
 and, for Ray, shuts the local instance down; a job must therefore write its outputs atomically
 (ewh_control.atomic) so that a rerun resumes from what finished.
@@ -27,6 +28,7 @@ import logging
 import os
 import shutil
 import signal
+import socket
 import tempfile
 import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -91,12 +93,29 @@ class LocalExecutor:
         self._pool.shutdown(wait=True)  # the pool, broken now, cleans up what they held
 
 
+class ExecutorError(Exception):
+    """An executor that cannot start (one line for the user: what is wrong with which option)."""
+
+
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """Fail at once on a HOST:PORT nobody listens on: Ray itself would retry it for minutes."""
+    host, _, port = address.rpartition(":")
+    if "://" in address or address == "auto" or not port.isdigit():
+        return  # Ray's own forms (ray://, auto): let it resolve them
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise ExecutorError(f"--address {address}: no Ray cluster answers there ({err.strerror or err})") from None
+
+
 class RayExecutor:
     """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`."""
 
     def __init__(self, workers: int, address: str | None = None) -> None:
         address = address or os.environ.get("RAY_ADDRESS") or None
         self._temp_dir = None
+        if address is not None:
+            _check_reachable(address)
         if address is None or _loopback(address):
             # This machine alone: Ray takes its node address to be the loopback one (every server
             # binds 127.0.0.1, a driver finds a loopback cluster's raylet) only when told it is

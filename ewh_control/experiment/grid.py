@@ -43,7 +43,7 @@ from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController, RuleBasedController
-from ewh_control.experiment.executor import EXECUTORS, make_executor
+from ewh_control.experiment.executor import EXECUTORS, ExecutorError, make_executor
 from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
@@ -444,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(args.work or f"runs/experiment-{args.preset}")
     try:
         timings = run_grid(args.preset, out, work, args.jobs, args.executor, args.address)
-    except CheckpointError as err:
+    except (CheckpointError, ExecutorError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # the executor has stopped every job: what finished is in WORK
