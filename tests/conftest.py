@@ -5,7 +5,7 @@ on one machine, each given its own range, never share a domain.
 
 Shared fixtures of the real-heater tests: a mosquitto broker (skipping only the tests that take
 it when mosquitto is missing), the bridge's YAML on it, a Shelly-like simulated heater, and the
-nodes started as processes.
+nodes started as processes; and the experiment's quick grid, run once per session.
 """
 
 import itertools
@@ -48,6 +48,22 @@ _DOMAINS = domain_range(os.environ.get("EWH_TEST_DOMAINS"))
 _start = os.getpid() % len(_DOMAINS)
 _domains = itertools.count(1)
 os.environ["ROS_DOMAIN_ID"] = str(_DOMAINS[_start])  # for tests that take no fixture
+
+
+@pytest.fixture(scope="session")
+def quick_grid(tmp_path_factory):
+    """The experiment's quick grid, run once per session on the local executor: (report folder,
+    work folder, runs.csv rows as dicts). test_experiment checks it, test_grid_ray compares
+    Ray's grid with it."""
+    import csv
+
+    from ewh_control.experiment.grid import run_grid
+
+    out, work = tmp_path_factory.mktemp("report"), tmp_path_factory.mktemp("work")
+    run_grid("quick", out, work, jobs=2)
+    with open(out / "runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return out, work, rows
 
 
 @pytest.fixture
