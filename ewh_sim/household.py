@@ -221,6 +221,15 @@ def _draw_l(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
     return draw
 
 
+def draw_l(rng: np.random.Generator, local: LocalTime, daily_l: float = DAILY_DRAW_L) -> np.ndarray:
+    """Litres drawn per step by the default house's draw model with an expected `daily_l` L/day:
+    its volumes scaled (the model's expected daily total is DAILY_DRAW_L by construction). Step
+    resolution, so ~50 times cheaper than ewh_sim.dhw's per-minute draws (the fleet's houses)."""
+    if not daily_l > 0:
+        raise ValueError(f"daily_l must be > 0 L/day, got {daily_l!r}")
+    return _draw_l(rng, local) * (daily_l / DAILY_DRAW_L)
+
+
 # --- Built-in houses -------------------------------------------------------------------
 
 DEFAULT_START = datetime(2021, 10, 1, tzinfo=LOCAL_TZ)  # the paper's test phase starts 1 October

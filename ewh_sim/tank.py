@@ -203,6 +203,12 @@ class TwoLayerTank:
         self._coeffs = np.array([coeffs[name] for name in tank_kernel.COEFFS], dtype=np.float64)
 
     @property
+    def coefficients(self) -> np.ndarray:
+        """The kernel's coefficient vector (tank_kernel.COEFFS order), for callers that run
+        tank_kernel.step_tanks themselves (the fleet's compiled year, one vector per tank size)."""
+        return self._coeffs.copy()
+
+    @property
     def t_backup_c(self) -> np.ndarray:
         """Backup sensor at mid-height (Eq. 10): inside the bottom layer."""
         return self.t_bottom_c.copy()

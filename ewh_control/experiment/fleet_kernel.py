@@ -1,0 +1,153 @@
+"""One simulated year of a chunk of houses under one controller, compiled (numba): the batched
+path of ewh_control.learning.env.run_controllers for a fleet.
+
+Per step k, for every house at once, the same operations as EWHVecEnv.step with the scalar
+controllers' act():
+  1. the proposal u: HC keeps the applied u of the previous step; RBC asks 1 inside its window
+     (a per-step table made by RuleBasedController.act itself) else keeps it; the greedy actor
+     asks 1 where P(u=1) >= 0.5, its forward pass (Eq. 16 inputs, ewh_control.learning.
+     numpy_policy) in float32 as NumpyPolicy computes it;
+  2. the backup H (Eq. 10) on T_b decides the applied u;
+  3. ewh_sim.tank_kernel.step_tanks, the plant's own compiled step, per tank size (houses of a
+     chunk are grouped by tank size, each group with its TankParams' coefficients);
+  4. the meter's sums as tariff_monitor.tariff.TariffMeter adds them (Eq. 5 net power, offtake
+     and injection in kWh left to right, each local month's highest offtake), the comfort
+     violations (a draw while the outlet is below T_min), each house's highest net power, and
+     the feeder: the sum of every house's net power, in whole milliwatts (int64), so the sum
+     does not depend on how the houses are chunked or ordered.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ewh_sim import tank_kernel
+
+HC, RBC, ACTOR = 0, 1, 2
+
+
+@tank_kernel._njit(error_model="numpy", nogil=True)
+def _actor_u(t_b, t_mean, f_e, pv_share, quarter, net_load, t_min32, span32, t_max32, w0, b0, w1, b1,
+             wq, bq, mix, expert, with_net_load, z, h1, h2):  # pragma: no cover - compiled
+    """u = P(u=1) >= 0.5 of one input, in NumpyPolicy's float32 operations (z, h1, h2: the
+    layers' buffers, kept by the caller)."""
+    x0 = np.float32(t_b)
+    if expert:  # the expert actor's backup neuron (Eq. 10) in float32
+        if x0 <= t_min32:
+            return 1
+        if x0 >= t_max32:
+            return 0
+    n_in = w0.shape[0]
+    z[0] = (x0 - t_min32) / span32
+    z[1] = (np.float32(t_mean) - t_min32) / span32
+    z[2] = np.float32(f_e)
+    z[3] = np.float32(pv_share)
+    z[4] = np.float32(quarter) / np.float32(96.0)
+    if with_net_load:
+        z[5] = np.float32(net_load)
+    for j in range(w0.shape[1]):
+        acc = np.float32(0.0)
+        for i in range(n_in):
+            acc += z[i] * w0[i, j]
+        acc += b0[j]
+        h1[j] = acc if acc > np.float32(0.0) else np.float32(0.0)
+    for j in range(w1.shape[1]):
+        acc = np.float32(0.0)
+        for i in range(w1.shape[0]):
+            acc += h1[i] * w1[i, j]
+        acc += b1[j]
+        h2[j] = acc if acc > np.float32(0.0) else np.float32(0.0)
+    logit = np.float32(0.0)
+    for m in range(wq.shape[1]):
+        acc = np.float32(0.0)
+        for i in range(wq.shape[2]):
+            acc += h2[i] * wq[quarter, m, i]
+        acc += bq[quarter, m]
+        logit += acc * mix[quarter, m]
+    p = np.float32(0.5) + np.float32(0.5) * np.tanh(np.float32(0.5) * logit)
+    return 1 if p >= np.float32(0.5) else 0
+
+
+@tank_kernel._njit(error_model="numpy", nogil=True)
+def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_min, t_max, t_init,
+             pv_shape, orientation, kwp, load, draw, f_e, f_p, w0, b0, w1, b1, wq, bq, mix, expert,
+             with_net_load, kwh_per_w, feeder_mw, offtake_kwh, injection_kwh, ewh_kwh, month_peak_w,
+             cold_draws, peak_w):  # pragma: no cover - compiled; run through fleet_sim.simulate
+    """Run the houses (rows sorted by tank group; `groups` the row bounds of each group) for
+    load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
+    load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
+    pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV)."""
+    n_steps, n = load.shape
+    t_top = np.full(n, t_init)
+    t_bot = np.full(n, t_init)
+    new_top, new_bot = np.empty(n), np.empty(n)
+    on = np.empty(n)
+    u_prev = np.zeros(n, np.int64)
+    p_el, e_el, e_loss, e_draw, t_out = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    cutout = np.empty(n, np.bool_)
+    pv = np.empty(n)
+    frac = np.empty(n)
+    for g in range(groups.size - 1):
+        frac[groups[g]:groups[g + 1]] = top_fraction[g]
+    z, h1, h2 = np.empty(w0.shape[0], np.float32), np.empty(w0.shape[1], np.float32), np.empty(w1.shape[1], np.float32)
+    t_min32, t_max32 = np.float32(t_min), np.float32(t_max)
+    span32 = np.float32(t_max - t_min)
+    for i in range(n):
+        offtake_kwh[i] = 0.0
+        injection_kwh[i] = 0.0
+        ewh_kwh[i] = 0.0
+        cold_draws[i] = 0
+        peak_w[i] = -np.inf
+        for m in range(month_peak_w.shape[1]):
+            month_peak_w[i, m] = 0.0
+    for k in range(n_steps):
+        q, d, mo = quarter[k], day[k], month[k]
+        for i in range(n):
+            pv[i] = pv_shape[orientation[i], k] * kwp[i] if orientation[i] >= 0 else 0.0
+            t_b = t_bot[i]
+            if kind == HC:
+                u = u_prev[i]
+            elif kind == RBC:
+                u = 1 if window[k] else u_prev[i]
+            else:
+                t_mean = frac[i] * t_top[i] + (1.0 - frac[i]) * t_bot[i]
+                share = pv[i] / f_p[d, i] if f_p[d, i] > 0 else 0.0
+                u = _actor_u(t_b, t_mean, f_e[d, i], share, q, (load[k, i] - pv[i]) / 5000.0,
+                             t_min32, span32, t_max32, w0, b0, w1, b1, wq, bq, mix, expert,
+                             with_net_load, z, h1, h2)
+            if t_b <= t_min:  # the backup H, Eq. 10
+                u = 1
+            elif t_b >= t_max:
+                u = 0
+            on[i] = u
+            u_prev[i] = u
+        for g in range(groups.size - 1):
+            a, b = groups[g], groups[g + 1]
+            if a == b:
+                continue
+            status = tank_kernel.step_tanks(t_top[a:b], t_bot[a:b], on[a:b], draw[k, a:b], coeffs[g],
+                                            new_top[a:b], new_bot[a:b], p_el[a:b], e_el[a:b],
+                                            e_loss[a:b], e_draw[a:b], t_out[a:b], cutout[a:b])
+            if status != tank_kernel.OK:
+                return status
+        t_top, new_top = new_top, t_top
+        t_bot, new_bot = new_bot, t_bot
+        total_mw = 0
+        for i in range(n):
+            net = p_el[i] + load[k, i] - pv[i]  # Eq. 5
+            offtake = net if net >= 0.0 else 0.0
+            offtake_kwh[i] += offtake * kwh_per_w
+            injection_kwh[i] += (-net if -net >= 0.0 else 0.0) * kwh_per_w
+            ewh_kwh[i] += p_el[i] * kwh_per_w
+            if offtake > month_peak_w[i, mo]:
+                month_peak_w[i, mo] = offtake
+            if net > peak_w[i]:
+                peak_w[i] = net
+            if draw[k, i] > 0.0 and t_out[i] < t_min:
+                cold_draws[i] += 1
+            total_mw += math.floor(net * 1000.0 + 0.5)
+        feeder_mw[k] = total_mw
+    return tank_kernel.OK
