@@ -22,7 +22,6 @@ from ewh_control.experiment.fleet_kernel import ACTOR, HC, RBC, run_year
 from ewh_control.learning.mdp import quarter_of_day
 from ewh_control.learning.policy import SHIPPED_POLICY
 from ewh_sim.comfort import ComfortBand
-from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TwoLayerTank
 from tariff_monitor.tariff import TariffParams
 
@@ -116,19 +115,22 @@ class ChunkInputs:
     kwp: np.ndarray          # (N,)
 
 
-def prepare(houses: list[HouseholdData], specs: list[fh.HouseSpec], days: int) -> ChunkInputs:
-    """The inputs of the houses built from `specs` (fleet_houses.build_house) for run_year."""
+def prepare(houses, specs: list[fh.HouseSpec], days: int) -> ChunkInputs:
+    """The inputs for run_year of the houses built from `specs` (fleet_houses.build_house):
+    `houses` is their list, or a function of a position giving one (built when its row is
+    filled, so a chunk never holds its HouseholdData records all at once)."""
+    house = houses if callable(houses) else houses.__getitem__
     catalogue = fh.tank_catalogue()
     day_first = step_tables(days)[2]
     tanks = np.array([s.tank for s in specs])
     order = np.argsort(tanks, kind="stable")
     groups = np.searchsorted(tanks[order], np.arange(len(catalogue) + 1)).astype(np.int64)
-    n, steps = len(houses), fh.calendar(days).n_steps
+    n, steps = len(specs), fh.calendar(days).n_steps
     load, draw = np.empty((steps, n)), np.empty((steps, n))
     f_e, f_p = np.empty((day_first.size, n)), np.empty((day_first.size, n))
     orientation, kwp = np.full(n, -1, np.int64), np.zeros(n)
     for row, r in enumerate(order):
-        h = houses[r]
+        h = house(int(r))
         load[:, row] = h.load_w
         draw[:, row] = np.minimum(h.draw_l, catalogue[tanks[r]].max_draw_l_per_step)
         e, p = fh.forecast_features(h, days)
@@ -173,9 +175,7 @@ def run_chunk(seed: int, first: int, count: int, days: int, checkpoint: str = SH
     """Houses first .. first + count - 1 of the fleet of `seed`: every controller's year."""
     cpu0 = time.process_time()
     specs = [fh.sample_house(seed, i) for i in range(first, first + count)]
-    houses = [fh.build_house(seed, s, days) for s in specs]
-    inputs = prepare(houses, specs, days)
-    del houses
+    inputs = prepare(lambda r: fh.build_house(seed, specs[r], days), specs, days)
     metrics, feeder = {}, {}
     for name in controllers:
         metrics[name], feeder[name] = simulate(inputs, name, checkpoint)
