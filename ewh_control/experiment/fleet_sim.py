@@ -66,12 +66,15 @@ def step_tables(days: int):
 
 @lru_cache(maxsize=2)
 def actor_arrays(checkpoint: str):
-    """The actor's layers as fleet_kernel.run_year takes them (float32), through the agent
-    node's own loader (numpy_policy.load_numpy_policy): (w0, b0, w1, b1, wq, bq, mix, expert,
-    net_load)."""
+    """kernel_actor of a checkpoint read by the agent node's own loader (load_numpy_policy)."""
     from ewh_control.learning.numpy_policy import load_numpy_policy
 
-    p = load_numpy_policy(checkpoint)
+    return kernel_actor(load_numpy_policy(checkpoint))
+
+
+def kernel_actor(p):
+    """A NumpyPolicy's layers as fleet_kernel.run_year takes them (float32): (w0, b0, w1, b1,
+    wq, bq, mix, expert, net_load); an expert or fully connected actor, 5 or 6 inputs."""
     (w0, b0), (w1, b1), (w2, b2) = p.layers
     w0, b0, w1, b1 = w0[0], b0[0, 0], w1[0], b1[0, 0]
     if p.kind == "expert":  # (1, 96, K, in, 1), (1, 96, K, 1, 1) -> (96, K, in), (96, K)

@@ -1,0 +1,165 @@
+"""The fleet study (issue #25 part 2): its batched year against the scalar controllers and the
+project's own meter, the same numbers on both executors and any chunk size, its bad input."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ewh_control.control.rules import HysteresisController, RuleBasedController
+from ewh_control.experiment import fleet, fleet_houses as fh, fleet_sim
+from ewh_control.learning.env import EWHVecEnv, run_controllers
+from ewh_control.learning.policy import PPOController
+from ewh_control.scoring.summary import summarize_arrays
+from ewh_sim.comfort import ComfortBand
+from tariff_monitor.tariff import TariffParams
+
+SCALAR = {"hc": HysteresisController, "rbc13": lambda: RuleBasedController(t_rbc_h=fleet_sim.BEST_T_RBC_H),
+          "shipped": PPOController}
+
+
+def _mixed_specs(seed: int, per_tank: int = 3) -> list[fh.HouseSpec]:
+    """The first houses of a fleet with each tank size `per_tank` times (PV and none among them)."""
+    specs, count = [], {}
+    for i in range(200):
+        s = fh.sample_house(seed, i)
+        if count.get(s.tank, 0) < per_tank:
+            specs.append(s)
+            count[s.tank] = count.get(s.tank, 0) + 1
+    assert sorted(count.values()) == [per_tank] * len(fh.TANK_SIZES)
+    assert any(s.kwp > 0 for s in specs) and any(s.kwp == 0 for s in specs)
+    return specs
+
+
+@pytest.mark.parametrize("controller", fleet_sim.CONTROLLERS)
+def test_batched_year_equals_the_scalar_controllers_and_the_meter(controller):
+    """Every house's bill, MMP, cold draws, offtake and peak, and the feeder, exactly as
+    run_controllers with the scalar controller's act() and summarize_arrays (TariffMeter) give."""
+    days = 8
+    specs = _mixed_specs(3)
+    houses = [fh.build_house(3, s, days) for s in specs]
+    metrics, feeder = fleet_sim.simulate(fleet_sim.prepare(houses, specs, days), controller)
+    catalogue = fh.tank_catalogue()
+    expected_feeder = np.zeros(days * 96, np.int64)
+    for i, (house, spec) in enumerate(zip(houses, specs)):
+        tank = catalogue[spec.tank]
+        trace = run_controllers(EWHVecEnv([house], tank=tank), [SCALAR[controller]()], days * 96)
+        row = {k: v[0] for k, v in trace.items()}
+        s = summarize_arrays(house, row, ComfortBand(), TariffParams(), tank)
+        net_w = row["p_ewh_w"] + house.load_w - house.pv_w
+        expected_feeder += np.floor(net_w * 1000.0 + 0.5).astype(np.int64)
+        got = {k: metrics[k][i] for k in ("bill_eur", "mmp_kw", "cold_draws", "offtake_kwh", "peak_kw")}
+        assert got == {"bill_eur": s["bill_eur"]["total_eur"], "mmp_kw": s["mmp_kw"],
+                       "cold_draws": s["comfort_violations"], "offtake_kwh": s["offtake_kwh"],
+                       "peak_kw": net_w.max() / 1000.0}, (controller, i)
+    np.testing.assert_array_equal(feeder, expected_feeder)
+
+
+def test_a_house_does_not_depend_on_its_chunk():
+    """House i is drawn from (seed, i) alone: the same series whichever chunk builds it."""
+    a = fh.build_house(7, fh.sample_house(7, 5), 2)
+    b = fh.build_house(7, fh.sample_house(7, 5), 2)
+    c = fh.build_house(8, fh.sample_house(8, 5), 2)
+    assert np.array_equal(a.load_w, b.load_w) and np.array_equal(a.draw_l, b.draw_l)
+    assert not np.array_equal(a.load_w, c.load_w)
+
+
+def test_chunk_size_does_not_change_the_numbers():
+    one = fleet.run_fleet(1, 30, 3, 30, "local", progress=False, workers=1)
+    many = fleet.run_fleet(1, 30, 3, 7, "local", progress=False, workers=1)
+    assert one["chunks"] == 1 and many["chunks"] == 5
+    for c in fleet_sim.CONTROLLERS:
+        np.testing.assert_array_equal(one["feeder_mw"][c], many["feeder_mw"][c])
+        for m in fleet_sim.METRICS:
+            np.testing.assert_array_equal(one["metrics"][c][m], many["metrics"][c][m])
+
+
+def _cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ewh_control.experiment.fleet", *args],
+                          capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+def test_a_thousand_houses_give_the_same_fleet_json_on_both_executors(tmp_path):
+    """1,000 houses x 7 days on local worker processes and on a local Ray instance (other chunk
+    sizes): the same fleet.json numbers, its schema, the figures; no Ray process left."""
+    local, ray = tmp_path / "local", tmp_path / "ray"
+    a = _cli("--houses", "1000", "--days", "7", "--executor", "local", "--chunk", "300", "--out", str(local))
+    assert a.returncode == 0, a.stderr
+    b = _cli("--houses", "1000", "--days", "7", "--executor", "ray", "--chunk", "125", "--out", str(ray),
+             "--no-figures")
+    assert b.returncode == 0, b.stderr
+    x, y = (json.loads((d / "fleet.json").read_text()) for d in (local, ray))
+    assert x["houses"] == y["houses"] == 1000 and x["house_years_per_s"] > 0
+    assert x["controllers"] == y["controllers"] and x["sampled"] == y["sampled"]
+    for name in ("shipped", "hc", "rbc13"):
+        r = x["controllers"][name]
+        for key in ("feeder_peak_kw", "mean_bill_eur", "mean_mmp_kw", "mean_cold_draws"):
+            assert isinstance(r[key], float) and np.isfinite(r[key])
+        assert r["diversity_factor"] > 1.0 and r["mean_mmp_kw"] >= 2.5
+    for png in ("fleet_load_duration.png", "fleet_days.png", "fleet_distributions.png"):
+        assert (local / png).stat().st_size > 10_000
+    feeders = [np.load(d / "feeder.npz") for d in (local, ray)]
+    for c in fleet_sim.CONTROLLERS:
+        np.testing.assert_array_equal(feeders[0][c], feeders[1][c])
+    assert x["controllers"]["hc"]["feeder_peak_kw"] == pytest.approx(feeders[0]["hc"].max())
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--houses", "0"], "--houses must be a whole number >= 1, got '0'"),
+    (["--houses", "10", "--chunk", "ten"], "--chunk must be a whole number >= 1, got 'ten'"),
+    (["--houses", "10", "--days", "366"], "--days must be within 1..365, got 366"),
+    (["--houses", "10", "--executor", "dask"], "--executor must be one of local, ray, got 'dask'"),
+    (["--houses", "10", "--address", "127.0.0.1:6379"], "--address needs --executor ray"),
+    (["--houses", "10", "--checkpoint", "/nonexistent/actor.safetensors"], "/nonexistent/actor.safetensors"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, says):
+    out = tmp_path / "out"
+    assert fleet.main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kind, net_load", [("expert", False), ("expert", True), ("fc", False), ("fc", True)])
+def test_kernel_actor_decides_as_the_numpy_policy(kind, net_load):
+    """The compiled forward pass of any actor the loader gives (expert or fully connected, with
+    or without the net-load input) against NumpyPolicy.p_on >= 0.5, the agent node's decision,
+    on random weights that make every input and every hour matter. Only a P(u=1) within 1e-5 of
+    0.5 may round the other way (BLAS sums in another order)."""
+    from ewh_control.experiment.fleet_kernel import _actor_u
+    from ewh_control.learning.config import N_HOURS, PPOConfig
+    from ewh_control.learning.numpy_policy import NumpyPolicy
+
+    rng = np.random.default_rng(4)
+    n_in, width = 5 + net_load, 8
+    shapes = ([(n_in, width), (width, width), (N_HOURS, width, 1)] if kind == "expert"
+              else [(n_in, width), (width, width), (width, 1)])
+    layers = [(rng.normal(0, 1.5, s).astype(np.float32), rng.normal(0, 0.5, s[:-2] + s[-1:]).astype(np.float32))
+              for s in shapes]
+    band = ComfortBand()
+    cfg = PPOConfig(actor=kind, actor_net_load=net_load, fc_actor_hidden=width)
+    n = 4000
+    t_b, t_mean = rng.uniform(43, 57, n), rng.uniform(40, 60, n)
+    f_e, share, q, net = rng.uniform(0, 1, n), rng.uniform(0, 1, n), rng.integers(0, 96, n), rng.normal(0, 0.5, n)
+    inputs = np.stack([t_b, t_mean, f_e, share, q] + ([net] if net_load else []), axis=1).astype(np.float32)
+    p = NumpyPolicy(cfg, band, layers).probabilities(inputs)
+    free = (p > 0) & (p < 1)
+    w, bias = layers[2]  # centre the output bias on the median logit: both decisions common
+    layers[2] = (w, (bias - np.median(np.log(p[free]) - np.log1p(-p[free]))).astype(np.float32))
+    policy = NumpyPolicy(cfg, band, layers)
+    arrays = fleet_sim.kernel_actor(policy)
+    buffers = [np.empty(n, np.float32) for n in (n_in, width, width)]
+    got, want, close = [], [], []
+    for i in range(n):
+        x = np.array([t_b[i], t_mean[i], f_e[i], share[i], q[i]] + ([net[i]] if net_load else []), np.float32)
+        p = policy.p_on(x)
+        want.append(p >= 0.5)
+        close.append(abs(p - 0.5) < 1e-5)
+        got.append(_actor_u(t_b[i], t_mean[i], f_e[i], share[i], int(q[i]), net[i], np.float32(45.0),
+                            np.float32(10.0), np.float32(55.0), *arrays[:7], arrays[7], arrays[8],
+                            *buffers) == 1)
+    got, want, close = np.array(got), np.array(want), np.array(close)
+    assert 0.1 < want.mean() < 0.9  # both decisions common: the test can tell a wrong pass
+    assert np.all((got == want) | close), np.flatnonzero(got != want)
