@@ -37,8 +37,8 @@
   <exec_depend>python3-gymnasium-pip</exec_depend>
   <!-- pip only (no rosdep key), pinned in requirements.txt:
        pip-only: safetensors mcap mcap-ros2-support pvlib demandlib pyarrow dsmr-parser tzdata highspy
-       foxglove-sdk foxglove-websocket websockets
-       (foxglove-sdk, foxglove-websocket and websockets: the optional live view; tests/test_package_xml.py checks this list against
+       foxglove-sdk foxglove-websocket websockets ray
+       (foxglove-sdk, foxglove-websocket and websockets: the optional live view; ray: the fleet's and the grid's Ray executor; tests/test_package_xml.py checks this list against
        the code's imports); stable-baselines3 only for bench/ppo_vs_sb3.py. -->
 
   <test_depend>python3-pytest</test_depend>

@@ -22,7 +22,7 @@ ROSDEP = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-y
 PIP = {"safetensors": "safetensors", "mcap": "mcap", "mcap_ros2": "mcap-ros2-support",
        "pvlib": "pvlib", "pyarrow": "pyarrow", "dsmr_parser": "dsmr-parser",
        "foxglove": "foxglove-sdk", "foxglove_websocket": "foxglove-websocket",
-       "websockets": "websockets", "highspy": "highspy"}
+       "websockets": "websockets", "highspy": "highspy", "ray": "ray"}
 
 
 def third_party_imports() -> dict[str, str]:
