@@ -10,7 +10,7 @@ time, so a 23 h or 25 h daylight-saving day has 92 or 100 steps of local time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from zoneinfo import ZoneInfo
 
@@ -42,6 +42,15 @@ class LocalTime:
     hour: np.ndarray  # fractional local hour of day, 0 <= hour < 24
     weekend: np.ndarray  # bool, local Saturday or Sunday
     day_of_year: np.ndarray  # local day of year, 0-based
+    # What the generators derive from the calendar alone (window densities, the activity
+    # level), kept so that many households on one calendar compute it once (the fleet study).
+    _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def derived(self, key, compute):
+        """compute(self), once per key: treat the result as read-only."""
+        if key not in self._derived:
+            self._derived[key] = compute(self)
+        return self._derived[key]
 
 
 def local_time(start_s: float, n_steps: int) -> LocalTime:
@@ -79,7 +88,8 @@ def event_counts(
 ) -> np.ndarray:
     """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
     rate = np.where(local.weekend, per_day[1], per_day[0])
-    return rng.poisson(rate * window_density(local.hour, windows))
+    density = local.derived(("density", windows), lambda t: window_density(t.hour, windows))
+    return rng.poisson(rate * density)
 
 
 
@@ -179,7 +189,7 @@ def _activity_level_w(local: LocalTime) -> np.ndarray:
 def _activity_w(rng: np.random.Generator, local: LocalTime, size: float) -> np.ndarray:
     sd = _ACTIVITY_NOISE_SD
     scatter = rng.lognormal(-sd * sd / 2, sd, local.hour.size)  # mean 1
-    return size * _activity_level_w(local) * scatter
+    return size * local.derived("activity", _activity_level_w) * scatter
 
 
 def _run_energy_j(appliance: _Appliance) -> float:
@@ -208,13 +218,16 @@ def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np
     for queue in sorted(set(queues)):
         members = [i for i, q in enumerate(queues) if q == queue]
         _queue_runs([runs[i][0] for i in members], [sum(d for _, d in runs[i][1]) for i in members])
-    power_change_w = np.zeros(n_minutes + 1)
+    minutes, changes = [], []  # every phase's switch-on then switch-off, in this order
     for begin, phases in runs:
         for power, duration in phases:
             end = begin + duration
-            np.add.at(power_change_w, np.minimum(begin, n_minutes), power)
-            np.add.at(power_change_w, np.minimum(end, n_minutes), -power)
+            minutes += [np.minimum(begin, n_minutes), np.minimum(end, n_minutes)]
+            changes += [power, -power]
             begin = end
+    # bincount adds in input order, as the np.add.at calls of each phase in turn would: same sums
+    power_change_w = np.bincount(np.concatenate(minutes), weights=np.concatenate(changes),
+                                 minlength=n_minutes + 1)
     per_minute_w = np.cumsum(power_change_w[:-1])
     # Cumulative sums leave round-off of ~1e-12 W where runs end; it must not read as negative.
     return np.maximum(per_minute_w.reshape(n_steps, _MINUTES_PER_STEP).mean(axis=1), 0.0)
@@ -223,12 +236,13 @@ def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np
 def _queue_runs(begins: list[np.ndarray], durations: list[np.ndarray]) -> None:
     """Delay, in place, each run that starts before the previous run of the queue has ended."""
     begin = np.concatenate(begins)
-    duration = np.concatenate(durations)
-    order = np.argsort(begin, kind="stable")
+    starts, lengths = begin.tolist(), np.concatenate(durations).tolist()  # Python ints: a fast loop
     free_at = -1
-    for k in order.tolist():
-        begin[k] = max(begin[k], free_at)
-        free_at = begin[k] + duration[k]
+    for k in np.argsort(begin, kind="stable").tolist():
+        if starts[k] < free_at:
+            starts[k] = free_at
+        free_at = starts[k] + lengths[k]
+    begin = np.array(starts, dtype=begin.dtype)
     for part, start in zip(begins, np.cumsum([0] + [b.size for b in begins[:-1]])):
         part[:] = begin[start:start + part.size]
 
