@@ -2,8 +2,11 @@
 project's own meter, the same numbers on both executors and any chunk size, its bad input."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -45,7 +48,8 @@ def test_batched_year_equals_the_scalar_controllers_and_the_meter(controller):
     expected_feeder = np.zeros(days * 96, np.int64)
     for i, (house, spec) in enumerate(zip(houses, specs)):
         tank = catalogue[spec.tank]
-        trace = run_controllers(EWHVecEnv([house], tank=tank), [SCALAR[controller]()], days * 96)
+        env = EWHVecEnv([house], tank=tank, t_init_c=spec.t_init_c)
+        trace = run_controllers(env, [SCALAR[controller]()], days * 96)
         row = {k: v[0] for k, v in trace.items()}
         s = summarize_arrays(house, row, ComfortBand(), TariffParams(), tank)
         net_w = row["p_ewh_w"] + house.load_w - house.pv_w
@@ -163,3 +167,72 @@ def test_kernel_actor_decides_as_the_numpy_policy(kind, net_load):
     got, want, close = np.array(got), np.array(want), np.array(close)
     assert 0.1 < want.mean() < 0.9  # both decisions common: the test can tell a wrong pass
     assert np.all((got == want) | close), np.flatnonzero(got != want)
+
+
+def test_a_simulated_two_node_ray_cluster_gives_the_same_numbers(tmp_path):
+    """Ray's own test cluster (two nodes of one CPU on this machine) joined with --address: the
+    same fleet.json numbers as the in-process run."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
+                                                            "node_ip_address": "127.0.0.1"})
+    try:
+        cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        r = _cli("--houses", "40", "--days", "3", "--executor", "ray", "--address", cluster.address,
+                 "--chunk", "6", "--out", str(tmp_path), "--no-figures")
+    finally:
+        cluster.shutdown()
+    assert r.returncode == 0, r.stderr
+    got = json.loads((tmp_path / "fleet.json").read_text())
+    run = fleet.run_fleet(0, 40, 3, 40, "local", progress=False, workers=1)
+    want = fleet.summary(run, 0, 3, 40, "local")
+    assert got["controllers"] == json.loads(json.dumps(want["controllers"]))
+
+
+def _session(sid: int) -> list[int]:
+    """Live processes of session `sid` (what a terminal's Ctrl-C reaches)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[3]) == sid and fields[0] not in "ZX":
+            found.append(int(entry))
+    return found
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
+    """Ctrl-C (SIGINT to the foreground group) once chunks are done: exit 130 with one line,
+    nothing written, no process of the run left."""
+    err = tmp_path / "stderr"
+    with open(err, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", "ewh_control.experiment.fleet", "--houses", "2000",
+                                 "--days", "20", "--chunk", "4", "--executor", executor,
+                                 "--out", str(tmp_path / "out")], stderr=f, stdout=subprocess.DEVNULL,
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while " 1/500 " not in err.read_text() and " 2/500 " not in err.read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, err.read_text()
+            time.sleep(0.2)
+        if executor == "ray":  # a local Ray instance listens on the loopback only
+            pids = set(_session(proc.pid))
+            ss = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True).stdout.splitlines()
+            bound = [line.split()[3] for line in ss if any(f"pid={p}," in line for p in pids)]
+            assert bound and all(a.startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")) for a in bound), bound
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=120) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    lines = [line for line in err.read_text().replace("\r", "\n").splitlines() if line.strip()]
+    assert lines[-1] == "fleet: interrupted; workers stopped, nothing written", lines[-5:]
+    assert not any("Traceback" in line for line in lines), lines
+    assert not (tmp_path / "out").exists()
+    deadline = time.monotonic() + 60
+    while _session(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _session(proc.pid) == []

@@ -49,15 +49,16 @@ def run_fleet(seed: int, houses: int, days: int, chunk: int, executor: str, addr
 
     jobs = chunk_args(seed, houses, chunk, days, checkpoint)
     wall0 = time.perf_counter()
-    ex = open_executor(executor, address, workers)
-    results = []
+    results, ex = [], None
     try:
+        ex = open_executor(executor, address, workers)
         with tqdm(total=len(jobs), unit="chunk", desc=f"fleet ({executor})", disable=not progress) as bar:
             for result in ex.map(run_chunk, jobs):
                 results.append(result)
                 bar.update(1)
     finally:
-        ex.close()
+        if ex is not None:
+            ex.close()
     wall_s = time.perf_counter() - wall0
     results.sort(key=lambda r: r.first)
     return {"houses": {f: np.concatenate([r.houses[f] for r in results]) for f in HOUSE_FIELDS},

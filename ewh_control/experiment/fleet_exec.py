@@ -16,6 +16,7 @@ from pathlib import Path
 
 EXECUTORS = ("local", "ray")
 ROOT = Path(__file__).resolve().parents[2]  # the checkout: ewh_control, ewh_sim, tariff_monitor
+LOOPBACK_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": ray_constants.ENABLE_RAY_CLUSTER off
 
 
 def _ignore_sigint() -> None:
@@ -61,14 +62,19 @@ class RayExecutor:
 
     def __init__(self, address: str | None = None):
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report over the network
+        address = address or os.environ.get("RAY_ADDRESS") or None
+        if address is None or address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost"):
+            # Ray's switch for a single-node instance: every server on the loopback (127.0.0.1),
+            # not on all interfaces, and a loopback address kept as it is (not resolved to the
+            # machine's outer address); read when ray is imported, so set before.
+            os.environ[LOOPBACK_ONLY] = "0"
         import ray
 
         self._ray = ray
-        address = address or os.environ.get("RAY_ADDRESS") or None
         options = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
                        runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
         if address is None:
-            ray.init(num_cpus=os.cpu_count(), _node_ip_address="127.0.0.1", **options)
+            ray.init(num_cpus=os.cpu_count(), **options)
         else:
             ray.init(address=address, **options)
 

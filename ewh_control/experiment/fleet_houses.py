@@ -33,6 +33,7 @@ DRAW_L_MEDIAN, DRAW_L_SIGMA, DRAW_L_RANGE = 150.0, 0.40, (50.0, 400.0)
 # Tank sizes by hot-water use (an installer's sizing rule): up to 110 L/day 150 L, up to 230 L/day
 # 200 L (the project's default tank), above 300 L; (volume [L], height [m]); 2.4 kW element.
 TANK_SIZES = ((110.0, 150.0, 1.0), (230.0, 200.0, 1.2), (float("inf"), 300.0, 1.6))
+T_INIT_RANGE_C = (45.0, 55.0)  # the comfort band: no two tanks start alike
 
 
 def tank_catalogue() -> tuple[TankParams, ...]:
@@ -50,6 +51,7 @@ class HouseSpec:
     tank: int            # index into tank_catalogue()
     orientation: int     # index into ORIENTATIONS, -1 without PV
     kwp: float           # PV size, 0 without PV
+    t_init_c: float      # the tank's temperature at the start, both layers
 
 
 def _lognormal(rng: np.random.Generator, median: float, sigma: float, bounds) -> float:
@@ -69,9 +71,10 @@ def sample_house(seed: int, index: int) -> HouseSpec:
     shares = np.array([o[3] for o in ORIENTATIONS])
     orientation = int(rng.choice(len(ORIENTATIONS), p=shares / shares.sum()))
     kwp = _lognormal(rng, PV_KWP_MEDIAN, PV_KWP_SIGMA, PV_KWP_RANGE)
+    t_init = float(rng.uniform(*T_INIT_RANGE_C))
     tank = next(j for j, (limit, _, _) in enumerate(TANK_SIZES) if draw <= limit)
     return HouseSpec(index, load_kwh, draw, tank, orientation if has_pv else -1,
-                     round(kwp, 2) if has_pv else 0.0)
+                     round(kwp, 2) if has_pv else 0.0, t_init)
 
 
 @dataclass(frozen=True)

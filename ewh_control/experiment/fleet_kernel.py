@@ -76,13 +76,13 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
              pv_shape, orientation, kwp, load, draw, f_e, f_p, w0, b0, w1, b1, wq, bq, mix, expert,
              with_net_load, kwh_per_w, feeder_mw, offtake_kwh, injection_kwh, ewh_kwh, month_peak_w,
              cold_draws, peak_w):  # pragma: no cover - compiled; run through fleet_sim.simulate
-    """Run the houses (rows sorted by tank group; `groups` the row bounds of each group) for
-    load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
+    """Run the houses (rows sorted by tank group; `groups` the row bounds of each group; t_init
+    per row [C]) for load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
     pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV)."""
     n_steps, n = load.shape
-    t_top = np.full(n, t_init)
-    t_bot = np.full(n, t_init)
+    t_top = t_init.copy()
+    t_bot = t_init.copy()
     new_top, new_bot = np.empty(n), np.empty(n)
     on = np.empty(n)
     u_prev = np.zeros(n, np.int64)

@@ -116,6 +116,7 @@ class ChunkInputs:
     f_p_w: np.ndarray        # (days, N), Eq. 9
     orientation: np.ndarray  # (N,) into ORIENTATIONS, -1 without PV
     kwp: np.ndarray          # (N,)
+    t_init_c: np.ndarray     # (N,) both layers at the start
 
 
 def prepare(houses, specs: list[fh.HouseSpec], days: int) -> ChunkInputs:
@@ -131,20 +132,19 @@ def prepare(houses, specs: list[fh.HouseSpec], days: int) -> ChunkInputs:
     n, steps = len(specs), fh.calendar(days).n_steps
     load, draw = np.empty((steps, n)), np.empty((steps, n))
     f_e, f_p = np.empty((day_first.size, n)), np.empty((day_first.size, n))
-    orientation, kwp = np.full(n, -1, np.int64), np.zeros(n)
+    orientation, kwp, t_init = np.full(n, -1, np.int64), np.zeros(n), np.zeros(n)
     for row, r in enumerate(order):
         h = house(int(r))
         load[:, row] = h.load_w
         draw[:, row] = np.minimum(h.draw_l, catalogue[tanks[r]].max_draw_l_per_step)
         e, p = fh.forecast_features(h, days)
         f_e[:, row], f_p[:, row] = e[day_first], p[day_first]
-        orientation[row], kwp[row] = specs[r].orientation, specs[r].kwp
-    return ChunkInputs(days, order, groups, load, draw, f_e, f_p, orientation, kwp)
+        orientation[row], kwp[row], t_init[row] = specs[r].orientation, specs[r].kwp, specs[r].t_init_c
+    return ChunkInputs(days, order, groups, load, draw, f_e, f_p, orientation, kwp, t_init)
 
 
 def simulate(inputs: ChunkInputs, controller: str, checkpoint: str = SHIPPED_POLICY,
-             band: ComfortBand = ComfortBand(), tariff: TariffParams = TariffParams(),
-             t_init_c: float = 50.0):
+             band: ComfortBand = ComfortBand(), tariff: TariffParams = TariffParams()):
     """Run `controller` ("hc", "rbc13", "shipped") on a chunk: (per-house METRICS in the
     houses' order, feeder [mW] int64 per step)."""
     catalogue = fh.tank_catalogue()
@@ -158,7 +158,7 @@ def simulate(inputs: ChunkInputs, controller: str, checkpoint: str = SHIPPED_POL
     month_peak = np.empty((n, len(lengths)))
     cold = np.empty(n, np.int64)
     status = run_year(kind, window, quarter, month, day, inputs.groups, coeffs, fraction, band.t_min_c,
-                      band.t_max_c, t_init_c, fh.pv_library(inputs.days), inputs.orientation, inputs.kwp,
+                      band.t_max_c, inputs.t_init_c, fh.pv_library(inputs.days), inputs.orientation, inputs.kwp,
                       inputs.load_w, inputs.draw_l, inputs.f_e, inputs.f_p_w, *actor_arrays(checkpoint),
                       900.0 / 3.6e6, feeder, out["offtake_kwh"], out["injection_kwh"], out["ewh_kwh"],
                       month_peak, cold, out["peak_w"])
@@ -186,4 +186,4 @@ def run_chunk(seed: int, first: int, count: int, days: int, checkpoint: str = SH
     return ChunkResult(first, fields, metrics, feeder, time.process_time() - cpu0)
 
 
-HOUSE_FIELDS = ("index", "load_kwh", "draw_l_per_day", "tank", "orientation", "kwp")
+HOUSE_FIELDS = ("index", "load_kwh", "draw_l_per_day", "tank", "orientation", "kwp", "t_init_c")
