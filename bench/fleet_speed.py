@@ -18,7 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ewh_control.experiment import fleet_houses as fh, fleet_sim  # noqa: E402
+from ewh_control.experiment import fleet_houses as fh  # noqa: E402
+from ewh_control.experiment import fleet_sim
 from ewh_control.experiment.fleet import run_fleet  # noqa: E402
 
 
@@ -45,7 +46,8 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} CPUs, load average before {os.getloadavg()[0]:.1f}; "
           f"{args.days} days, chunks of {args.chunk}")
     print(split(args.days))
-    print("| houses | executor | wall [s] | CPU [s] | house-years/s | house-years/CPU-s | Ray overhead (wall) | load avg |")
+    print("| houses | executor | wall [s] | CPU [s] | house-years/s | house-years/CPU-s | Ray overhead (wall) "
+          "| load avg |")
     print("|---|---|---|---|---|---|---|---|")
     for n in args.houses:
         walls = {}

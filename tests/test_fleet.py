@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from ewh_control.control.rules import HysteresisController, RuleBasedController
-from ewh_control.experiment import fleet, fleet_houses as fh, fleet_sim
+from ewh_control.experiment import fleet, fleet_sim
+from ewh_control.experiment import fleet_houses as fh
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.learning.policy import PPOController
 from ewh_control.scoring.summary import summarize_arrays
@@ -85,6 +86,7 @@ def _cli(*args, cwd=None) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=600, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_a_thousand_houses_give_the_same_fleet_json_on_both_executors(tmp_path):
     """1,000 houses x 7 days on local worker processes and on a local Ray instance (other chunk
     sizes): the same fleet.json numbers, its schema, the figures; no Ray process left."""
@@ -169,6 +171,7 @@ def test_kernel_actor_decides_as_the_numpy_policy(kind, net_load):
     assert np.all((got == want) | close), np.flatnonzero(got != want)
 
 
+@pytest.mark.slow
 def test_a_simulated_two_node_ray_cluster_gives_the_same_numbers(tmp_path):
     """Ray's own test cluster (two nodes of one CPU on this machine) joined with --address: the
     same fleet.json numbers as the in-process run."""
@@ -203,6 +206,7 @@ def _session(sid: int) -> list[int]:
     return found
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("executor", ["local", "ray"])
 def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
     """Ctrl-C (SIGINT to the foreground group) once chunks are done: exit 130 with one line,

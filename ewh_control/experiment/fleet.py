@@ -140,7 +140,8 @@ def _whole(name: str, text: str, low: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ewh_control.experiment.fleet", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m ewh_control.experiment.fleet",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("--houses", required=True, help="households N (>= 1)")
     parser.add_argument("--executor", default="local", help=f"one of {', '.join(EXECUTORS)} (default local)")
     parser.add_argument("--out", required=True, type=Path, help="folder for fleet.json, feeder.npz, figures")
