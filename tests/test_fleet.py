@@ -20,8 +20,10 @@ from ewh_control.scoring.summary import summarize_arrays
 from ewh_sim.comfort import ComfortBand
 from tariff_monitor.tariff import TariffParams
 
-SCALAR = {"hc": HysteresisController, "rbc13": lambda: RuleBasedController(t_rbc_h=fleet_sim.BEST_T_RBC_H),
-          "shipped": PPOController}
+SCALAR = {"hc": lambda tank: HysteresisController(),
+          "rbc13": lambda tank: RuleBasedController(t_rbc_h=fleet_sim.BEST_T_RBC_H),
+          # the agent configured with its tank, for the comfort floor's draw estimate
+          "shipped": lambda tank: PPOController(volume_l=tank.volume_l, rated_power_w=tank.rated_power_w)}
 
 
 def _mixed_specs(seed: int, per_tank: int = 3) -> list[fh.HouseSpec]:
@@ -50,7 +52,7 @@ def test_batched_year_equals_the_scalar_controllers_and_the_meter(controller):
     for i, (house, spec) in enumerate(zip(houses, specs)):
         tank = catalogue[spec.tank]
         env = EWHVecEnv([house], tank=tank, t_init_c=spec.t_init_c)
-        trace = run_controllers(env, [SCALAR[controller]()], days * 96)
+        trace = run_controllers(env, [SCALAR[controller](tank)], days * 96)
         row = {k: v[0] for k, v in trace.items()}
         s = summarize_arrays(house, row, ComfortBand(), TariffParams(), tank)
         net_w = row["p_ewh_w"] + house.load_w - house.pv_w
@@ -240,3 +242,18 @@ def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
     while _session(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert _session(proc.pid) == []
+
+
+def test_the_shipped_learners_comfort_floor_acts_in_the_fleet(monkeypatch):
+    """The batched year runs the shipped actor's comfort floor (the scalar equality above holds
+    with it): switched off, the same houses heat less and draw colder."""
+    days = 8
+    specs = _mixed_specs(3)
+    inputs = fleet_sim.prepare([fh.build_house(3, s, days) for s in specs], specs, days)
+    with_floor, _ = fleet_sim.simulate(inputs, "shipped")
+    arrays = fleet_sim.actor_arrays(fleet_sim.SHIPPED_POLICY)
+    assert arrays[-1][0] > 0  # the shipped checkpoint has a floor
+    monkeypatch.setattr(fleet_sim, "actor_arrays", lambda _: (*arrays[:-1], np.zeros(3)))
+    without, _ = fleet_sim.simulate(inputs, "shipped")
+    assert with_floor["ewh_kwh"].sum() > without["ewh_kwh"].sum()
+    assert with_floor["cold_draws"].sum() <= without["cold_draws"].sum()

@@ -6,7 +6,8 @@ controllers' act():
   1. the proposal u: HC keeps the applied u of the previous step; RBC asks 1 inside its window
      (a per-step table made by RuleBasedController.act itself) else keeps it; the greedy actor
      asks 1 where P(u=1) >= 0.5, its forward pass (Eq. 16 inputs, ewh_control.learning.
-     numpy_policy) in float32 as NumpyPolicy computes it;
+     numpy_policy) in float32 as NumpyPolicy computes it, ORed with its comfort floor
+     (ewh_control.control.comfort_floor, the same float64 operations) when it has one;
   2. the backup H (Eq. 10) on T_b decides the applied u;
   3. ewh_sim.tank_kernel.step_tanks, the plant's own compiled step, per tank size (houses of a
      chunk are grouped by tank size, each group with its TankParams' coefficients);
@@ -71,14 +72,26 @@ def _actor_u(t_b, t_mean, f_e, pv_share, quarter, net_load, t_min32, span32, t_m
 
 
 @tank_kernel._njit(error_model="numpy", nogil=True)
+def _tap_litres(before, after, u, est):  # pragma: no cover - compiled
+    """comfort_floor.tap_litres_drawn of one tank, est = (C [J/K], UA [W/K], P [W], T_amb [C],
+    J per tap litre, step [s]) of its TankParams."""
+    e_el = float(u) * est[2] * est[5]
+    e_loss = est[1] * (0.5 * (before + after) - est[3]) * est[5]
+    litres = (e_el - e_loss - est[0] * (after - before)) / est[4]
+    return litres if litres > 0.0 else 0.0
+
+
+@tank_kernel._njit(error_model="numpy", nogil=True)
 def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_min, t_max, t_init,
              pv_shape, orientation, kwp, load, draw, f_e, f_p, w0, b0, w1, b1, wq, bq, mix, expert,
-             with_net_load, kwh_per_w, feeder_mw, offtake_kwh, injection_kwh, ewh_kwh, month_peak_w,
-             cold_draws, peak_w):  # pragma: no cover - compiled; run through fleet_sim.simulate
+             with_net_load, floor, est, kwh_per_w, feeder_mw, offtake_kwh, injection_kwh, ewh_kwh,
+             month_peak_w, cold_draws, peak_w):  # pragma: no cover - compiled; run through fleet_sim.simulate
     """Run the houses (rows sorted by tank group; `groups` the row bounds of each group; t_init
     per row [C]) for load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
-    pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV)."""
+    pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV). The actor's
+    comfort floor: floor = (raise [K], tap litres, guard [W]), off at raise 0; est (G, 6) per tank
+    group as _tap_litres takes it."""
     n_steps, n = load.shape
     t_top = t_init.copy()
     t_bot = t_init.copy()
@@ -91,6 +104,12 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     frac = np.empty(n)
     for g in range(groups.size - 1):
         frac[groups[g]:groups[g + 1]] = top_fraction[g]
+    group = np.empty(n, np.int64)
+    for g in range(groups.size - 1):
+        group[groups[g]:groups[g + 1]] = g
+    floor_on = kind == ACTOR and floor[0] > 0.0
+    drawn = np.zeros((n, 96))        # the floor's day of estimated tap litres, slot = step % 96
+    last_mu = np.empty(n)
     z, h1, h2 = np.empty(w0.shape[0], np.float32), np.empty(w0.shape[1], np.float32), np.empty(w1.shape[1], np.float32)
     t_min32, t_max32 = np.float32(t_min), np.float32(t_max)
     span32 = np.float32(t_max - t_min)
@@ -117,6 +136,17 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
                 u = _actor_u(t_b, t_mean, f_e[d, i], share, q, (load[k, i] - pv[i]) / 5000.0,
                              t_min32, span32, t_max32, w0, b0, w1, b1, wq, bq, mix, expert,
                              with_net_load, z, h1, h2)
+                if floor_on:
+                    if k > 0:
+                        drawn[i, (k - 1) % 96] = _tap_litres(last_mu[i], t_mean, u_prev[i], est[group[i]])
+                    last_mu[i] = t_mean
+                    expected = 0.0
+                    for j in range(4):  # the coming hour a day ago: steps k-96 .. k-93
+                        if k - 96 + j >= 0:
+                            expected += drawn[i, (k - 96 + j) % 96]
+                    if (t_b < t_min + floor[0] and load[k, i] - pv[i] <= floor[2]
+                            and expected >= floor[1]):
+                        u = 1
             if t_b <= t_min:  # the backup H, Eq. 10
                 u = 1
             elif t_b >= t_max:

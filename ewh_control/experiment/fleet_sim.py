@@ -22,7 +22,7 @@ from ewh_control.experiment.fleet_kernel import ACTOR, HC, RBC, run_year
 from ewh_control.learning.mdp import quarter_of_day
 from ewh_control.learning.policy import SHIPPED_POLICY
 from ewh_sim.comfort import ComfortBand
-from ewh_sim.tank import TwoLayerTank
+from ewh_sim.tank import TankParams, TwoLayerTank, heat_capacity_j_per_k
 from tariff_monitor.tariff import TariffParams
 
 BEST_T_RBC_H = 13.0  # docs/experiment/report.md: the best t_RBC on four of the five houses
@@ -84,7 +84,20 @@ def kernel_actor(p):
         bq = np.repeat(b2[0, 0][None, :], 96, axis=0)
         mix = np.ones((96, 1), np.float32)
     arrays = [np.ascontiguousarray(a, dtype=np.float32) for a in (w0, b0, w1, b1, wq, bq, mix)]
-    return (*arrays, p.kind == "expert", p.n_inputs == 6)
+    floor = np.array([p.floor.raise_c, p.floor.draw_l, p.floor.guard_kw * 1000.0])
+    return (*arrays, p.kind == "expert", p.n_inputs == 6, floor)
+
+
+def estimate_arrays(catalogue) -> np.ndarray:
+    """Per tank size, what the comfort floor's draw estimate takes (fleet_kernel._tap_litres): the
+    agent is configured with its tank's volume and element (PPOController volume_l, rated_power_w)
+    and assumes the rest (height, losses) as TankParams' defaults, as the agent node does."""
+    rows = []
+    for tank in catalogue:
+        t = TankParams(volume_l=tank.volume_l, rated_power_w=tank.rated_power_w)
+        rows.append([heat_capacity_j_per_k(t.volume_l), t.ua_top_w_per_k + t.ua_bottom_w_per_k, t.rated_power_w,
+                     t.ambient_c, heat_capacity_j_per_k(1.0) * (t.tap_c - t.inlet_c), t.step_s])
+    return np.array(rows)
 
 
 def bills(offtake_kwh, injection_kwh, month_peak_w, lengths, tariff: TariffParams, step_s: float):
@@ -160,7 +173,7 @@ def simulate(inputs: ChunkInputs, controller: str, checkpoint: str = SHIPPED_POL
     status = run_year(kind, window, quarter, month, day, inputs.groups, coeffs, fraction, band.t_min_c,
                       band.t_max_c, inputs.t_init_c, fh.pv_library(inputs.days), inputs.orientation, inputs.kwp,
                       inputs.load_w, inputs.draw_l, inputs.f_e, inputs.f_p_w, *actor_arrays(checkpoint),
-                      900.0 / 3.6e6, feeder, out["offtake_kwh"], out["injection_kwh"], out["ewh_kwh"],
+                      estimate_arrays(catalogue), 900.0 / 3.6e6, feeder, out["offtake_kwh"], out["injection_kwh"], out["ewh_kwh"],
                       month_peak, cold, out["peak_w"])
     if status != 0:
         raise ValueError(f"fleet: the tank refused a step's input (kernel status {status})")
