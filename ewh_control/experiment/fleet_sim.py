@@ -173,8 +173,8 @@ def simulate(inputs: ChunkInputs, controller: str, checkpoint: str = SHIPPED_POL
     status = run_year(kind, window, quarter, month, day, inputs.groups, coeffs, fraction, band.t_min_c,
                       band.t_max_c, inputs.t_init_c, fh.pv_library(inputs.days), inputs.orientation, inputs.kwp,
                       inputs.load_w, inputs.draw_l, inputs.f_e, inputs.f_p_w, *actor_arrays(checkpoint),
-                      estimate_arrays(catalogue), 900.0 / 3.6e6, feeder, out["offtake_kwh"], out["injection_kwh"], out["ewh_kwh"],
-                      month_peak, cold, out["peak_w"])
+                      estimate_arrays(catalogue), 900.0 / 3.6e6, feeder, out["offtake_kwh"],
+                      out["injection_kwh"], out["ewh_kwh"], month_peak, cold, out["peak_w"])
     if status != 0:
         raise ValueError(f"fleet: the tank refused a step's input (kernel status {status})")
     bill, mmp = bills(out["offtake_kwh"], out["injection_kwh"], month_peak, lengths, tariff, 900.0)
