@@ -246,12 +246,13 @@ def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional()
     (heating a fraction that fills the month's peak so far, or just the heat a forecast draw
     needs), rounding at 0.5 is not the cheaper command. MPC's command must be the cheaper of
     u_0 = 0 and u_0 = 1 in its own programme (the rest relaxed, the same comfort floors), and
-    heat where not heating cannot keep them."""
+    heat where not heating cannot keep them, but where heating now would set a new month peak
+    and waiting is cheaper (the peak guard, see the appliance test below)."""
     house = load_house("house2", days=64).window(61 * 96, 280)
     ctrl = MPCController()
     band, tank = ComfortBand(), TwoLayerTank(TANK)
     model = TankModel.from_params(TANK)
-    u_prev, fractional, rounding_differs = 0, 0, 0
+    u_prev, fractional, rounding_differs, waited = 0, 0, 0, 0
     for k in range(len(house)):
         obs = Observation(house.stamp_s(k), float(tank.t_backup_c[0]), float(tank.t_mean_c[0]),
                           float(house.pv_w[k]), float(house.load_w[k]), u_prev)
@@ -264,8 +265,39 @@ def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional()
             fractional += 1
             off, on = (_lp_or_inf(model, window, t, s, band, fix_first=u0, **kwargs) for u0 in (0, 1))
             cheaper = int(on < off - 1e-7)
-            assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
+            if u != cheaper and cheaper == 1:   # the peak guard may wait (see the appliance test)
+                new_peak = (window.load_w[0] - window.pv_w[0] + model.p_w) / 1000 > window.peak_floor_kw[0]
+                wait = _lp_or_inf(model, window, t, s, band, u_first=0, **kwargs)
+                assert new_peak and wait < on, (k, relaxed.u[0], on, wait, u)
+                waited += 1
+            else:
+                assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
             rounding_differs += int(relaxed.u[0] >= 0.5) != cheaper
         u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
         tank.step(u_prev, min(house.draw_l[k], TANK.max_draw_l_per_step))
-    assert fractional >= 10 and rounding_differs >= 1
+    assert fractional >= 10 and rounding_differs >= 1 and waited <= 2
+
+
+def test_mpc_does_not_heat_on_top_of_an_unforeseen_appliance_load_when_the_tank_can_wait():
+    """Three December days: a 30 L draw every evening at 21:00 (learned, so planned at its bin's
+    mean + 1 sigma), and on the last day unforeseen 10 L draws at 19:00-19:30 and a 4.8 kW
+    appliance at 21:00. The draw is too big for the 2 K margin, so the comfort floor after it is
+    what full heating from now reaches: before the fix that forced the element on in the very
+    quarter the appliance ran (month peak 7.2 kW against HC's 4.8). T_b at 21:15 stays above T_min
+    without heating at 21:00, so MPC must wait: its month peak and cold draws no worse than HC's."""
+    from datetime import datetime
+    from zoneinfo import ZoneInfo
+
+    start = datetime(2021, 12, 6, tzinfo=ZoneInfo(TARIFF.timezone)).timestamp()
+    load, draw = np.full(3 * 96, 300.0), np.zeros(3 * 96)
+    draw[[7 * 4, 96 + 7 * 4, 192 + 7 * 4]] = 20.0            # 07:00
+    draw[[21 * 4, 96 + 21 * 4, 192 + 21 * 4]] = 30.0         # 21:00
+    draw[192 + 19 * 4:192 + 19 * 4 + 3] = 10.0                # last day 19:00-19:30, not foreseen
+    load[192 + 21 * 4] = 4800.0                               # last day 21:00, not foreseen
+    house = HouseholdData(name="appliance", start_s=start, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
+    env = EWHVecEnv([house] * 2, tank=TANK, band=BAND)
+    trace = run_controllers(env, [HysteresisController(), MPCController()], env.n_steps)
+    hc, mpc = (score(house, {k: v[i] for k, v in trace.items()}, BAND, TARIFF, TANK) for i in (0, 1))
+    assert trace["u"][1][192 + 21 * 4] == 0
+    assert mpc["mmp_kw"] <= hc["mmp_kw"] + 1e-9 and hc["mmp_kw"] < 5.0
+    assert mpc["comfort_violations"] <= hc["comfort_violations"]

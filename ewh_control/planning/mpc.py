@@ -30,7 +30,7 @@ from ewh_control.control.decision import Observation
 from ewh_control.planning.forecasts import Profile, PVHistory, weekday_quarter, weekday_quarters
 from ewh_control.planning.highs import WarmLP
 from ewh_control.planning.model import TankModel
-from ewh_control.planning.problem import Window, local_months, plan
+from ewh_control.planning.problem import Window, local_months, plan, self_heating_backup_c
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
@@ -208,6 +208,8 @@ class MPCController:
                               time_limit_s=self.solver_time_limit_s, warm=st.warm)
                 if not self.integer and 1e-6 < result.u[0] < 1.0 - 1e-6:
                     result = self._binary_first(window, t, s, result)
+                if result.u[0] >= 0.5:
+                    result = self._peak_guard(window, t, s, result)
             except (ValueError, RuntimeError) as err:
                 # No plan (HiGHS found the window infeasible or ran out of time): heat, and let
                 # the backup H stop it at T_max; counted, and the next step plans again.
@@ -234,6 +236,28 @@ class MPCController:
             if best is None or option.bound_eur < best.bound_eur - 1e-9:
                 best = option
         return relaxed if best is None else best
+
+    def _peak_guard(self, window: Window, t: float, s: float, chosen):
+        """Heating now would set a new month peak (above the peak so far, floored, Eq. 1) at the
+        load observed this step: wait, when the tank can (T_b at the next step start stays above
+        T_min with no heating now, at the cautious draw forecast; below it the backup H heats
+        anyway, Eq. 10) and waiting is cheaper in the window planned from there (comfort floors of
+        what heating from the next step on reaches). Without this, a draw forecast too big for the
+        margin (its floor is then what full heating from now reaches) forces heating the very
+        quarter an appliance runs: public-r12's October, 4.8 kW load + 2.4 kW element."""
+        net_on_kw = (window.load_w[0] - window.pv_w[0] + self._model.p_w) / 1000.0
+        if net_on_kw <= window.peak_floor_kw[0] + 1e-6:
+            return chosen
+        t_b_next = self_heating_backup_c(self._model, t, s, window.e_draw_j[:1], self._band, u_first=0)[1]
+        if t_b_next < self._band.t_min_c:
+            return chosen
+        try:
+            wait = plan(self._model, window, t, s, self._band, self._tariff, margin_c=self.margin_c,
+                        integer=False, time_limit_s=self.solver_time_limit_s, warm=self._state.warm,
+                        u_first=0, warm_shift=False)
+        except (ValueError, RuntimeError):
+            return chosen
+        return wait if wait.bound_eur < chosen.bound_eur - 1e-9 else chosen
 
     # --- state for the agent node's state file ---
 
