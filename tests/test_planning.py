@@ -1,6 +1,9 @@
 """The perfect-foresight optimum and the MPC controller (ewh_control.planning)."""
 
 
+from datetime import datetime
+from zoneinfo import ZoneInfo
+
 import numpy as np
 import pytest
 
@@ -21,6 +24,7 @@ from ewh_sim.tank import TankParams, TwoLayerTank
 from tariff_monitor.tariff import TariffParams
 
 BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
+_DECEMBER_6 = datetime(2021, 12, 6, tzinfo=ZoneInfo(TARIFF.timezone)).timestamp()   # a Monday, 00:00
 
 
 @pytest.mark.parametrize("first_step", [36, 70])  # house1's day 0: morning PV, evening draws
@@ -85,7 +89,8 @@ def test_bad_input_gives_clear_errors_or_the_documented_fallback():
 def test_mpc_parameters_are_checked_and_it_runs_everywhere():
     assert isinstance(make_controller("mpc"), MPCController)
     for bad, match in (({"pv_forecast": "oracle"}, "pv_forecast"), ({"horizon_h": 0.5}, "horizon_h"),
-                       ({"pv_forecast": "perfect"}, "house is needed"), ({"replan_steps": 0}, "replan_steps")):
+                       ({"pv_forecast": "perfect"}, "house is needed"), ({"replan_steps": 0}, "replan_steps"),
+                       ({"draw_lead_steps": 5}, "draw_lead_steps")):
         with pytest.raises(ValueError, match=match):
             MPCController(**bad)
     # the vectorised env (learned profiles, persistence PV) for a day; H has no reason to act
@@ -285,19 +290,32 @@ def test_mpc_does_not_heat_on_top_of_an_unforeseen_appliance_load_when_the_tank_
     what full heating from now reaches: before the fix that forced the element on in the very
     quarter the appliance ran (month peak 7.2 kW against HC's 4.8). T_b at 21:15 stays above T_min
     without heating at 21:00, so MPC must wait: its month peak and cold draws no worse than HC's."""
-    from datetime import datetime
-    from zoneinfo import ZoneInfo
-
-    start = datetime(2021, 12, 6, tzinfo=ZoneInfo(TARIFF.timezone)).timestamp()
     load, draw = np.full(3 * 96, 300.0), np.zeros(3 * 96)
     draw[[7 * 4, 96 + 7 * 4, 192 + 7 * 4]] = 20.0            # 07:00
     draw[[21 * 4, 96 + 21 * 4, 192 + 21 * 4]] = 30.0         # 21:00
     draw[192 + 19 * 4:192 + 19 * 4 + 3] = 10.0                # last day 19:00-19:30, not foreseen
     load[192 + 21 * 4] = 4800.0                               # last day 21:00, not foreseen
-    house = HouseholdData(name="appliance", start_s=start, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
+    house = HouseholdData(name="appliance", start_s=_DECEMBER_6, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
     env = EWHVecEnv([house] * 2, tank=TANK, band=BAND)
     trace = run_controllers(env, [HysteresisController(), MPCController()], env.n_steps)
     hc, mpc = (score(house, {k: v[i] for k, v in trace.items()}, BAND, TARIFF, TANK) for i in (0, 1))
     assert trace["u"][1][192 + 21 * 4] == 0
     assert mpc["mmp_kw"] <= hc["mmp_kw"] + 1e-9 and hc["mmp_kw"] < 5.0
+    assert mpc["comfort_violations"] <= hc["comfort_violations"]
+
+
+def test_mpc_is_ready_for_a_draw_that_comes_early_before_an_appliance_runs():
+    """Three December days with a 30 L draw at 21:00; on the last it comes at 20:30, and a 4.8 kW
+    appliance runs 20:45-21:15. Planned in its own quarter, the draw found the tank at its floor
+    and the backup H heated on top of the appliance (7.2 kW); planned a quarter early
+    (draw_lead_steps 1) the tank is ready and the month peak is the appliance's."""
+    load, draw = np.full(3 * 96, 300.0), np.zeros(3 * 96)
+    draw[[7 * 4, 96 + 7 * 4]] = 20.0
+    draw[[7 * 4 + 192, 21 * 4, 96 + 21 * 4, 192 + 21 * 4 - 2]] = (20.0, 30.0, 30.0, 30.0)
+    load[192 + 21 * 4 - 1:192 + 21 * 4 + 2] = 4800.0
+    house = HouseholdData(name="early", start_s=_DECEMBER_6, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
+    env = EWHVecEnv([house] * 2, tank=TANK, band=BAND)
+    trace = run_controllers(env, [HysteresisController(), MPCController()], env.n_steps)
+    hc, mpc = (score(house, {k: v[i] for k, v in trace.items()}, BAND, TARIFF, TANK) for i in (0, 1))
+    assert mpc["mmp_kw"] <= 4.8 + 1e-9 < hc["mmp_kw"]
     assert mpc["comfort_violations"] <= hc["comfort_violations"]

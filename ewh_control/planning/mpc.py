@@ -13,7 +13,8 @@ steps use
   yesterday, as observed), clearsky (the installation's clear-sky PV x yesterday's clear-sky index);
 - load and draws: `load_forecast` profile (weekday x quarter means of what this controller
   observed; draws estimated from the temperature readings and the applied command, planned at
-  their mean + `draw_sigmas` standard deviations: an unforeseen draw costs comfort) or perfect.
+  their mean + `draw_sigmas` standard deviations, `draw_lead_steps` quarters early: an unforeseen
+  draw costs comfort) or perfect.
 perfect and clearsky need `house` (a built-in house or a data file; clearsky: a shipped dataset).
 """
 
@@ -30,7 +31,7 @@ from ewh_control.control.decision import Observation
 from ewh_control.planning.forecasts import Profile, PVHistory, weekday_quarter, weekday_quarters
 from ewh_control.planning.highs import WarmLP
 from ewh_control.planning.model import TankModel
-from ewh_control.planning.problem import Window, local_months, plan, self_heating_backup_c
+from ewh_control.planning.problem import Window, local_months, plan
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
@@ -71,6 +72,7 @@ class MPCController:
     house: str = ""
     margin_c: float = 2.0
     draw_sigmas: float = 1.0  # draws planned at their bin's mean + this many standard deviations
+    draw_lead_steps: int = 1  # draws planned this many quarters before their bin (they come early too)
     integer: bool = False
     solver_time_limit_s: float = 5.0
     timezone: str = "Europe/Brussels"
@@ -96,6 +98,9 @@ class MPCController:
             raise ValueError(f"parameter margin_c must be >= 0 K, got {self.margin_c!r}")
         if not (math.isfinite(self.draw_sigmas) and self.draw_sigmas >= 0):
             raise ValueError(f"parameter draw_sigmas must be >= 0, got {self.draw_sigmas!r}")
+        if (isinstance(self.draw_lead_steps, bool) or not isinstance(self.draw_lead_steps, int)
+                or not 0 <= self.draw_lead_steps <= 4):
+            raise ValueError(f"parameter draw_lead_steps must be an int from 0 to 4, got {self.draw_lead_steps!r}")
 
         if not self.solver_time_limit_s > 0:
             raise ValueError(f"parameter solver_time_limit_s must be > 0 s, got {self.solver_time_limit_s!r}")
@@ -178,6 +183,12 @@ class MPCController:
             e_draw = self._model.draw_energy_j(np.minimum(self._data.draw_l[idx], self._model.max_draw_l_per_step))
         else:
             load = st.load.predict(weekday, quarter)
+            # each draw planned `draw_lead_steps` quarters early: a draw that comes a quarter before
+            # its usual time otherwise finds the tank at its floor, and H heats whatever the load
+            lead = self.draw_lead_steps
+            if lead:
+                weekday, quarter = weekday_quarters(obs.stamp_s + self.tank.step_s * np.arange(lead, n + lead),
+                                                    self._tz)
             e_draw = st.draw.predict(weekday, quarter, self.draw_sigmas)
         if math.isfinite(obs.pv_w):
             pv[0] = obs.pv_w
@@ -239,17 +250,19 @@ class MPCController:
 
     def _peak_guard(self, window: Window, t: float, s: float, chosen):
         """Heating now would set a new month peak (above the peak so far, floored, Eq. 1) at the
-        load observed this step: wait, when the tank can (T_b at the next step start stays above
-        T_min with no heating now, at the cautious draw forecast; below it the backup H heats
-        anyway, Eq. 10) and waiting is cheaper in the window planned from there (comfort floors of
-        what heating from the next step on reaches). Without this, a draw forecast too big for the
-        margin (its floor is then what full heating from now reaches) forces heating the very
-        quarter an appliance runs: public-r12's October, 4.8 kW load + 2.4 kW element."""
+        load observed this step: wait, when the tank can (with no heating now, the top layer,
+        whose water the tap gets, stays above T_min through the step at the cautious draw
+        forecast; the backup H, Eq. 10, still heats the step after if T_b falls below T_min) and
+        waiting is cheaper in the window planned from there (comfort floors of what heating from
+        the next step on reaches). Without this, a draw forecast too big for the margin (its
+        floor is then what full heating from now reaches) forces heating the very quarter an
+        appliance runs: public-r12's October, 4.8 kW load + 2.4 kW element."""
         net_on_kw = (window.load_w[0] - window.pv_w[0] + self._model.p_w) / 1000.0
         if net_on_kw <= window.peak_floor_kw[0] + 1e-6:
             return chosen
-        t_b_next = self_heating_backup_c(self._model, t, s, window.e_draw_j[:1], self._band, u_first=0)[1]
-        if t_b_next < self._band.t_min_c:
+        m, e0 = self._model, window.e_draw_j[:1]
+        t_next, s_next = m.simulate(t, s, [0.0], e0)
+        if t_next[1] + (1.0 - m.f_top) * s_next[1] < self._band.t_min_c:   # the top layer: the outlet
             return chosen
         try:
             wait = plan(self._model, window, t, s, self._band, self._tariff, margin_c=self.margin_c,
