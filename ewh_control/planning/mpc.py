@@ -3,8 +3,10 @@
 Each decision solves the window programme of ewh_control.planning.problem (the linear tank model,
 the energy terms and the month peak of Eq. 1-3) from the state the readings give (T = mu^T,
 s = (mu^T - T_b) / f), with the month's peak so far as the free peak level, and proposes the
-first step's u (the LP relaxation's u_0 rounded, or the MILP's with `integer`); `decide` puts the
-backup H (Eq. 10) on top, as for every controller. `replan_steps` > 1 re-solves less often and
+first step's u (the cheaper of u_0 = 0 and 1 where the LP's u_0 is fractional, then the peak
+guard: no heating on top of an observed load that would set a new month peak when the tank can
+wait; or the MILP's u_0 with `integer`); `decide` puts the backup H (Eq. 10) on top, as for
+every controller. `replan_steps` > 1 re-solves less often and
 plays the plan in between.
 
 Forecasts (ewh_control.planning.forecasts): the current step's PV and load are observed; later
@@ -219,7 +221,7 @@ class MPCController:
                               time_limit_s=self.solver_time_limit_s, warm=st.warm)
                 if not self.integer and 1e-6 < result.u[0] < 1.0 - 1e-6:
                     result = self._binary_first(window, t, s, result)
-                if result.u[0] >= 0.5:
+                if not self.integer and result.u[0] >= 0.5:
                     result = self._peak_guard(window, t, s, result)
             except (ValueError, RuntimeError) as err:
                 # No plan (HiGHS found the window infeasible or ran out of time): heat, and let
