@@ -100,3 +100,28 @@ def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above
     binary = lagrangian_bound(prog, blocks, upper)
     fixed = 80.0 * (6 * 900 / (30 * 86400) + 6 * 900 / (31 * 86400)) / 12
     assert relaxed.lp_eur - 1e-9 <= binary.bound_eur <= brute_force(house, t_init)[0] - fixed + 1e-9
+
+
+def test_the_day_bound_cuts_its_days_in_the_afternoon():
+    """Day blocks start at 14:00 local (after the PV heating) rather than at the run's midnight:
+    any partition is a proven bound, and on house1's first week this one is the tighter (the
+    night's fractional trickle heating is not split between two day MILPs)."""
+    from ewh_control.planning.bound import lagrangian_bound
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.optimum import bound_blocks, proven_bound
+    from ewh_control.planning.problem import programme, run_window
+    from ewh_sim.importer import load_house
+
+    house = load_house("house1", days=7)
+    n = len(house)
+    blocks = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone)
+    assert np.flatnonzero(np.diff(blocks)).tolist() == list(range(55, n, 96))   # 14:00 each day
+    detail = proven_bound(house, time_limit_s=60.0)[1]     # limits a loaded machine never reaches
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
+    upper = np.full(window.peak_floor_kw.size, float(house.load_w.max() + TANK.rated_power_w) / 1000)
+    midnight = lagrangian_bound(programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0), np.arange(n) // 96,
+                                upper, time_limit_s=60.0)
+    fixed = detail["lp_eur"] - midnight.lp_eur    # the same LP; the report's figures hold the fixed tax
+    assert detail["lagrangian_eur"] - fixed > midnight.bound_eur + 0.03

@@ -177,6 +177,28 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                          bound_detail=bound_detail)
 
 
+BOUND_CUT_HOUR = 14   # local hour the Lagrangian bound's blocks start at
+
+
+def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_steps: int = 96,
+                 cut_hour: int = BOUND_CUT_HOUR) -> np.ndarray:
+    """Block index of each of n steps for the Lagrangian bound: blocks of `block_steps`; when
+    they are days, the first cut at the first local `cut_hour`:00 (an hour off after a DST
+    change), else from the run's start. Any partition gives a proven bound; cut in the
+    afternoon, after the PV heating, a day passes on a full tank whose heat the LP duals price
+    well, not the night's floor-hugging trickle of fractional heating, which a midnight cut
+    splits between two day MILPs (house1's year: 811.40 -> 818.74 EUR, docs/planning.md)."""
+    from datetime import datetime
+    from zoneinfo import ZoneInfo
+
+    steps = np.arange(n)
+    if block_steps * step_s != 86400:
+        return steps // block_steps
+    local = datetime.fromtimestamp(start_s, ZoneInfo(timezone))
+    first_cut = int((cut_hour * 3600 - (local.hour * 3600 + local.minute * 60)) // step_s) % block_steps
+    return (steps + (block_steps - first_cut) % block_steps) // block_steps
+
+
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                  tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, block_steps: int = 96,
                  time_limit_s: float = 5.0, lp_eur: float | None = None) -> tuple[float, dict]:
@@ -190,8 +212,8 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
     p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
     lag = lagrangian_bound(programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0),
-                           np.arange(n) // block_steps, np.full(len(year.peak_floor_kw), p_upper_kw),
-                           time_limit_s=time_limit_s)
+                           bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
+                           np.full(len(year.peak_floor_kw), p_upper_kw), time_limit_s=time_limit_s)
     lp_eur = lag.lp_eur if lp_eur is None else lp_eur
     detail = {"lp_eur": lp_eur + fixed_eur, "lagrangian_eur": lag.bound_eur + fixed_eur, "day_milps": lag.blocks,
               "day_milps_time_limit": lag.not_optimal, "bound_solve_s": lag.solve_s}
