@@ -1,6 +1,9 @@
 """The perfect-foresight optimum and the MPC controller (ewh_control.planning)."""
 
+
+from datetime import datetime
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 import numpy as np
 import pytest
@@ -23,6 +26,7 @@ from ewh_sim.tank import TankParams, TwoLayerTank
 from tariff_monitor.tariff import TariffParams
 
 BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
+_DECEMBER_6 = datetime(2021, 12, 6, tzinfo=ZoneInfo(TARIFF.timezone)).timestamp()   # a Monday, 00:00
 
 
 @pytest.mark.parametrize("first_step", [36, 70])  # house1's day 0: morning PV, evening draws
@@ -87,7 +91,8 @@ def test_bad_input_gives_clear_errors_or_the_documented_fallback():
 def test_mpc_parameters_are_checked_and_it_runs_everywhere():
     assert isinstance(make_controller("mpc"), MPCController)
     for bad, match in (({"pv_forecast": "oracle"}, "pv_forecast"), ({"horizon_h": 0.5}, "horizon_h"),
-                       ({"pv_forecast": "perfect"}, "house is needed"), ({"replan_steps": 0}, "replan_steps")):
+                       ({"pv_forecast": "perfect"}, "house is needed"), ({"replan_steps": 0}, "replan_steps"),
+                       ({"draw_lead_steps": 5}, "draw_lead_steps")):
         with pytest.raises(ValueError, match=match):
             MPCController(**bad)
     # the vectorised env (learned profiles, persistence PV) for a day; H has no reason to act
@@ -248,12 +253,13 @@ def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional()
     (heating a fraction that fills the month's peak so far, or just the heat a forecast draw
     needs), rounding at 0.5 is not the cheaper command. MPC's command must be the cheaper of
     u_0 = 0 and u_0 = 1 in its own programme (the rest relaxed, the same comfort floors), and
-    heat where not heating cannot keep them."""
+    heat where not heating cannot keep them, but where heating now would set a new month peak
+    and waiting is cheaper (the peak guard, see the appliance test below)."""
     house = load_house("house2", days=64).window(61 * 96, 280)
     ctrl = MPCController()
     band, tank = ComfortBand(), TwoLayerTank(TANK)
     model = TankModel.from_params(TANK)
-    u_prev, fractional, rounding_differs = 0, 0, 0
+    u_prev, fractional, rounding_differs, waited = 0, 0, 0, 0
     for k in range(len(house)):
         obs = Observation(house.stamp_s(k), float(tank.t_backup_c[0]), float(tank.t_mean_c[0]),
                           float(house.pv_w[k]), float(house.load_w[k]), u_prev)
@@ -266,11 +272,55 @@ def test_mpc_takes_the_cheaper_binary_first_command_where_its_lp_is_fractional()
             fractional += 1
             off, on = (_lp_or_inf(model, window, t, s, band, fix_first=u0, **kwargs) for u0 in (0, 1))
             cheaper = int(on < off - 1e-7)
-            assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
+            if u != cheaper and cheaper == 1:   # the peak guard may wait (see the appliance test)
+                new_peak = (window.load_w[0] - window.pv_w[0] + model.p_w) / 1000 > window.peak_floor_kw[0]
+                wait = _lp_or_inf(model, window, t, s, band, u_first=0, **kwargs)
+                assert new_peak and wait < on, (k, relaxed.u[0], on, wait, u)
+                waited += 1
+            else:
+                assert u == cheaper or abs(on - off) <= 1e-7, (k, relaxed.u[0], on, off, u)
             rounding_differs += int(relaxed.u[0] >= 0.5) != cheaper
         u_prev = int(backup_action(tank.t_backup_c, u, band)[0])
         tank.step(u_prev, min(house.draw_l[k], TANK.max_draw_l_per_step))
-    assert fractional >= 10 and rounding_differs >= 1
+    assert fractional >= 10 and rounding_differs >= 1 and waited <= 2
+
+
+def test_mpc_does_not_heat_on_top_of_an_unforeseen_appliance_load_when_the_tank_can_wait():
+    """Three December days: a 30 L draw every evening at 21:00 (learned, so planned at its bin's
+    mean + 1 sigma), and on the last day unforeseen 10 L draws at 19:00-19:30 and a 4.8 kW
+    appliance at 21:00. The draw is too big for the 2 K margin, so the comfort floor after it is
+    what full heating from now reaches: before the fix that forced the element on in the very
+    quarter the appliance ran (month peak 7.2 kW against HC's 4.8). T_b at 21:15 stays above T_min
+    without heating at 21:00, so MPC must wait: its month peak and cold draws no worse than HC's."""
+    load, draw = np.full(3 * 96, 300.0), np.zeros(3 * 96)
+    draw[[7 * 4, 96 + 7 * 4, 192 + 7 * 4]] = 20.0            # 07:00
+    draw[[21 * 4, 96 + 21 * 4, 192 + 21 * 4]] = 30.0         # 21:00
+    draw[192 + 19 * 4:192 + 19 * 4 + 3] = 10.0                # last day 19:00-19:30, not foreseen
+    load[192 + 21 * 4] = 4800.0                               # last day 21:00, not foreseen
+    house = HouseholdData(name="appliance", start_s=_DECEMBER_6, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
+    env = EWHVecEnv([house] * 2, tank=TANK, band=BAND)
+    trace = run_controllers(env, [HysteresisController(), MPCController()], env.n_steps)
+    hc, mpc = (score(house, {k: v[i] for k, v in trace.items()}, BAND, TARIFF, TANK) for i in (0, 1))
+    assert trace["u"][1][192 + 21 * 4] == 0
+    assert mpc["mmp_kw"] <= hc["mmp_kw"] + 1e-9 and hc["mmp_kw"] < 5.0
+    assert mpc["comfort_violations"] <= hc["comfort_violations"]
+
+
+def test_mpc_is_ready_for_a_draw_that_comes_early_before_an_appliance_runs():
+    """Three December days with a 30 L draw at 21:00; on the last it comes at 20:30, and a 4.8 kW
+    appliance runs 20:45-21:15. Planned in its own quarter, the draw found the tank at its floor
+    and the backup H heated on top of the appliance (7.2 kW); planned a quarter early
+    (draw_lead_steps 1) the tank is ready and the month peak is the appliance's."""
+    load, draw = np.full(3 * 96, 300.0), np.zeros(3 * 96)
+    draw[[7 * 4, 96 + 7 * 4]] = 20.0
+    draw[[7 * 4 + 192, 21 * 4, 96 + 21 * 4, 192 + 21 * 4 - 2]] = (20.0, 30.0, 30.0, 30.0)
+    load[192 + 21 * 4 - 1:192 + 21 * 4 + 2] = 4800.0
+    house = HouseholdData(name="early", start_s=_DECEMBER_6, pv_w=np.zeros(3 * 96), load_w=load, draw_l=draw)
+    env = EWHVecEnv([house] * 2, tank=TANK, band=BAND)
+    trace = run_controllers(env, [HysteresisController(), MPCController()], env.n_steps)
+    hc, mpc = (score(house, {k: v[i] for k, v in trace.items()}, BAND, TARIFF, TANK) for i in (0, 1))
+    assert mpc["mmp_kw"] <= 4.8 + 1e-9 < hc["mmp_kw"]
+    assert mpc["comfort_violations"] <= hc["comfort_violations"]
 
 
 def test_the_optimums_cache_key_hashes_every_planning_module_it_runs():

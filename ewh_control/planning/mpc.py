@@ -3,8 +3,10 @@
 Each decision solves the window programme of ewh_control.planning.problem (the linear tank model,
 the energy terms and the month peak of Eq. 1-3) from the state the readings give (T = mu^T,
 s = (mu^T - T_b) / f), with the month's peak so far as the free peak level, and proposes the
-first step's u (the LP relaxation's u_0 rounded, or the MILP's with `integer`); `decide` puts the
-backup H (Eq. 10) on top, as for every controller. `replan_steps` > 1 re-solves less often and
+first step's u (the cheaper of u_0 = 0 and 1 where the LP's u_0 is fractional, then the peak
+guard: no heating on top of an observed load that would set a new month peak when the tank can
+wait; or the MILP's u_0 with `integer`); `decide` puts the backup H (Eq. 10) on top, as for
+every controller. `replan_steps` > 1 re-solves less often and
 plays the plan in between.
 
 Forecasts (ewh_control.planning.forecasts): the current step's PV and load are observed; later
@@ -13,7 +15,8 @@ steps use
   yesterday, as observed), clearsky (the installation's clear-sky PV x yesterday's clear-sky index);
 - load and draws: `load_forecast` profile (weekday x quarter means of what this controller
   observed; draws estimated from the temperature readings and the applied command, planned at
-  their mean + `draw_sigmas` standard deviations: an unforeseen draw costs comfort) or perfect.
+  their mean + `draw_sigmas` standard deviations, `draw_lead_steps` quarters early: an unforeseen
+  draw costs comfort) or perfect.
 perfect and clearsky need `house` (a built-in house or a data file; clearsky: a shipped dataset).
 """
 
@@ -71,6 +74,7 @@ class MPCController:
     house: str = ""
     margin_c: float = 2.0
     draw_sigmas: float = 1.0  # draws planned at their bin's mean + this many standard deviations
+    draw_lead_steps: int = 1  # draws planned this many quarters before their bin (they come early too)
     integer: bool = False
     solver_time_limit_s: float = 5.0
     timezone: str = "Europe/Brussels"
@@ -96,6 +100,9 @@ class MPCController:
             raise ValueError(f"parameter margin_c must be >= 0 K, got {self.margin_c!r}")
         if not (math.isfinite(self.draw_sigmas) and self.draw_sigmas >= 0):
             raise ValueError(f"parameter draw_sigmas must be >= 0, got {self.draw_sigmas!r}")
+        if (isinstance(self.draw_lead_steps, bool) or not isinstance(self.draw_lead_steps, int)
+                or not 0 <= self.draw_lead_steps <= 4):
+            raise ValueError(f"parameter draw_lead_steps must be an int from 0 to 4, got {self.draw_lead_steps!r}")
 
         if not self.solver_time_limit_s > 0:
             raise ValueError(f"parameter solver_time_limit_s must be > 0 s, got {self.solver_time_limit_s!r}")
@@ -178,6 +185,12 @@ class MPCController:
             e_draw = self._model.draw_energy_j(np.minimum(self._data.draw_l[idx], self._model.max_draw_l_per_step))
         else:
             load = st.load.predict(weekday, quarter)
+            # each draw planned `draw_lead_steps` quarters early: a draw that comes a quarter before
+            # its usual time otherwise finds the tank at its floor, and H heats whatever the load
+            lead = self.draw_lead_steps
+            if lead:
+                weekday, quarter = weekday_quarters(obs.stamp_s + self.tank.step_s * np.arange(lead, n + lead),
+                                                    self._tz)
             e_draw = st.draw.predict(weekday, quarter, self.draw_sigmas)
         if math.isfinite(obs.pv_w):
             pv[0] = obs.pv_w
@@ -208,6 +221,8 @@ class MPCController:
                               time_limit_s=self.solver_time_limit_s, warm=st.warm)
                 if not self.integer and 1e-6 < result.u[0] < 1.0 - 1e-6:
                     result = self._binary_first(window, t, s, result)
+                if not self.integer and result.u[0] >= 0.5:
+                    result = self._peak_guard(window, t, s, result)
             except (ValueError, RuntimeError) as err:
                 # No plan (HiGHS found the window infeasible or ran out of time): heat, and let
                 # the backup H stop it at T_max; counted, and the next step plans again.
@@ -234,6 +249,30 @@ class MPCController:
             if best is None or option.bound_eur < best.bound_eur - 1e-9:
                 best = option
         return relaxed if best is None else best
+
+    def _peak_guard(self, window: Window, t: float, s: float, chosen):
+        """Heating now would set a new month peak (above the peak so far, floored, Eq. 1) at the
+        load observed this step: wait, when the tank can (with no heating now, the top layer,
+        whose water the tap gets, stays above T_min through the step at the cautious draw
+        forecast; the backup H, Eq. 10, still heats the step after if T_b falls below T_min) and
+        waiting is cheaper in the window planned from there (comfort floors of what heating from
+        the next step on reaches). Without this, a draw forecast too big for the margin (its
+        floor is then what full heating from now reaches) forces heating the very quarter an
+        appliance runs: public-r12's October, 4.8 kW load + 2.4 kW element."""
+        net_on_kw = (window.load_w[0] - window.pv_w[0] + self._model.p_w) / 1000.0
+        if net_on_kw <= window.peak_floor_kw[0] + 1e-6:
+            return chosen
+        m, e0 = self._model, window.e_draw_j[:1]
+        t_next, s_next = m.simulate(t, s, [0.0], e0)
+        if t_next[1] + (1.0 - m.f_top) * s_next[1] < self._band.t_min_c:   # the top layer: the outlet
+            return chosen
+        try:
+            wait = plan(self._model, window, t, s, self._band, self._tariff, margin_c=self.margin_c,
+                        integer=False, time_limit_s=self.solver_time_limit_s, warm=self._state.warm,
+                        u_first=0, warm_shift=False)
+        except (ValueError, RuntimeError):
+            return chosen
+        return wait if wait.bound_eur < chosen.bound_eur - 1e-9 else chosen
 
     # --- state for the agent node's state file ---
 
