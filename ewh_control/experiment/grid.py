@@ -5,8 +5,10 @@
 
 Grid (preset `full`, the paper's): PPO with the non-expert (fc) and the expert actor, one agent per
 seed pre-trained `pretrain_years` (15) on the `training` year, then one online test year on each
-test house (10 seeds x 5 houses, the trainer's test phase); HC and RBC with t_RBC in {10, 11, 12,
-13} h on the same houses (deterministic: one run each); the yardsticks on the same houses: the
+test house (10 seeds x 5 houses, the trainer's test phase); the project's shipped learner
+(ACTORS["shipped"]) the same way on the test houses and the held-out ones (`Preset.heldout`);
+HC and RBC with t_RBC in {10, 11, 12, 13} h on every house (deterministic: one run each); the
+yardsticks on every house: the
 perfect-foresight optimum (realised and its proven bound, ewh_control.planning.optimum, cached
 in WORK/optimum by a hash of its inputs) and the MPC controller with each PV forecast of
 `mpc_forecasts`. Every run is metered by the tariff
