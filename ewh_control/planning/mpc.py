@@ -15,8 +15,8 @@ steps use
   yesterday, as observed), clearsky (the installation's clear-sky PV x yesterday's clear-sky index);
 - load and draws: `load_forecast` profile (weekday x quarter means of what this controller
   observed; draws estimated from the temperature readings and the applied command, planned at
-  their mean + `draw_sigmas` standard deviations, `draw_lead_steps` quarters early: an unforeseen
-  draw costs comfort) or perfect.
+  their mean + `draw_sigmas` standard deviations, each also `draw_lead_steps` quarters early: an
+  unforeseen draw costs comfort) or perfect.
 perfect and clearsky need `house` (a built-in house or a data file; clearsky: a shipped dataset).
 """
 
@@ -74,7 +74,7 @@ class MPCController:
     house: str = ""
     margin_c: float = 2.0
     draw_sigmas: float = 1.0  # draws planned at their bin's mean + this many standard deviations
-    draw_lead_steps: int = 1  # draws planned this many quarters before their bin (they come early too)
+    draw_lead_steps: int = 1  # each step plans the largest draw of its bin and this many next (draws come early)
     integer: bool = False
     solver_time_limit_s: float = 5.0
     timezone: str = "Europe/Brussels"
@@ -185,13 +185,14 @@ class MPCController:
             e_draw = self._model.draw_energy_j(np.minimum(self._data.draw_l[idx], self._model.max_draw_l_per_step))
         else:
             load = st.load.predict(weekday, quarter)
-            # each draw planned `draw_lead_steps` quarters early: a draw that comes a quarter before
-            # its usual time otherwise finds the tank at its floor, and H heats whatever the load
+            # each step plans the largest draw of its own bin and the next `draw_lead_steps`: a draw
+            # that comes a quarter before its usual time otherwise finds the tank at its floor,
+            # and H heats whatever the load
             lead = self.draw_lead_steps
             if lead:
-                weekday, quarter = weekday_quarters(obs.stamp_s + self.tank.step_s * np.arange(lead, n + lead),
-                                                    self._tz)
-            e_draw = st.draw.predict(weekday, quarter, self.draw_sigmas)
+                weekday, quarter = weekday_quarters(obs.stamp_s + self.tank.step_s * np.arange(n + lead), self._tz)
+            ahead = st.draw.predict(weekday, quarter, self.draw_sigmas)
+            e_draw = np.max([ahead[i:i + n] for i in range(lead + 1)], axis=0)
         if math.isfinite(obs.pv_w):
             pv[0] = obs.pv_w
         if math.isfinite(obs.load_w):
