@@ -84,6 +84,7 @@ class LocalExecutor:
         # Stop the running jobs too: shutdown() alone would wait for them. Python 3.14 has
         # terminate_workers(); before it, the pool's own table of its processes.
         processes = list(getattr(self._pool, "_processes", None) or {})
+        manager = getattr(self._pool, "_executor_manager_thread", None)
         self._pool.shutdown(wait=False, cancel_futures=True)
         for pid in processes:
             try:
@@ -91,6 +92,11 @@ class LocalExecutor:
             except ProcessLookupError:
                 pass
         self._pool.shutdown(wait=True)  # the pool, broken now, cleans up what they held
+        # shutdown(wait=False) forgot the pool's manager thread; it must end before the
+        # interpreter's exit hook wakes it, or that hook may write to the pipe it is closing
+        # (Python 3.11: "Exception ignored ... send_bytes" on a loaded machine).
+        if manager is not None:
+            manager.join(timeout=30)
 
 
 class ExecutorError(Exception):
