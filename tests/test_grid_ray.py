@@ -4,10 +4,7 @@ mid-training, gives the local executor's runs.csv row for row (timing columns as
 
 The optimum and its bound are solved under wall-clock time limits (HiGHS), so a re-solve on a
 loaded machine may end at another bound; the Ray grid starts from the local grid's optimum cache
-(input-hashed, as a rerun would). To keep the suite short it also starts from the local grid's
-MPC runs and its finished trainings of the paper's two actors: every job still goes through
-Ray (a cached one finds its result and returns), and the baselines and the shipped learner's
-training, the one whose worker is killed, are recomputed there.
+(input-hashed, as a rerun would), and every other job is recomputed on Ray.
 """
 
 import csv
@@ -22,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from ewh_control.experiment.grid import OPTIMUM_DIR, RUN_DIRS
+from ewh_control.experiment.grid import OPTIMUM_DIR
 
 pytestmark = pytest.mark.slow
 
@@ -93,9 +90,6 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
     local_out, local_work, _ = quick_grid
     work = tmp_path / "work"
     shutil.copytree(local_work / OPTIMUM_DIR, work / OPTIMUM_DIR)
-    shutil.copytree(local_work / "mpc", work / "mpc")
-    for controller in ("ppo", "expert_ppo"):
-        shutil.copytree(local_work / "train" / RUN_DIRS[controller], work / "train" / RUN_DIRS[controller])
     ray_tmp = tempfile.mkdtemp(prefix="rg", dir="/tmp")  # short: Ray's socket paths have 107 bytes
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     env["TMPDIR"] = ray_tmp
@@ -113,7 +107,7 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
         # 1. A local Ray instance; Ctrl-C once the baselines are done and a trainer has a checkpoint.
         first, log = grid("out1")
         procs.append(first)
-        checkpoints = lambda: list(work.glob("train/shipped/checkpoint.safetensors"))  # noqa: E731
+        checkpoints = lambda: list(work.glob("train/*/checkpoint.safetensors"))  # noqa: E731
         baselines = lambda: list(work.glob("baselines-*.npz"))  # noqa: E731
         wait_until(lambda: baselines() and checkpoints(), 600,
                    "the baselines and a trainer's checkpoint", first, log)
