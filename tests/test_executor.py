@@ -108,7 +108,7 @@ def test_ctrl_c_stops_the_local_executors_running_jobs_quietly(tmp_path):
         workers = {p for p in children(driver.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()}
         assert len(workers) == 2, log.read_text()
         os.killpg(driver.pid, signal.SIGINT)
-        assert driver.wait(timeout=60) == 130   # not the jobs' 600 s
+        assert driver.wait(timeout=150) == 130   # not the jobs' 600 s (a loaded machine is slow)
         assert "Traceback" not in log.read_text() and "leaked" not in log.read_text(), log.read_text()
         for pid in workers:
             assert not Path(f"/proc/{pid}").exists() or b"Z" in Path(f"/proc/{pid}/stat").read_bytes().split()[2]

@@ -215,13 +215,14 @@ def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
     nothing written, no process of the run left."""
     err = tmp_path / "stderr"
     with open(err, "w") as f:
-        proc = subprocess.Popen([sys.executable, "-m", "ewh_control.experiment.fleet", "--houses", "2000",
+        # 5,000 chunks: far more than a loaded machine runs between the first and the signal
+        proc = subprocess.Popen([sys.executable, "-m", "ewh_control.experiment.fleet", "--houses", "20000",
                                  "--days", "20", "--chunk", "4", "--executor", executor,
                                  "--out", str(tmp_path / "out")], stderr=f, stdout=subprocess.DEVNULL,
                                 start_new_session=True)
     try:
         deadline = time.monotonic() + 300
-        while " 1/500 " not in err.read_text() and " 2/500 " not in err.read_text():
+        while " 1/5000 " not in err.read_text() and " 2/5000 " not in err.read_text():
             assert proc.poll() is None and time.monotonic() < deadline, err.read_text()
             time.sleep(0.2)
         if executor == "ray":  # a local Ray instance listens on the loopback only
