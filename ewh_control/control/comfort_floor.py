@@ -64,8 +64,7 @@ class ComfortFloor:
         self.drawn_l = np.zeros((n, QUARTERS_PER_DAY))                     # slot step % 96
         self.slot_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)     # the step each slot holds
         self.last_mu_c = np.full(n, np.nan)        # mu at the last observed step's start
-        self.last_step = -1                        # that step's number
-        self.step = -1                             # the step about to run
+        self.step = -1                             # that step's number: the step about to run
 
     def observe(self, step: int, t_mean_c, u_prev) -> None:
         """The readings at the start of step `step`: mu now and the command applied during the step
@@ -73,11 +72,11 @@ class ComfortFloor:
         if self.params.raise_c <= 0:
             return
         mu = np.asarray(t_mean_c, dtype=float)
-        if step - 1 == self.last_step:
+        if step - 1 == self.step:
             slot = (step - 1) % QUARTERS_PER_DAY
             self.drawn_l[:, slot] = np.nan_to_num(tap_litres_drawn(self.last_mu_c, mu, u_prev, self.tank))
             self.slot_step[slot] = step - 1
-        self.last_mu_c, self.last_step, self.step = mu.copy(), step, step
+        self.last_mu_c, self.step = mu.copy(), step
 
     def expected_l(self) -> np.ndarray:
         """Tap litres of the coming hour a day ago: steps k-96 .. k-93 for the step k about to run
@@ -100,7 +99,7 @@ class ComfortFloor:
     def get_state(self) -> dict[str, np.ndarray]:
         return {"drawn_l": self.drawn_l.copy(), "slot_step": self.slot_step.copy(),
                 "last_mu_c": self.last_mu_c.copy(),
-                "steps": np.array([self.last_step, self.step], dtype=np.int64)}
+                "step": np.array([self.step], dtype=np.int64)}
 
     def set_state(self, saved: dict[str, np.ndarray]) -> None:
         if tuple(saved["drawn_l"].shape) != self.drawn_l.shape:
@@ -109,4 +108,4 @@ class ComfortFloor:
         self.drawn_l = np.array(saved["drawn_l"], dtype=float)
         self.slot_step = np.array(saved["slot_step"], dtype=np.int64)
         self.last_mu_c = np.array(saved["last_mu_c"], dtype=float)
-        self.last_step, self.step = (int(v) for v in saved["steps"])
+        self.step = int(saved["step"][0])
