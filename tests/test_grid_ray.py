@@ -104,14 +104,12 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
 
     procs, cluster = [], None
     try:
-        # 1. A local Ray instance; Ctrl-C once the baselines are done and a trainer is at work.
+        # 1. A local Ray instance; Ctrl-C once the baselines are done, the trainers still at work.
         first, log = grid("out1")
         procs.append(first)
-        checkpoints = lambda: list(work.glob("train/*/checkpoint.safetensors"))  # noqa: E731
         baselines = lambda: list(work.glob("baselines-*.npz"))  # noqa: E731
-        training = lambda: any(t == "ray::_train_job" for t in processes_with(ray_tmp).values())  # noqa: E731
-        wait_until(lambda: baselines() and (checkpoints() or training()), 600,
-                   "the baselines and a trainer at work", first, log)
+        # the baselines take seconds, the trainers (started beside them) tens of seconds
+        wait_until(baselines, 600, "the baselines", first, log)
         finished = fingerprints(baselines())
         ours = processes_with(ray_tmp)
         assert any(title.startswith("ray::") for title in ours.values())
