@@ -386,3 +386,33 @@ def test_nodes_stop_by_themselves_when_the_launcher_is_killed(launcher_output, r
         for n in _children(proc.pid) + [n for n in locals().get("nodes", []) if _alive(n)]:
             os.kill(n, signal.SIGKILL)
     assert not left, f"nodes still running after their launcher was killed: {left}"
+
+
+def test_the_collector_counts_leading_steps_with_their_tariff_and_backup_steps(ros_domain):
+    """What the bar shows is what an interrupted run's summary covers: steps from the first one
+    with every record and the tariff after them; a step the backup decided needs no command."""
+    from ewh_control.launch.collector import STEP_RECORDS, Collector
+    from msg_schemas.contract import EWH_COMMAND, DecidedBy
+    from msg_schemas.rosnode import init
+
+    init(["test"])
+    try:
+        c = Collector(start_s=0.0, step_s=900.0, n_steps=4)
+        for k in range(4):
+            for r in STEP_RECORDS:
+                if r is EWH_COMMAND and k == 1:
+                    continue   # the agent was gone: the plant's backup decided step 1
+                values = dict.fromkeys(r.fields, 0.0) | {"stamp_s": 900.0 * k}
+                if r is EWH_POWER:
+                    values["decided_by"] = float(DecidedBy.BACKUP if k == 1 else DecidedBy.AGENT)
+                c.on_record(r, values, received_ns=k)
+        assert c.complete_steps == 4 and c.leading_steps() == 0   # no tariff yet
+        for k in (0, 1, 3):
+            c.on_tariff({"stamp_s": 900.0 * k}, received_ns=10 + k)
+        assert c.leading_steps() == 2 and not c.done   # step 2's tariff is behind
+        c.on_tariff({"stamp_s": 1800.0}, received_ns=20)
+        assert c.leading_steps() == 4 and c.done
+        c.destroy_node()
+    finally:
+        import rclpy
+        rclpy.try_shutdown()

@@ -1,7 +1,9 @@
 """Collector node: records every record of a run into a Trace, for the launcher's summary and tests.
 
-A step is complete with its household inputs, state and power, and its command unless the
-plant's backup decided it (the power record says so): a gone agent sends none.
+A step is complete with its household inputs, state and power, its command unless the plant's
+backup decided it (the power record says so: a gone agent sends none), and the tariff monitor's
+summary after it. `leading_steps` (the progress bar's count, and what an interrupted run's summary
+covers) is how many steps from the first one are complete.
 The collector is off the loop's critical path: it takes what has arrived in batches
 (rosnode.PolledRecords), not a wake-up per record, so it spends less of the machine the loop
 runs on. Its wall times are when DDS received the records, so batching does not shift them.
@@ -31,6 +33,7 @@ class Collector(Node):
         self.tariff_last: dict | None = None
         self.tariff_seen: set[int] = set()  # steps the tariff monitor has summed up
         self.first_wall = self.last_wall = None  # epoch s: the first record, the last tariff received
+        self._leading = 0  # steps 0.. complete so far (advanced by leading_steps)
         self.records = PolledRecords(self)
         for r in STEP_RECORDS:
             self.records.add(r, lambda v, received_ns, r=r: self.on_record(r, v, received_ns))
@@ -67,11 +70,24 @@ class Collector(Node):
 
     @property
     def complete_steps(self) -> int:
+        """Steps every record topic holds, counted per topic (a gap anywhere still counts the rest)."""
         return self.tally.complete()
+
+    def leading_steps(self) -> int:
+        """How many steps from the first one are complete, their tariff summary included: the
+        part of a run that ran, all of it published. Incremental: each call only looks on from
+        the last complete step."""
+        command = self.seen[EWH_COMMAND.topic]
+        others = [s for t, s in self.seen.items() if t != EWH_COMMAND.topic] + [self.tariff_seen]
+        k = self._leading
+        while k < self.n_steps and all(k in s for s in others) and (k in command or k in self.tally.backup):
+            k += 1
+        self._leading = k
+        return k
 
     @property
     def done(self) -> bool:
-        return self.tariff_last is not None and self.complete_steps == self.n_steps
+        return self.leading_steps() == self.n_steps
 
     @property
     def wall_s(self) -> float:

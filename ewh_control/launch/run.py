@@ -98,7 +98,7 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
             while not collector.done:
                 if stop is not None and stop.is_set():
                     collector.records.drain()
-                    k = leading_complete_steps(collector)
+                    k = collector.leading_steps()
                     wall_s = time.time() - collector.first_wall if collector.first_wall else 0.0
                     recorder = started.get("recorder")
                     catch_up = time.monotonic() + RECORDER_NOTE_S  # an in-process recorder records
@@ -113,7 +113,7 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                     continue
                 next_look = now + LOOK_S
                 if progress:
-                    show_progress(bar, scenario, collector.complete_steps)
+                    show_progress(bar, scenario, collector.leading_steps())
                 failed = {n: c.returncode for n, c in children.items() if c.poll() is not None
                           and not (n == "recorder" and c.returncode == 0)}  # it ends once all is in
                 recorder = started.get("recorder")
@@ -174,15 +174,6 @@ def show_progress(bar, scenario: Scenario, done: int) -> None:
         when = datetime.fromtimestamp(scenario.house.stamp_s(done), LOCAL_TZ)
         bar.set_postfix_str(f"at {when:%Y-%m-%d %H:%M}", refresh=False)
         bar.update(done - bar.n)
-
-
-def leading_complete_steps(collector) -> int:
-    """How many steps from the first one every record topic holds, the tariff monitor's summary
-    included (the part of a run that ran, all of it published)."""
-    k, seen = 0, [*collector.seen.values(), collector.tariff_seen]
-    while k < collector.n_steps and all(k in s for s in seen):
-        k += 1
-    return k
 
 
 def trace_head(trace: Trace, n: int) -> Trace:
