@@ -53,9 +53,14 @@ RCLError = _rclpy.RCLError  # what rcl raises for a command line or parameter fi
 # closed) stops by itself instead of waiting for a loop that will never run again.
 LAUNCHER_PID_ENV = "EWH_LAUNCHER_PID"
 CHECK_S = 0.2  # wall seconds between a spinning node's looks at rclpy.ok() and its launcher
-# A node that stops waits up to this long for its subscribers to acknowledge what it published:
-# a message still on its way when the process exits is lost (a recorder behind at a Ctrl-C).
+# A node that stops waits up to ACKED_S for its subscribers to acknowledge what it published: a
+# message still on its way when the process exits is lost. A recorder (node RECORDER_NODE) that
+# is behind, as after a pause on a loaded machine, is waited for RECORDER_ACKED_S more: what it
+# has not taken would be missing from the run's record, where a live view or an agent lose
+# nothing that lasts. (A subscriber that died is waited for until DDS drops it, at most those.)
 ACKED_S = 5.0
+RECORDER_NODE = "recorder"
+RECORDER_ACKED_S = 60.0
 _ROS_OWN = {"start_type_description_service"}  # rclpy's, not the node's: left out of listings
 _listing = False  # true while `--help` constructs a node only to list its parameters
 
@@ -470,15 +475,25 @@ def run(node_factory: Callable[[], Node], args=None,
     return node
 
 
-def wait_for_acks(node: Node, timeout_s: float = ACKED_S) -> bool:
+def wait_for_acks(node: Node, timeout_s: float = ACKED_S, recorder_s: float = RECORDER_ACKED_S) -> bool:
     """Wait (at most `timeout_s` in all) until every subscriber has acknowledged every message
-    `node`'s reliable publishers sent, so none is lost when the node goes; say so if not."""
+    `node`'s reliable publishers sent, so none is lost when the node goes; `recorder_s` more for
+    the topics a recorder subscribes to; say what is still not acknowledged."""
     from rclpy.duration import Duration
 
-    deadline = time.monotonic() + timeout_s
-    late = [pub.topic_name for pub in node.publishers if rclpy.ok(context=node.context) and not
-            pub.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))]
+    def unacked(publishers, wait_s: float) -> list:
+        deadline = time.monotonic() + wait_s
+        return [pub for pub in publishers if rclpy.ok(context=node.context) and not
+                pub.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic())))]
+
+    late = unacked(node.publishers, timeout_s)
+    recorded = [pub for pub in late if any(info.node_name == RECORDER_NODE
+                                           for info in node.get_subscriptions_info_by_topic(pub.topic_name))]
+    if recorded:
+        node.get_logger().info(f"waiting up to {recorder_s:g} s for the recorder to take what it has not yet "
+                               f"on {', '.join(pub.topic_name for pub in recorded)}")
+        late = [pub for pub in late if pub not in recorded] + unacked(recorded, recorder_s)
     if late:
-        node.get_logger().warning(f"stopping with messages on {', '.join(late)} that a subscriber "
-                                  f"has not acknowledged within {timeout_s:g} s (behind, or gone)")
+        node.get_logger().warning(f"stopping with messages on {', '.join(pub.topic_name for pub in late)} "
+                                  "that a subscriber has not acknowledged (behind, or gone)")
     return not late

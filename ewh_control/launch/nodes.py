@@ -75,13 +75,17 @@ def start_processes(params: dict, log_level: str, nodes: dict = NODES,
             for name, (module, _) in nodes.items()}
 
 
-def stop_processes(children: dict[str, subprocess.Popen], grace_s: float = 10.0) -> None:
-    """SIGTERM every node; escalate only for one that hangs.
+def stop_processes(children: dict[str, subprocess.Popen], grace_s: float | None = None) -> None:
+    """SIGTERM every node; escalate only for one that hangs (`grace_s`, by default 10 s longer
+    than a node waits for its subscribers' acknowledgements, rosnode.wait_for_acks).
 
     A node that is up stops cleanly on SIGTERM as on SIGINT (rosnode.stop_on_signals); one still
     importing, which holds nothing yet, ends at once and quietly (SIGTERM's default action),
     where SIGINT would print a KeyboardInterrupt traceback under the error that stopped the run.
     """
+    from msg_schemas.rosnode import ACKED_S, RECORDER_ACKED_S
+
+    grace_s = ACKED_S + RECORDER_ACKED_S + 10.0 if grace_s is None else grace_s
     for child in children.values():
         if child.poll() is None:
             child.send_signal(signal.SIGTERM)

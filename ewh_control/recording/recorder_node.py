@@ -35,7 +35,7 @@ from ewh_control.recording.bag import (
 from msg_schemas.contract import EWH_POWER
 from msg_schemas.convert import SchemaError, from_cdr
 from msg_schemas.lockstep import StepTally
-from msg_schemas.rosnode import PolledRecords, declare, parameters_declared, resolved, run
+from msg_schemas.rosnode import RECORDER_NODE, PolledRecords, declare, parameters_declared, resolved, run
 
 MSG_CLASSES = {"std_msgs/msg/Float64MultiArray": Float64MultiArray, "rosgraph_msgs/msg/Clock": Clock}
 
@@ -53,7 +53,7 @@ def offered_qos(node: Node, topic: str) -> list[dict]:
 
 class RecorderNode(Node):
     def __init__(self, **kwargs):
-        super().__init__("recorder", **kwargs)
+        super().__init__(RECORDER_NODE, **kwargs)
         output = declare(self, "output", "recording_0.mcap", "MCAP file to write")
         names = [t.strip() for t in declare(self, "topics", "", "comma-separated contract topics, "
                                             "e.g. ewh/power,clock (empty: all)").split(",") if t.strip()]
