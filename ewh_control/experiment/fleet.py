@@ -6,11 +6,11 @@
 N households sampled per house from the distributions of fleet_houses (seed S), one simulated
 year each (or the first --days), under HC, the RBC at t_RBC = 13 h and the shipped actor greedy,
 sharded in chunks of houses (fleet_sim.run_chunk) over local worker processes or Ray tasks
-(fleet_exec). The feeder is the sum of every house's net power per quarter (offtake minus
-injection). DIR gets fleet.json (the feeder's coincident peak, diversity factor, evening and
-PV-hour shapes and the distributions over houses of bill, MMP and cold draws, per controller),
-feeder.npz (the feeder series [kW]) and the figures; the same seed gives the same numbers on
-either executor and any chunk size.
+(ewh_control.experiment.executor, as the grid's jobs). The feeder is the sum of every house's
+net power per quarter (offtake minus injection). DIR gets fleet.json (the feeder's coincident
+peak, diversity factor, evening and PV-hour shapes and the distributions over houses of bill,
+MMP and cold draws, per controller), feeder.npz (the feeder series [kW]) and the figures; the
+same seed gives the same numbers on either executor and any chunk size.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 
 from ewh_control.atomic import write_atomically, write_json_atomically
 from ewh_control.experiment import fleet_houses as fh
-from ewh_control.experiment.fleet_exec import EXECUTORS, open_executor
+from ewh_control.experiment.executor import EXECUTORS, ExecutorError, make_executor
 from ewh_control.experiment.fleet_sim import CONTROLLERS, HOUSE_FIELDS, METRICS, run_chunk, step_tables
 from ewh_control.learning.policy import SHIPPED_POLICY
 
@@ -49,16 +49,14 @@ def run_fleet(seed: int, houses: int, days: int, chunk: int, executor: str, addr
 
     jobs = chunk_args(seed, houses, chunk, days, checkpoint)
     wall0 = time.perf_counter()
-    results, ex = [], None
-    try:
-        ex = open_executor(executor, address, workers)
-        with tqdm(total=len(jobs), unit="chunk", desc=f"fleet ({executor})", disable=not progress) as bar:
-            for result in ex.map(run_chunk, jobs):
-                results.append(result)
-                bar.update(1)
-    finally:
-        if ex is not None:
-            ex.close()
+    results = []
+    with make_executor(executor, workers or os.cpu_count() or 1, address) as pool, \
+            tqdm(total=len(jobs), unit="chunk", desc=f"fleet ({executor})", disable=not progress) as bar:
+        for args in jobs:
+            pool.submit(run_chunk, *args)
+        for result in pool.as_completed():
+            results.append(result)
+            bar.update(1)
     wall_s = time.perf_counter() - wall0
     results.sort(key=lambda r: r.first)
     return {"houses": {f: np.concatenate([r.houses[f] for r in results]) for f in HOUSE_FIELDS},
@@ -171,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         run = run_fleet(seed, houses, days, chunk, args.executor, args.address, args.checkpoint)
+    except ExecutorError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("fleet: interrupted; workers stopped, nothing written", file=sys.stderr)
         return 130
