@@ -85,8 +85,6 @@ def fingerprints(paths: list[Path]) -> dict[Path, tuple[int, bytes]]:
     return {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in paths}
 
 
-@pytest.mark.xfail(strict=False, reason="racy (issue #25, open): a Ctrl-C that comes while the driver "
-                   "submits or waits on Ray tasks is at times not delivered, and the grid runs to its end")
 def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows(quick_grid, tmp_path,
                                                                                   monkeypatch):
     local_out, local_work, _ = quick_grid

@@ -38,6 +38,7 @@ from typing import Any, Callable, Iterator
 
 EXECUTORS = ("local", "ray")
 MAX_RETRIES = 3  # Ray's retries of a task whose worker process died
+POLL_S = 0.2  # wall seconds between a Ray driver's looks at a Ctrl-C while it waits on its tasks
 ROOT = Path(__file__).resolve().parents[2]  # the checkout Ray's workers import the code from
 
 
@@ -115,7 +116,13 @@ def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
 
 
 class RayExecutor:
-    """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`."""
+    """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`.
+
+    Inside the block a Ctrl-C only sets a flag, which submit() and as_completed() turn into
+    KeyboardInterrupt: raised by the signal handler itself it could land in code of Ray's that
+    swallows it (a reference's finaliser while the driver submits or waits), and the study would
+    run on to its end.
+    """
 
     def __init__(self, workers: int, address: str | None = None) -> None:
         address = address or os.environ.get("RAY_ADDRESS") or None
@@ -143,18 +150,29 @@ class RayExecutor:
             raise
         self._remote: dict[Callable, Any] = {}
         self._pending: list = []
+        self._interrupted = threading.Event()
+        self._previous_handler = None
+
+    def _check_interrupt(self) -> None:
+        if self._interrupted.is_set():
+            raise KeyboardInterrupt
 
     def submit(self, fn: Callable, *args: Any) -> None:
+        self._check_interrupt()
         if fn not in self._remote:
             self._remote[fn] = self._ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(fn)
         self._pending.append(self._remote[fn].remote(*args))
 
     def as_completed(self) -> Iterator[Any]:
         while self._pending:
-            done, self._pending = self._ray.wait(self._pending, num_returns=1)
-            yield self._ray.get(done[0])
+            self._check_interrupt()
+            done, self._pending = self._ray.wait(self._pending, num_returns=1, timeout=POLL_S)
+            if done:
+                yield self._ray.get(done[0])
 
     def __enter__(self) -> RayExecutor:
+        if _main_thread():
+            self._previous_handler = signal.signal(signal.SIGINT, lambda signum, frame: self._interrupted.set())
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -162,7 +180,13 @@ class RayExecutor:
             for ref in self._pending:  # an interrupted or failed study: stop the other jobs too
                 self._ray.cancel(ref, force=True)
         finally:
-            self._cleanup()
+            try:
+                self._cleanup()
+            finally:
+                if self._previous_handler is not None:
+                    signal.signal(signal.SIGINT, self._previous_handler)
+        if exc_type is None:
+            self._check_interrupt()  # a Ctrl-C after the last job still stops what follows
 
     def _cleanup(self) -> None:
         try:
