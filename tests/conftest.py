@@ -1,7 +1,8 @@
 """Test session setup: DDS stays on this machine, and each test run has its own ROS domain.
 
 EWH_TEST_DOMAINS=LO-HI confines the suite's ROS domain ids to LO..HI (inclusive), so two suites
-on one machine, each given its own range, never share a domain.
+on one machine, each given its own range, never share a domain. Under pytest-xdist each worker
+takes its own slice of the range.
 
 Shared fixtures of the real-heater tests: a mosquitto broker (skipping only the tests that take
 it when mosquitto is missing), the bridge's YAML on it, a Shelly-like simulated heater, and the
@@ -44,7 +45,20 @@ def domain_range(text: str | None) -> range:
     return range(lo, hi + 1)
 
 
-_DOMAINS = domain_range(os.environ.get("EWH_TEST_DOMAINS"))
+def worker_slice(domains: range, worker: str | None, count: str | None) -> range:
+    """The part of `domains` of pytest-xdist worker `worker` ("gw1") of `count`; all of it
+    outside xdist."""
+    if not worker:
+        return domains
+    k, n = int(worker.removeprefix("gw")), int(count)
+    size = len(domains) // n
+    if size == 0:
+        raise ValueError(f"EWH_TEST_DOMAINS: {len(domains)} ids cannot be shared by {n} test workers")
+    return domains[k * size:(k + 1) * size]
+
+
+_DOMAINS = worker_slice(domain_range(os.environ.get("EWH_TEST_DOMAINS")),
+                        os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT"))
 _start = os.getpid() % len(_DOMAINS)
 _domains = itertools.count(1)
 os.environ["ROS_DOMAIN_ID"] = str(_DOMAINS[_start])  # for tests that take no fixture
@@ -53,7 +67,7 @@ os.environ["ROS_DOMAIN_ID"] = str(_DOMAINS[_start])  # for tests that take no fi
 @pytest.fixture(scope="session")
 def quick_grid(tmp_path_factory):
     """The experiment's quick grid, run once per session on the local executor: (report folder,
-    work folder, runs.csv rows as dicts). test_experiment checks it, test_grid_ray compares
+    work folder, runs.csv rows as dicts). test_experiment checks it and compares
     Ray's grid with it."""
     import csv
 

@@ -1,6 +1,6 @@
 """The executors' one interface (ewh_control.experiment.executor): every job's result as jobs
 finish, a job's exception raised to the caller as its own type, and Ctrl-C stopping running jobs.
-The grid through both executors is tests/test_grid_ray.py's."""
+The grid through both executors is tests/test_experiment.py's."""
 
 import os
 import shutil
