@@ -234,15 +234,16 @@ def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np
 
 
 def _queue_runs(begins: list[np.ndarray], durations: list[np.ndarray]) -> None:
-    """Delay, in place, each run that starts before the previous run of the queue has ended."""
+    """Delay, in place, each run that starts before the previous run of the queue has ended.
+
+    In start order, start_k = max(begin_k, start_(k-1) + length_(k-1)); with L_k the lengths
+    before run k, start_k - L_k = max over j <= k of (begin_j - L_j): a running maximum, in exact
+    integers, so the same starts as the run-by-run loop."""
     begin = np.concatenate(begins)
-    starts, lengths = begin.tolist(), np.concatenate(durations).tolist()  # Python ints: a fast loop
-    free_at = -1
-    for k in np.argsort(begin, kind="stable").tolist():
-        if starts[k] < free_at:
-            starts[k] = free_at
-        free_at = starts[k] + lengths[k]
-    begin = np.array(starts, dtype=begin.dtype)
+    order = np.argsort(begin, kind="stable")
+    lengths = np.concatenate(durations).astype(begin.dtype)[order]
+    before = np.cumsum(lengths) - lengths
+    begin[order] = before + np.maximum.accumulate(begin[order] - before)
     for part, start in zip(begins, np.cumsum([0] + [b.size for b in begins[:-1]])):
         part[:] = begin[start:start + part.size]
 
