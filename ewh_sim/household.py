@@ -21,7 +21,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ewh_sim.load import LOCAL_TZ, STEP_S, LocalTime, event_counts, load_w, local_time
+from ewh_sim.load import LOCAL_TZ, STEP_S, LocalTime, event_counts, event_steps, load_w, local_time
 
 LATITUDE_DEG = 51.0
 LONGITUDE_DEG = 4.4
@@ -221,13 +221,28 @@ def _draw_l(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
     return draw
 
 
+def _draw_l_by_events(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
+    """_draw_l's model drawn per event (ewh_sim.load.event_steps), each draw's gamma(k, theta)
+    volume booked in its step: the same distribution per step (a sum of n such volumes is
+    gamma(n k, theta)), not the same series for a seed, with ~10 draws a day instead of one
+    gamma per step and kind."""
+    n_steps = local.hour.size
+    draw = np.zeros(n_steps)
+    for per_day, volume_l, windows in _DRAW_KINDS:
+        steps = event_steps(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
+        theta = volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE
+        draw += np.bincount(steps, weights=rng.gamma(_DRAW_SHAPE, theta, steps.size), minlength=n_steps)
+    return draw
+
+
 def draw_l(rng: np.random.Generator, local: LocalTime, daily_l: float = DAILY_DRAW_L) -> np.ndarray:
     """Litres drawn per step by the default house's draw model with an expected `daily_l` L/day:
-    its volumes scaled (the model's expected daily total is DAILY_DRAW_L by construction). Step
-    resolution, so ~50 times cheaper than ewh_sim.dhw's per-minute draws (the fleet's houses)."""
+    its volumes scaled (the model's expected daily total is DAILY_DRAW_L by construction), drawn
+    per event (_draw_l_by_events): step resolution and ~1,000 events a year, so far cheaper than
+    ewh_sim.dhw's per-minute draws (the fleet's houses)."""
     if not daily_l > 0:
         raise ValueError(f"daily_l must be > 0 L/day, got {daily_l!r}")
-    return _draw_l(rng, local) * (daily_l / DAILY_DRAW_L)
+    return _draw_l_by_events(rng, local) * (daily_l / DAILY_DRAW_L)
 
 
 # --- Built-in houses -------------------------------------------------------------------

@@ -93,6 +93,29 @@ def event_counts(
 
 
 
+def event_steps(
+    rng: np.random.Generator,
+    local: LocalTime,
+    per_day: tuple[float, float],
+    windows: Windows,
+    scale: float = 1.0,
+) -> np.ndarray:
+    """The steps of each event start of event_counts' process (rate x `scale`), sorted: the same
+    Poisson process drawn per event instead of per step. Its count over the steps is Poisson with
+    the rates' sum, and given the count the starts are independent, each in step k with
+    probability rate_k / sum (the Poisson process's order statistics), so the counts per step it
+    gives have event_counts' distribution; ~1,000 draws a year instead of one per step."""
+    cum = local.derived(("cumulative rate", per_day, windows), lambda t: np.cumsum(
+        np.where(t.weekend, per_day[1], per_day[0]) * window_density(t.hour, windows)))
+    if not cum.size or not cum[-1] > 0:
+        return np.zeros(0, np.int64)
+    n = rng.poisson(scale * cum[-1])
+    # u in (0, sum]: the first step whose cumulative rate reaches u (never a step of rate 0);
+    # sorted first, so the steps come sorted and the search runs through `cum` in order
+    u = np.sort(1.0 - rng.random(n)) * cum[-1]
+    return np.searchsorted(cum, u, side="left")
+
+
 _STANDBY_W = 135.0  # fridge, freezer, routers and standby, always on
 # Occupant activity (lighting, TV, computers) by local clock: (from_h, to_h, weekday W, weekend W).
 _ACTIVITY_W = (
@@ -197,19 +220,17 @@ def _run_energy_j(appliance: _Appliance) -> float:
     return sum((p_lo + p_hi) / 2 * (d_lo + d_hi) / 2 * 60 for (p_lo, p_hi), (d_lo, d_hi) in appliance.phases)
 
 
-def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np.ndarray:
-    """Runs are placed per minute and then averaged per step, so short runs give partial peaks.
+def _switches(rng: np.random.Generator, local: LocalTime, steps_of) -> tuple[np.ndarray, np.ndarray]:
+    """Every appliance run's phases as (minute, power change W) switches, each phase's switch-on
+    then switch-off, in appliance order; steps_of(appliance) gives its runs' start steps, sorted.
 
     An appliance runs once at a time, and a run whose start falls inside another run of its
     queue waits until that run ends (the household starts the dryer or the dishwasher after
     the washing machine, not beside it)."""
-    n_steps = local.hour.size
-    n_minutes = n_steps * _MINUTES_PER_STEP
+    n_minutes = local.hour.size * _MINUTES_PER_STEP
     runs = []  # per appliance: begin minute, then (power W, duration min) per phase
     for appliance in _APPLIANCES:
-        per_day = (size * appliance.per_day[0], size * appliance.per_day[1])
-        counts = event_counts(rng, local, per_day, appliance.windows)
-        steps = np.repeat(np.arange(n_steps), counts)
+        steps = steps_of(appliance)
         begin = steps * _MINUTES_PER_STEP + rng.integers(0, _MINUTES_PER_STEP, steps.size)
         phases = [(rng.uniform(p_lo, p_hi, steps.size), rng.integers(d_lo, d_hi + 1, steps.size))
                   for (p_lo, p_hi), (d_lo, d_hi) in appliance.phases]
@@ -218,19 +239,45 @@ def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np
     for queue in sorted(set(queues)):
         members = [i for i, q in enumerate(queues) if q == queue]
         _queue_runs([runs[i][0] for i in members], [sum(d for _, d in runs[i][1]) for i in members])
-    minutes, changes = [], []  # every phase's switch-on then switch-off, in this order
+    minutes, changes = [], []
     for begin, phases in runs:
         for power, duration in phases:
             end = begin + duration
             minutes += [np.minimum(begin, n_minutes), np.minimum(end, n_minutes)]
             changes += [power, -power]
             begin = end
+    return np.concatenate(minutes), np.concatenate(changes)
+
+
+def _appliances_w(rng: np.random.Generator, local: LocalTime, size: float) -> np.ndarray:
+    """Runs are placed per minute and then averaged per step, so short runs give partial peaks."""
+    n_steps = local.hour.size
+    n_minutes = n_steps * _MINUTES_PER_STEP
+    minute, change = _switches(rng, local, lambda a: np.repeat(np.arange(n_steps), event_counts(
+        rng, local, (size * a.per_day[0], size * a.per_day[1]), a.windows)))
     # bincount adds in input order, as the np.add.at calls of each phase in turn would: same sums
-    power_change_w = np.bincount(np.concatenate(minutes), weights=np.concatenate(changes),
-                                 minlength=n_minutes + 1)
+    power_change_w = np.bincount(minute, weights=change, minlength=n_minutes + 1)
     per_minute_w = np.cumsum(power_change_w[:-1])
     # Cumulative sums leave round-off of ~1e-12 W where runs end; it must not read as negative.
     return np.maximum(per_minute_w.reshape(n_steps, _MINUTES_PER_STEP).mean(axis=1), 0.0)
+
+
+def _appliances_w_by_events(rng: np.random.Generator, local: LocalTime, size: float) -> np.ndarray:
+    """_appliances_w's model with the runs' starts drawn per event (event_steps), averaged per
+    step without the per-minute series (step_means)."""
+    minute, change = _switches(rng, local, lambda a: event_steps(rng, local, a.per_day, a.windows, size))
+    return step_means(minute, change, local.hour.size)
+
+
+def step_means(minute: np.ndarray, change: np.ndarray, n_steps: int) -> np.ndarray:
+    """Mean power (W) per step of switches (minute >= 0, power change W; at minute 15 x n_steps:
+    none): what _appliances_w averages from the per-minute series, computed per step. A switch
+    of c W at minute 15 j + r adds c (15 - r) / 15 to step j's mean and c to every later step's,
+    so the means are a cumulative sum over the steps, less each switch's r / 15 share in its own."""
+    step, offset = np.divmod(minute, _MINUTES_PER_STEP)
+    whole = np.bincount(step, weights=change, minlength=n_steps + 1)[:n_steps]
+    partial = np.bincount(step, weights=change * (offset / _MINUTES_PER_STEP), minlength=n_steps + 1)[:n_steps]
+    return np.maximum(np.cumsum(whole) - partial, 0.0)  # round-off where runs end, as above
 
 
 def _queue_runs(begins: list[np.ndarray], durations: list[np.ndarray]) -> None:
@@ -277,3 +324,10 @@ def load_w(rng: np.random.Generator, local: LocalTime, size: float = 1.0) -> np.
     reference household of ~3.8 MWh a year); see `size_for_kwh`."""
     return _STANDBY_W + _activity_w(rng, local, size) + _appliances_w(rng, local, size)
 
+
+def load_w_by_events(rng: np.random.Generator, local: LocalTime, size: float = 1.0) -> np.ndarray:
+    """`load_w`'s model drawn per event (the fleet's houses): the same distribution of series,
+    not the same series for a seed, ~15 times cheaper. The activity's scatter is drawn per step
+    as load_w draws it; the appliance runs come from event_steps and are averaged per step
+    without the per-minute series (_appliances_w_by_events)."""
+    return _STANDBY_W + _activity_w(rng, local, size) + _appliances_w_by_events(rng, local, size)

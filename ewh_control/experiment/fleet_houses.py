@@ -18,7 +18,7 @@ import numpy as np
 
 from ewh_sim.forecast import pv_forecast_features
 from ewh_sim.household import DEFAULT_START, HouseholdData, draw_l
-from ewh_sim.load import expected_kwh, load_w, local_day_index, local_time
+from ewh_sim.load import expected_kwh, load_w_by_events, local_day_index, local_time
 from ewh_sim.tank import TankParams
 
 STEPS_PER_DAY = 96
@@ -127,7 +127,7 @@ def build_house(seed: int, spec: HouseSpec, days: int) -> HouseholdData:
     """House spec.index's first `days` (the load sized on the whole year), as a HouseholdData."""
     cal = calendar(days)
     _, load_seq, draw_seq = house_streams(seed, spec.index)
-    load = load_w(np.random.default_rng(load_seq), cal.local, load_size(spec.load_kwh))
+    load = load_w_by_events(np.random.default_rng(load_seq), cal.local, load_size(spec.load_kwh))
     draw = draw_l(np.random.default_rng(draw_seq), cal.local, spec.draw_l_per_day)
     return HouseholdData(name=f"fleet-{spec.index}", start_s=cal.start_s, pv_w=pv_w(spec, days),
                          load_w=load, draw_l=draw,
