@@ -158,17 +158,23 @@ def test_kernel_actor_decides_as_the_numpy_policy(kind, net_load):
     layers[2] = (w, (bias - np.median(np.log(p[free]) - np.log1p(-p[free]))).astype(np.float32))
     policy = NumpyPolicy(cfg, band, layers)
     arrays = fleet_sim.kernel_actor(policy)
-    buffers = [np.empty(n, np.float32) for n in (n_in, width, width)]
-    got, want, close = [], [], []
+    want, close = [], []
     for i in range(n):
         x = np.array([t_b[i], t_mean[i], f_e[i], share[i], q[i]] + ([net[i]] if net_load else []), np.float32)
         p = policy.p_on(x)
         want.append(p >= 0.5)
         close.append(abs(p - 0.5) < 1e-5)
-        got.append(_actor_u(t_b[i], t_mean[i], f_e[i], share[i], int(q[i]), net[i], np.float32(45.0),
-                            np.float32(10.0), np.float32(55.0), *arrays[:7], arrays[7], arrays[8],
-                            *buffers) == 1)
-    got, want, close = np.array(got), np.array(want), np.array(close)
+    got = np.zeros(n, bool)
+    for quarter in range(96):  # the kernel's pass: the inputs of one quarter at once
+        at = np.flatnonzero(q == quarter)
+        buffers = [np.empty(shape, np.float32) for shape in ((n_in, at.size), (width, at.size), (width, at.size),
+                                                            at.size, at.size)]
+        u = np.full(at.size, -1.0)
+        _actor_u(t_b[at], t_mean[at], f_e[at], share[at], quarter, net[at], np.float32(45.0), np.float32(10.0),
+                 np.float32(55.0), *arrays[:7], arrays[7], arrays[8], *buffers, u)
+        assert set(u.tolist()) <= {0.0, 1.0}
+        got[at] = u == 1.0
+    want, close = np.array(want), np.array(close)
     assert 0.1 < want.mean() < 0.9  # both decisions common: the test can tell a wrong pass
     assert np.all((got == want) | close), np.flatnonzero(got != want)
 

@@ -6,8 +6,10 @@ controllers' act():
   1. the proposal u: HC keeps the applied u of the previous step; RBC asks 1 inside its window
      (a per-step table made by RuleBasedController.act itself) else keeps it; the greedy actor
      asks 1 where P(u=1) >= 0.5, its forward pass (Eq. 16 inputs, ewh_control.learning.
-     numpy_policy) in float32 as NumpyPolicy computes it, ORed with its comfort floor
-     (ewh_control.control.comfort_floor, the same float64 operations) when it has one;
+     numpy_policy) in float32 as NumpyPolicy computes it, for all the houses of the step at
+     once (vectorised over the houses, each house's operations in the same order), ORed with
+     its comfort floor (ewh_control.control.comfort_floor, the same float64 operations) when
+     it has one;
   2. the backup H (Eq. 10) on T_b decides the applied u;
   3. ewh_sim.tank_kernel.step_tanks, the plant's own compiled step, per tank size (houses of a
      chunk are grouped by tank size, each group with its TankParams' coefficients);
@@ -31,44 +33,65 @@ HC, RBC, ACTOR = 0, 1, 2
 
 @tank_kernel._njit(error_model="numpy", nogil=True)
 def _actor_u(t_b, t_mean, f_e, pv_share, quarter, net_load, t_min32, span32, t_max32, w0, b0, w1, b1,
-             wq, bq, mix, expert, with_net_load, z, h1, h2):  # pragma: no cover - compiled
-    """u = P(u=1) >= 0.5 of one input, in NumpyPolicy's float32 operations (z, h1, h2: the
-    layers' buffers, kept by the caller)."""
-    x0 = np.float32(t_b)
-    if expert:  # the expert actor's backup neuron (Eq. 10) in float32
-        if x0 <= t_min32:
-            return 1
-        if x0 >= t_max32:
-            return 0
-    n_in = w0.shape[0]
-    z[0] = (x0 - t_min32) / span32
-    z[1] = (np.float32(t_mean) - t_min32) / span32
-    z[2] = np.float32(f_e)
-    z[3] = np.float32(pv_share)
-    z[4] = np.float32(quarter) / np.float32(96.0)
-    if with_net_load:
-        z[5] = np.float32(net_load)
-    for j in range(w0.shape[1]):
-        acc = np.float32(0.0)
-        for i in range(n_in):
-            acc += z[i] * w0[i, j]
-        acc += b0[j]
-        h1[j] = acc if acc > np.float32(0.0) else np.float32(0.0)
-    for j in range(w1.shape[1]):
-        acc = np.float32(0.0)
-        for i in range(w1.shape[0]):
-            acc += h1[i] * w1[i, j]
-        acc += b1[j]
-        h2[j] = acc if acc > np.float32(0.0) else np.float32(0.0)
-    logit = np.float32(0.0)
+             wq, bq, mix, expert, with_net_load, z, h1, h2, acc, logit, u):  # pragma: no cover - compiled
+    """u[h] = 1 if P(u=1) >= 0.5 of house h's inputs (arrays over the houses, one quarter), in
+    NumpyPolicy's float32 operations; z (inputs, N), h1, h2 (units, N), acc, logit (N), all
+    float32: the layers' buffers, kept by the caller. Every unit's sum runs over its inputs in input order, then
+    adds its bias, as a one-input forward pass does; the loop over the houses is the inner one,
+    so the houses' sums run side by side (vectorised) with the same operations each."""
+    n = t_b.size
+    for h in range(n):
+        z[0, h] = (np.float32(t_b[h]) - t_min32) / span32
+        z[1, h] = (np.float32(t_mean[h]) - t_min32) / span32
+        z[2, h] = np.float32(f_e[h])
+        z[3, h] = np.float32(pv_share[h])
+        z[4, h] = np.float32(quarter) / np.float32(96.0)
+        if with_net_load:
+            z[5, h] = np.float32(net_load[h])
+    _dense_relu(z, w0, b0, h1)
+    _dense_relu(h1, w1, b1, h2)
+    for h in range(n):
+        logit[h] = np.float32(0.0)  # summed over the mixture's terms
     for m in range(wq.shape[1]):
-        acc = np.float32(0.0)
+        for h in range(n):
+            acc[h] = np.float32(0.0)
         for i in range(wq.shape[2]):
-            acc += h2[i] * wq[quarter, m, i]
-        acc += bq[quarter, m]
-        logit += acc * mix[quarter, m]
-    p = np.float32(0.5) + np.float32(0.5) * np.tanh(np.float32(0.5) * logit)
-    return 1 if p >= np.float32(0.5) else 0
+            w, row = wq[quarter, m, i], h2[i]
+            for h in range(n):
+                acc[h] += row[h] * w
+        bias, weight = bq[quarter, m], mix[quarter, m]
+        for h in range(n):
+            logit[h] += (acc[h] + bias) * weight
+    for h in range(n):
+        x0 = np.float32(t_b[h])
+        if expert and x0 <= t_min32:  # the expert actor's backup neuron (Eq. 10) in float32
+            u[h] = 1.0
+        elif expert and x0 >= t_max32:
+            u[h] = 0.0
+        elif logit[h] >= np.float32(0.0):  # p = 0.5 + 0.5 tanh(logit / 2) >= 0.5 for certain
+            u[h] = 1.0
+        elif logit[h] < np.float32(-1e-6):  # 0.5 tanh(logit / 2) < -2.5e-7: p below 0.5 (by
+            u[h] = 0.0                       # more than float32's spacing there, 3e-8)
+        else:  # between the two, p itself: the decision is NumpyPolicy's, without most tanh calls
+            p = np.float32(0.5) + np.float32(0.5) * np.tanh(np.float32(0.5) * logit[h])
+            u[h] = 1.0 if p >= np.float32(0.5) else 0.0
+
+
+@tank_kernel._njit(error_model="numpy", nogil=True)
+def _dense_relu(x, w, b, out):  # pragma: no cover - compiled
+    """out[j, h] = max(0, sum over i in order of x[i, h] w[i, j], then + b[j]), float32."""
+    for j in range(w.shape[1]):
+        o = out[j]
+        for h in range(o.size):
+            o[h] = np.float32(0.0)
+        for i in range(w.shape[0]):
+            wij, xi = w[i, j], x[i]
+            for h in range(o.size):
+                o[h] += xi[h] * wij
+        bj = b[j]
+        for h in range(o.size):
+            v = o[h] + bj
+            o[h] = v if v > np.float32(0.0) else np.float32(0.0)
 
 
 @tank_kernel._njit(error_model="numpy", nogil=True)
@@ -110,7 +133,10 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     floor_on = kind == ACTOR and floor[0] > 0.0
     drawn = np.zeros((n, 96))        # the floor's day of estimated tap litres, slot = step % 96
     last_mu = np.empty(n)
-    z, h1, h2 = np.empty(w0.shape[0], np.float32), np.empty(w0.shape[1], np.float32), np.empty(w1.shape[1], np.float32)
+    z, h1, h2 = np.empty((w0.shape[0], n), np.float32), np.empty((w0.shape[1], n), np.float32), \
+        np.empty((w1.shape[1], n), np.float32)
+    acc, logit = np.empty(n, np.float32), np.empty(n, np.float32)
+    t_mean, share, net_load, u_actor = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     t_min32, t_max32 = np.float32(t_min), np.float32(t_max)
     span32 = np.float32(t_max - t_min)
     for i in range(n):
@@ -125,21 +151,25 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
         q, d, mo = quarter[k], day[k], month[k]
         for i in range(n):
             pv[i] = pv_shape[orientation[i], k] * kwp[i] if orientation[i] >= 0 else 0.0
+        if kind == ACTOR:  # every house's inputs, then one forward pass over the houses
+            for i in range(n):
+                t_mean[i] = frac[i] * t_top[i] + (1.0 - frac[i]) * t_bot[i]
+                share[i] = pv[i] / f_p[d, i] if f_p[d, i] > 0 else 0.0
+                net_load[i] = (load[k, i] - pv[i]) / 5000.0
+            _actor_u(t_bot, t_mean, f_e[d], share, q, net_load, t_min32, span32, t_max32, w0, b0, w1, b1,
+                     wq, bq, mix, expert, with_net_load, z, h1, h2, acc, logit, u_actor)
+        for i in range(n):
             t_b = t_bot[i]
             if kind == HC:
                 u = u_prev[i]
             elif kind == RBC:
                 u = 1 if window[k] else u_prev[i]
             else:
-                t_mean = frac[i] * t_top[i] + (1.0 - frac[i]) * t_bot[i]
-                share = pv[i] / f_p[d, i] if f_p[d, i] > 0 else 0.0
-                u = _actor_u(t_b, t_mean, f_e[d, i], share, q, (load[k, i] - pv[i]) / 5000.0,
-                             t_min32, span32, t_max32, w0, b0, w1, b1, wq, bq, mix, expert,
-                             with_net_load, z, h1, h2)
+                u = int(u_actor[i])
                 if floor_on:
                     if k > 0:
-                        drawn[i, (k - 1) % 96] = _tap_litres(last_mu[i], t_mean, u_prev[i], est[group[i]])
-                    last_mu[i] = t_mean
+                        drawn[i, (k - 1) % 96] = _tap_litres(last_mu[i], t_mean[i], u_prev[i], est[group[i]])
+                    last_mu[i] = t_mean[i]
                     expected = 0.0
                     for j in range(4):  # the coming hour a day ago: steps k-96 .. k-93
                         if k - 96 + j >= 0:
