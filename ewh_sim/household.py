@@ -226,13 +226,11 @@ def _draw_l_by_events(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
     volume booked in its step: the same distribution per step (a sum of n such volumes is
     gamma(n k, theta)), not the same series for a seed, with ~10 draws a day instead of one
     gamma per step and kind."""
-    n_steps = local.hour.size
-    draw = np.zeros(n_steps)
+    steps, volumes = [], []
     for per_day, volume_l, windows in _DRAW_KINDS:
-        steps = event_steps(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
-        theta = volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE
-        draw += np.bincount(steps, weights=rng.gamma(_DRAW_SHAPE, theta, steps.size), minlength=n_steps)
-    return draw
+        steps.append(event_steps(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows))
+        volumes.append(rng.gamma(_DRAW_SHAPE, volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE, steps[-1].size))
+    return np.bincount(np.concatenate(steps), weights=np.concatenate(volumes), minlength=local.hour.size)
 
 
 def draw_l(rng: np.random.Generator, local: LocalTime, daily_l: float = DAILY_DRAW_L) -> np.ndarray:
