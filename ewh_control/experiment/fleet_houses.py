@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ewh_sim.forecast import pv_forecast_features
+from ewh_sim.forecast import daily_features
 from ewh_sim.household import DEFAULT_START, HouseholdData, draw_l
 from ewh_sim.load import expected_kwh, load_w_by_events, local_day_index, local_time
 from ewh_sim.tank import TankParams
@@ -135,7 +135,9 @@ def build_house(seed: int, spec: HouseSpec, days: int) -> HouseholdData:
 
 
 def forecast_features(house: HouseholdData, days: int) -> tuple[np.ndarray, np.ndarray]:
-    """(F_E, F_P [W]) per step, Eq. 8-9, exactly as ewh_sim.forecast.house_forecast_features
-    computes them (perfect forecast, P_inv or the series' peak), on the shared calendar."""
+    """(F_E, F_P [W]) per local day, Eq. 8-9, exactly as ewh_sim.forecast.house_forecast_features
+    computes them for each day's steps (perfect forecast, P_inv or the series' peak), on the
+    shared calendar."""
     inverter_w = house.inverter_w or max(float(np.max(house.pv_w, initial=0.0)), 1.0)
-    return pv_forecast_features(house.pv_w, calendar(days).local_day, inverter_w, house.step_s)
+    _, f_e, f_p = daily_features(house.pv_w, calendar(days).local_day, inverter_w, house.step_s)
+    return f_e, f_p

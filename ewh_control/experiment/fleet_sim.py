@@ -150,8 +150,7 @@ def prepare(houses, specs: list[fh.HouseSpec], days: int) -> ChunkInputs:
         h = house(int(r))
         load[:, row] = h.load_w
         draw[:, row] = np.minimum(h.draw_l, catalogue[tanks[r]].max_draw_l_per_step)
-        e, p = fh.forecast_features(h, days)
-        f_e[:, row], f_p[:, row] = e[day_first], p[day_first]
+        f_e[:, row], f_p[:, row] = fh.forecast_features(h, days)
         orientation[row], kwp[row], t_init[row] = specs[r].orientation, specs[r].kwp, specs[r].t_init_c
     return ChunkInputs(days, order, groups, load, draw, f_e, f_p, orientation, kwp, t_init)
 
