@@ -217,7 +217,8 @@ def _draw_l(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
         counts = event_counts(rng, local, (per_day, per_day * _DRAW_WEEKEND_FACTOR), windows)
         # A sum of n gamma(k, theta) volumes is gamma(n k, theta); n = 0 gives exactly 0.
         theta = volume_l * _DRAW_VOLUME_SCALE / _DRAW_SHAPE
-        draw += rng.gamma(_DRAW_SHAPE * counts, theta)
+        busy = counts > 0  # gamma(0) is 0 without a draw from the stream: the same sums, fewer calls
+        draw[busy] += rng.gamma(_DRAW_SHAPE * counts[busy], theta)
     return draw
 
 

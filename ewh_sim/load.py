@@ -89,7 +89,11 @@ def event_counts(
     """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
     rate = np.where(local.weekend, per_day[1], per_day[0])
     density = local.derived(("density", windows), lambda t: window_density(t.hour, windows))
-    return rng.poisson(rate * density)
+    lam = rate * density
+    counts = np.zeros(lam.shape, np.int64)
+    inside = lam > 0  # Poisson(0) is 0 without a draw from the stream: the same counts, fewer calls
+    counts[inside] = rng.poisson(lam[inside])
+    return counts
 
 
 
