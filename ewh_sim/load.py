@@ -6,6 +6,8 @@ so quarter-hour peaks are as spiky as the capacity tariff sees them. It contains
 water heater and no electric shower (the EWH is the controlled device, simulated separately).
 The series advances in uniform UTC steps; time-of-day behaviour follows Europe/Brussels clock
 time, so a 23 h or 25 h daylight-saving day has 92 or 100 steps of local time.
+`load_w` is the built-in houses' generator; `load_w_by_events` draws the same model per event
+and averages per step without the per-minute series (the fleet study's many houses).
 """
 
 from __future__ import annotations
@@ -331,7 +333,7 @@ def load_w(rng: np.random.Generator, local: LocalTime, size: float = 1.0) -> np.
 
 def load_w_by_events(rng: np.random.Generator, local: LocalTime, size: float = 1.0) -> np.ndarray:
     """`load_w`'s model drawn per event (the fleet's houses): the same distribution of series,
-    not the same series for a seed, ~15 times cheaper. The activity's scatter is drawn per step
-    as load_w draws it; the appliance runs come from event_steps and are averaged per step
-    without the per-minute series (_appliances_w_by_events)."""
+    not the same series for a seed, ~6 times cheaper (docs/scale.md). The activity's scatter
+    is drawn per step as load_w draws it; the appliance runs come from event_steps and are
+    averaged per step without the per-minute series (_appliances_w_by_events)."""
     return _STANDBY_W + _activity_w(rng, local, size) + _appliances_w_by_events(rng, local, size)
