@@ -73,6 +73,15 @@ def test_a_house_does_not_depend_on_its_chunk():
     assert not np.array_equal(a.load_w, c.load_w)
 
 
+def test_fleet_houses_have_their_sampled_yearly_load():
+    """A year of a house (without PV: no PV library needed) has on average the yearly kWh sampled
+    for it (size_for_kwh on the year, load drawn per event), within sampling error."""
+    specs = [s for s in (fh.sample_house(5, i) for i in range(120)) if s.kwp == 0][:40]
+    ratio = np.array([fh.build_house(5, s, 365).load_w.sum() * 900.0 / 3.6e6 / s.load_kwh for s in specs])
+    assert len(specs) == 40 and 0.0 < ratio.std() < 0.1
+    assert abs(ratio.mean() - 1.0) < 4 * ratio.std(ddof=1) / np.sqrt(ratio.size), ratio.mean()
+
+
 def test_chunk_size_does_not_change_the_numbers():
     one = fleet.run_fleet(1, 30, 3, 30, "local", progress=False, workers=1)
     many = fleet.run_fleet(1, 30, 3, 7, "local", progress=False, workers=1)
