@@ -237,7 +237,7 @@ def _draw_l_by_events(rng: np.random.Generator, local: LocalTime) -> np.ndarray:
 def draw_l(rng: np.random.Generator, local: LocalTime, daily_l: float = DAILY_DRAW_L) -> np.ndarray:
     """Litres drawn per step by the default house's draw model with an expected `daily_l` L/day:
     its volumes scaled (the model's expected daily total is DAILY_DRAW_L by construction), drawn
-    per event (_draw_l_by_events): step resolution and ~1,000 events a year, so far cheaper than
+    per event (_draw_l_by_events): step resolution and ~4,000 events a year, so far cheaper than
     ewh_sim.dhw's per-minute draws (the fleet's houses)."""
     if not daily_l > 0:
         raise ValueError(f"daily_l must be > 0 L/day, got {daily_l!r}")

@@ -110,7 +110,8 @@ def event_steps(
     Poisson process drawn per event instead of per step. Its count over the steps is Poisson with
     the rates' sum, and given the count the starts are independent, each in step k with
     probability rate_k / sum (the Poisson process's order statistics), so the counts per step it
-    gives have event_counts' distribution; ~1,000 draws a year instead of one per step."""
+    gives have event_counts' distribution; a draw per event (100-1,500 a year
+    for an appliance) instead of one per step (35,040)."""
     cum = local.derived(("cumulative rate", per_day, windows), lambda t: np.cumsum(
         np.where(t.weekend, per_day[1], per_day[0]) * window_density(t.hour, windows)))
     if not cum.size or not cum[-1] > 0:
