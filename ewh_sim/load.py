@@ -82,6 +82,13 @@ def window_density(hour: np.ndarray, windows: Windows) -> np.ndarray:
     return density
 
 
+def step_rate(local: LocalTime, per_day: tuple[float, float], windows: Windows) -> np.ndarray:
+    """Expected event starts per step: a (weekday, weekend) daily rate spread over clock windows
+    (computed once per calendar and appliance)."""
+    return local.derived(("rate", per_day, windows), lambda t: np.where(t.weekend, per_day[1], per_day[0])
+                         * window_density(t.hour, windows))
+
+
 def event_counts(
     rng: np.random.Generator,
     local: LocalTime,
@@ -89,14 +96,11 @@ def event_counts(
     windows: Windows,
 ) -> np.ndarray:
     """Poisson event starts per step, a (weekday, weekend) daily rate spread over clock windows."""
-    rate = np.where(local.weekend, per_day[1], per_day[0])
-    density = local.derived(("density", windows), lambda t: window_density(t.hour, windows))
-    lam = rate * density
+    lam = step_rate(local, per_day, windows)
     counts = np.zeros(lam.shape, np.int64)
     inside = lam > 0  # Poisson(0) is 0 without a draw from the stream: the same counts, fewer calls
     counts[inside] = rng.poisson(lam[inside])
     return counts
-
 
 
 def event_steps(
@@ -112,8 +116,8 @@ def event_steps(
     probability rate_k / sum (the Poisson process's order statistics), so the counts per step it
     gives have event_counts' distribution; a draw per event (100-1,500 a year
     for an appliance) instead of one per step (35,040)."""
-    cum = local.derived(("cumulative rate", per_day, windows), lambda t: np.cumsum(
-        np.where(t.weekend, per_day[1], per_day[0]) * window_density(t.hour, windows)))
+    cum = local.derived(("cumulative rate", per_day, windows),
+                        lambda t: np.cumsum(step_rate(t, per_day, windows)))
     if not cum.size or not cum[-1] > 0:
         return np.zeros(0, np.int64)
     n = rng.poisson(scale * cum[-1])
