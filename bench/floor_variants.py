@@ -1,0 +1,93 @@
+"""The shipped actor behind other comfort floors, greedy, untrained for them: bill, MMP and
+cold-draw steps on fleet houses and on the built-in test and held-out houses, against HC in the
+same run (issue #24: the shipped learner's comfort on a fleet).
+
+Each variant is the shipped checkpoint with only its floor's parameters changed
+(PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw, written to a temporary copy), so the
+fleet's compiled year (fleet_sim.simulate) and the agent's own controller (PPOController in the
+in-process loop) run it as they run the shipped one. draw_l 0 holds T_min + raise whenever the
+net load is within the guard, whether or not the hour drew water a day ago.
+
+Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...]
+(prints two markdown tables; asserts nothing)
+"""
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ewh_control.experiment import fleet_houses as fh  # noqa: E402
+from ewh_control.experiment import fleet_sim  # noqa: E402
+from ewh_control.learning.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
+from ewh_control.learning.policy import SHIPPED_POLICY  # noqa: E402
+from ewh_control.scoring.summary import summarize  # noqa: E402
+from ewh_control.simulation.in_process import make_scenario, run_in_process  # noqa: E402
+from ewh_sim.datasets import HELDOUT_HOUSES  # noqa: E402
+
+# name -> (raise [K], draw [L], guard [kW]); the first is the shipped checkpoint's own
+VARIANTS = {"shipped (7 K, 20 L, 1.5 kW)": (7.0, 20.0, 1.5), "no floor": (0.0, 20.0, 1.5),
+            "7 K, 5 L": (7.0, 5.0, 1.5), "7 K, always (0 L)": (7.0, 0.0, 1.5),
+            "12 K, always (0 L)": (12.0, 0.0, 1.5)}
+
+
+def variant_checkpoint(folder: Path, name: str, floor: tuple[float, float, float]) -> str:
+    arrays, meta = read_checkpoint(Path(SHIPPED_POLICY))
+    meta.pop("sha256")
+    meta["config"].update(comfort_floor_raise_c=floor[0], comfort_floor_draw_l=floor[1],
+                          comfort_floor_guard_kw=floor[2])
+    path = folder / f"{len(list(folder.iterdir()))}.safetensors"
+    save_checkpoint(path, {k: torch.from_numpy(a) for k, a in arrays.items()}, meta)
+    return str(path)
+
+
+def fleet_rows(n: int, checkpoints: dict[str, str]) -> list[str]:
+    days = 365
+    specs = [fh.sample_house(0, i) for i in range(n)]
+    inputs = fleet_sim.prepare(lambda r: fh.build_house(0, specs[r], days), specs, days)
+    runs = {"HC": fleet_sim.simulate(inputs, "hc")[0]}
+    runs |= {name: fleet_sim.simulate(inputs, "shipped", path)[0] for name, path in checkpoints.items()}
+    return [f"| {name} | {m['bill_eur'].mean():.2f} | {m['mmp_kw'].mean():.3f} | {m['cold_draws'].mean():.1f} |"
+            for name, m in runs.items()]
+
+
+def house_rows(houses: list[str], checkpoints: dict[str, str]) -> list[str]:
+    def year(house: str, controller: str, **params) -> tuple[float, float, int]:
+        scenario = make_scenario(house=house, controller=controller, controller_params=params)
+        r = run_in_process(scenario)
+        s = summarize(r.trace, r.meter, scenario.band, scenario.house.step_s)
+        return s["bill_eur"]["total_eur"], s["mmp_kw"], s["comfort_violations"]
+
+    runs = {"HC": [year(h, "hc") for h in houses]}
+    runs |= {name: [year(h, "ppo", checkpoint=path) for h in houses] for name, path in checkpoints.items()}
+    hc = np.array(runs["HC"])
+    rows = []
+    for name, values in runs.items():
+        v = np.array(values)
+        worse = int(np.sum(v[:, 2] > hc[:, 2]))
+        rows.append(f"| {name} | {v[:, 0].mean():.2f} | {v[:, 1].mean():.3f} | {v[:, 2].sum():.0f} | {worse} |")
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--fleet-houses", type=int, default=300)
+    p.add_argument("--houses", nargs="+", default=[f"house{i}" for i in range(1, 6)] + list(HELDOUT_HOUSES))
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        checkpoints = {name: variant_checkpoint(Path(tmp), name, f) for name, f in VARIANTS.items()}
+        print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
+        print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
+        print("\n".join(fleet_rows(args.fleet_houses, checkpoints)), flush=True)
+        print(f"\n{', '.join(args.houses)}, one year each (mean bill and MMP, cold-draw steps summed):\n")
+        print("| controller | bill [EUR] | MMP [kW] | cold-draw steps | houses colder than HC |\n|---|---|---|---|---|")
+        print("\n".join(house_rows(args.houses, checkpoints)))
+
+
+if __name__ == "__main__":
+    main()
