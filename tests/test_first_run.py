@@ -129,6 +129,18 @@ def test_a_node_that_fails_at_start_shows_only_its_own_error(launcher_output, ro
         assert out.returncode == 2 and says in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 
+def test_the_progress_bar_ends_at_the_last_step(launcher_output, ros_domain, tmp_path):
+    """A finished run leaves the bar at 100 %, its last step's date, not at the last look."""
+    Output, PROGRESS, ABORTS = launcher_output
+    out = subprocess.run([sys.executable, "-m", "ewh_control.launch.single", "--days", "1", "--controller", "hc",
+                          "--one-process", "--no-record", "--domain-id", str(ros_domain)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    last = list(PROGRESS.finditer(out.stderr))[-1]
+    end = datetime.fromtimestamp(default_house().start_s + 900 * 96, BRUSSELS)
+    assert (last.group(1), last.group(2), last.group(3)) == ("96", "96", f"{end:%Y-%m-%d %H:%M}"), out.stderr
+
+
 # --- --house FILE ---------------------------------------------------------------------------
 
 

@@ -134,6 +134,8 @@ def run_ros(scenario: Scenario, params: dict, one_process: bool, timeout: float,
                           f"{collector.complete_steps}/{scenario.n_steps} steps recorded "
                           f"({collector.counts()})", file=sys.stderr)
                     return None
+            if progress:  # the bar ends at the run's last step, not at its last look
+                show_progress(bar, scenario, collector.leading_steps())
         # the monitor's last publish() may still be returning when its record has arrived here
         time.sleep(SETTLE_S)
         if not wait_for_recorder(executor, started.get("recorder"), children.get("recorder"), deadline):
