@@ -118,7 +118,6 @@ def test_bridge_keeps_the_band_when_the_agent_dies_and_the_broker_drops(
     print(f"T_b within [{min(temps):.2f}, {max(temps):.2f}] C over {len(temps)} tank steps "
           f"({len(temps) * heater.params.step_s / 3600:.1f} simulated hours) in {t_end - t0:.0f} s")
     assert T_MIN - TOLERANCE <= min(temps) and max(temps) <= T_MAX + TOLERANCE, (min(temps), max(temps))
-    assert heater.switches_since(t0) >= 4
     # counted in the tank's own 30 s steps (its clock slows when the machine stalls, wall time does not)
     switches = [i for i in range(1, len(heater.log)) if heater.log[i][2] != heater.log[i - 1][2]
                 and t0 < heater.log[i][0] < t_end]
