@@ -50,6 +50,22 @@ def test_ray_executor_gives_every_result_raises_a_jobs_error_and_leaves_nothing(
         shutil.rmtree(ray_tmp, ignore_errors=True)
 
 
+def test_a_ctrl_c_inside_the_block_stops_at_the_executors_next_call_and_the_handler_comes_back():
+    """The signal itself only sets a flag (raised there, inside concurrent.futures' wait, it could
+    leave a future's lock held and hang the exit); the next submit raises KeyboardInterrupt."""
+    before = signal.getsignal(signal.SIGINT)
+    reached = submitted = False
+    with pytest.raises(KeyboardInterrupt):
+        with make_executor("local", 1) as pool:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)   # the handler has run by now: nothing raised here
+            reached = True
+            pool.submit(abs, -1)
+            submitted = True
+    assert reached and not submitted
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_address_without_ray_is_refused():
     with pytest.raises(ValueError, match="--address joins a Ray cluster"):
         make_executor("local", workers=1, address="127.0.0.1:6379")

@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterator
 
 EXECUTORS = ("local", "ray")
 MAX_RETRIES = 3  # Ray's retries of a task whose worker process died
-POLL_S = 0.2  # wall seconds between a Ray driver's looks at a Ctrl-C while it waits on its tasks
+POLL_S = 0.2  # wall seconds between the driver's looks at a Ctrl-C while it waits on its jobs
 ROOT = Path(__file__).resolve().parents[2]  # the checkout Ray's workers import the code from
 
 
@@ -51,35 +51,71 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-class LocalExecutor:
+class _CtrlC:
+    """Inside an executor's block a Ctrl-C only sets a flag, which submit() and as_completed()
+    turn into KeyboardInterrupt between their calls into the pool or Ray. Raised by the signal
+    handler itself it would land anywhere in their code: in concurrent.futures' wait() between
+    taking and releasing the futures' locks it leaves one held, and the pool's manager thread,
+    and with it the interpreter's exit, waits for it forever; Ray's code at times swallowed it."""
+
+    _interrupted: threading.Event  # set by the executor's __init__
+    _previous_handler = None
+
+    def _watch_ctrl_c(self) -> None:
+        self._previous_handler = (signal.signal(signal.SIGINT, lambda signum, frame: self._interrupted.set())
+                                  if _main_thread() else None)
+
+    def _check_interrupt(self) -> None:
+        if self._interrupted.is_set():
+            raise KeyboardInterrupt
+
+    def _unwatch_ctrl_c(self) -> None:
+        if self._previous_handler is not None:
+            signal.signal(signal.SIGINT, self._previous_handler)
+            self._previous_handler = None
+
+
+class LocalExecutor(_CtrlC):
     """`workers` spawned processes of this machine (concurrent.futures.ProcessPoolExecutor)."""
 
     def __init__(self, workers: int) -> None:
         self._pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=get_context("spawn"),
                                          initializer=_ignore_sigint)
         self._pending: set = set()
+        self._interrupted = threading.Event()
 
     def submit(self, fn: Callable, *args: Any) -> None:
-        # The pool spawns its workers here: one that starts while SIGINT is ignored ignores it
-        # from its first instruction (kept across exec), not only once its initializer has run.
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        self._check_interrupt()
+        # The pool spawns its workers here: one started while SIGINT is blocked inherits the
+        # mask, so a Ctrl-C never reaches it before its initializer ignores it; one that comes
+        # meanwhile waits and then sets the flag.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             self._pending.add(self._pool.submit(fn, *args))
         finally:
-            if previous is not None:
-                signal.signal(signal.SIGINT, previous)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
     def as_completed(self) -> Iterator[Any]:
         while self._pending:
-            done, self._pending = wait(self._pending, return_when=FIRST_COMPLETED)
+            self._check_interrupt()
+            done, self._pending = wait(self._pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
             for future in done:
                 yield future.result()
 
     def __enter__(self) -> LocalExecutor:
+        self._watch_ctrl_c()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            self._stop(exc_type is None)
+        finally:
+            self._unwatch_ctrl_c()
         if exc_type is None:
+            self._check_interrupt()  # a Ctrl-C after the last job still stops what follows
+
+    def _stop(self, finished: bool) -> None:
+        if finished:
             self._pool.shutdown(wait=True)
             return
         # Stop the running jobs too: shutdown() alone would wait for them. Python 3.14 has
@@ -115,14 +151,8 @@ def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
         raise ExecutorError(f"--address {address}: no Ray cluster answers there ({err.strerror or err})") from None
 
 
-class RayExecutor:
-    """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`.
-
-    Inside the block a Ctrl-C only sets a flag, which submit() and as_completed() turn into
-    KeyboardInterrupt: raised by the signal handler itself it could land in code of Ray's that
-    swallows it (a reference's finaliser while the driver submits or waits), and the study would
-    run on to its end.
-    """
+class RayExecutor(_CtrlC):
+    """Ray tasks, one CPU each, on a local instance of `workers` CPUs or the cluster at `address`."""
 
     def __init__(self, workers: int, address: str | None = None) -> None:
         address = address or os.environ.get("RAY_ADDRESS") or None
@@ -151,11 +181,6 @@ class RayExecutor:
         self._remote: dict[Callable, Any] = {}
         self._pending: list = []
         self._interrupted = threading.Event()
-        self._previous_handler = None
-
-    def _check_interrupt(self) -> None:
-        if self._interrupted.is_set():
-            raise KeyboardInterrupt
 
     def submit(self, fn: Callable, *args: Any) -> None:
         self._check_interrupt()
@@ -171,8 +196,7 @@ class RayExecutor:
                 yield self._ray.get(done[0])
 
     def __enter__(self) -> RayExecutor:
-        if _main_thread():
-            self._previous_handler = signal.signal(signal.SIGINT, lambda signum, frame: self._interrupted.set())
+        self._watch_ctrl_c()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -183,8 +207,7 @@ class RayExecutor:
             try:
                 self._cleanup()
             finally:
-                if self._previous_handler is not None:
-                    signal.signal(signal.SIGINT, self._previous_handler)
+                self._unwatch_ctrl_c()
         if exc_type is None:
             self._check_interrupt()  # a Ctrl-C after the last job still stops what follows
 
