@@ -36,7 +36,8 @@ VARIANTS = {"shipped (7 K, 20 L, 1.5 kW)": (7.0, 20.0, 1.5), "no floor": (0.0, 2
             "12 K, always (0 L)": (12.0, 0.0, 1.5)}
 
 
-def variant_checkpoint(folder: Path, name: str, floor: tuple[float, float, float]) -> str:
+def variant_checkpoint(folder: Path, floor: tuple[float, float, float]) -> str:
+    """A copy of the shipped checkpoint in `folder` with the floor (raise [K], draw [L], guard [kW])."""
     arrays, meta = read_checkpoint(Path(SHIPPED_POLICY))
     meta.pop("sha256")
     meta["config"].update(comfort_floor_raise_c=floor[0], comfort_floor_draw_l=floor[1],
@@ -80,7 +81,7 @@ def main() -> None:
     p.add_argument("--houses", nargs="+", default=[f"house{i}" for i in range(1, 6)] + list(HELDOUT_HOUSES))
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        checkpoints = {name: variant_checkpoint(Path(tmp), name, f) for name, f in VARIANTS.items()}
+        checkpoints = {name: variant_checkpoint(Path(tmp), f) for name, f in VARIANTS.items()}
         print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
         print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
         print("\n".join(fleet_rows(args.fleet_houses, checkpoints)), flush=True)
