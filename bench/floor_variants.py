@@ -3,12 +3,12 @@ cold-draw steps on fleet houses and on the built-in test and held-out houses, ag
 same run (issue #24: the shipped learner's comfort on a fleet).
 
 Each variant is the shipped checkpoint with only its floor's parameters changed
-(PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw, written to a temporary copy), so the
+(PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours, written to a temporary copy), so the
 fleet's compiled year (fleet_sim.simulate) and the agent's own controller (PPOController in the
 in-process loop) run it as they run the shipped one. draw_l 0 holds T_min + raise whenever the
 net load is within the guard, whether or not the hour drew water a day ago.
 
-Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...]
+Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...] [--variants NAME ...]
 (prints two markdown tables; asserts nothing)
 """
 
@@ -18,32 +18,30 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ewh_control.experiment import fleet_houses as fh  # noqa: E402
 from ewh_control.experiment import fleet_sim  # noqa: E402
-from ewh_control.learning.checkpoint import read_checkpoint, save_checkpoint  # noqa: E402
+from ewh_control.learning.checkpoint import with_config  # noqa: E402
 from ewh_control.learning.policy import SHIPPED_POLICY  # noqa: E402
 from ewh_control.scoring.summary import summarize  # noqa: E402
 from ewh_control.simulation.in_process import make_scenario, run_in_process  # noqa: E402
 from ewh_sim.datasets import HELDOUT_HOUSES  # noqa: E402
 
-# name -> (raise [K], draw [L], guard [kW]); the first is the shipped checkpoint's own
-VARIANTS = {"shipped (7 K, 20 L, 1.5 kW)": (7.0, 20.0, 1.5), "no floor": (0.0, 20.0, 1.5),
-            "7 K, 5 L": (7.0, 5.0, 1.5), "7 K, always (0 L)": (7.0, 0.0, 1.5),
-            "12 K, always (0 L)": (12.0, 0.0, 1.5)}
+# name -> (raise [K], draw [L], guard [kW], peak hours); the first is the shipped checkpoint's own
+VARIANTS = {"shipped (7 K, 20 L, 1.5 kW)": (7.0, 20.0, 1.5, 0), "no floor": (0.0, 20.0, 1.5, 0),
+            "7 K, 5 L": (7.0, 5.0, 1.5, 0), "7 K, always (0 L)": (7.0, 0.0, 1.5, 0),
+            "12 K, always (0 L)": (12.0, 0.0, 1.5, 0),
+            "7 K, 20 L, 1.5 kW, peaks 3 h": (7.0, 20.0, 1.5, 3)}
 
 
-def variant_checkpoint(folder: Path, floor: tuple[float, float, float]) -> str:
-    """A copy of the shipped checkpoint in `folder` with the floor (raise [K], draw [L], guard [kW])."""
-    arrays, meta = read_checkpoint(Path(SHIPPED_POLICY))
-    meta.pop("sha256")
-    meta["config"].update(comfort_floor_raise_c=floor[0], comfort_floor_draw_l=floor[1],
-                          comfort_floor_guard_kw=floor[2])
+def variant_checkpoint(folder: Path, floor: tuple[float, float, float, int]) -> str:
+    """A copy of the shipped checkpoint in `folder` with the floor (raise [K], draw [L], guard [kW],
+    peak hours)."""
     path = folder / f"{len(list(folder.iterdir()))}.safetensors"
-    save_checkpoint(path, {k: torch.from_numpy(a) for k, a in arrays.items()}, meta)
+    with_config(SHIPPED_POLICY, path, comfort_floor_raise_c=floor[0], comfort_floor_draw_l=floor[1],
+                comfort_floor_guard_kw=floor[2], comfort_floor_peak_hours=floor[3])
     return str(path)
 
 
@@ -79,9 +77,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--fleet-houses", type=int, default=300)
     p.add_argument("--houses", nargs="+", default=[f"house{i}" for i in range(1, 6)] + list(HELDOUT_HOUSES))
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="NAME",
+                   help=f"floors to run beside HC (default all: {', '.join(repr(v) for v in VARIANTS)})")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        checkpoints = {name: variant_checkpoint(Path(tmp), f) for name, f in VARIANTS.items()}
+        checkpoints = {name: variant_checkpoint(Path(tmp), VARIANTS[name]) for name in args.variants}
         print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
         print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
         print("\n".join(fleet_rows(args.fleet_houses, checkpoints)), flush=True)

@@ -72,6 +72,46 @@ def test_a_gap_in_the_readings_counts_as_no_draw_and_keeps_the_clock():
     assert floor.expected_l().tolist() == [0.0, 0.0]
 
 
+def _peak_floor(net_kw_now: float, month_now: int = 0):
+    """A peak_hours=2 floor that saw, a day ago, 3 kW of net load at steps 14-15 (the hours ahead
+    of step 105 hold yesterday's 10..16) and 0.2 kW elsewhere, the element always off, all in month 0."""
+    floor = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=1e9, peak_hours=2), TANK)
+    for k in range(105):
+        floor.observe(k, [60.0], [0], [3000.0 if k in (14, 15) else 200.0], 0)
+    floor.observe(105, [60.0], [0], [net_kw_now * 1000.0], month_now)
+    return floor
+
+
+def test_the_floor_heats_ahead_of_yesterdays_peak_hours_by_hand():
+    """3 kW + the 2.4 kW element = 5.4 kW tops the month's peak so far (yesterday's 3 kW, above
+    the 2.5 kW floor of Eq. 1): heat now, below T_min + raise, while heating now (0.05 + 2.4 kW)
+    stays within it; not where heating now itself would top it (0.7 + 2.4 kW), nor above T_min + raise."""
+    assert _peak_floor(0.05).peak_ahead_w()[0] == pytest.approx(3000.0)
+    assert _peak_floor(0.05).u([47.0], 45.0, [50.0]).tolist() == [1]
+    assert _peak_floor(0.05).u([50.1], 45.0, [50.0]).tolist() == [0]
+    assert _peak_floor(0.05).month_peak_w[0] == pytest.approx(3000.0)
+    assert _peak_floor(0.7).u([47.0], 45.0, [700.0]).tolist() == [0]
+
+
+def test_the_peak_floors_month_peak_is_the_agents_own_and_restarts_each_month():
+    """A step of 4 kW with the element on (6.4 kW) raises the month's peak above yesterday's 5.4 kW:
+    no more heating ahead of it, until the next month starts from the floor again."""
+    floor = _peak_floor(0.05)
+    floor.observe(106, [60.0], [1], [50.0], 0)  # step 105 ran with u = 1 at 0.05 kW: 2.45 kW
+    assert floor.month_peak_w[0] == pytest.approx(3000.0) and floor.u([47.0], 45.0, [50.0]).tolist() == [1]
+    floor.net_w[0, 106 % 96] = 4000.0  # step 106 had 4 kW
+    floor.observe(107, [60.0], [1], [50.0], 0)
+    assert floor.month_peak_w[0] == pytest.approx(6400.0)
+    assert floor.u([47.0], 45.0, [50.0]).tolist() == [0]
+    saved = floor.get_state()
+    floor.observe(108, [60.0], [0], [50.0], 1)  # a new month
+    assert floor.month_peak_w[0] == 0.0 and floor.u([47.0], 45.0, [50.0]).tolist() == [1]
+    floor.set_state(saved)
+    assert floor.month_peak_w[0] == pytest.approx(6400.0)
+    with pytest.raises(ValueError, match="net load"):
+        floor.observe(109, [60.0], [0])
+
+
 def test_the_env_runs_the_floor_from_the_tanks_own_readings():
     """The env's floor sees only mu: a 30 L draw at 01:00 yesterday calls for heat at 01:00 today."""
     n = 2 * 96

@@ -14,6 +14,7 @@ import pytest
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.experiment import fleet, fleet_sim
 from ewh_control.experiment import fleet_houses as fh
+from ewh_control.learning.checkpoint import with_config
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.learning.policy import PPOController
 from ewh_control.scoring.summary import summarize_arrays
@@ -260,6 +261,29 @@ def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
     assert _session(proc.pid) == []
 
 
+def test_the_comfort_floors_peak_trigger_runs_alike_in_the_fleet(tmp_path):
+    """The shipped actor behind a floor with the peak trigger (comfort_floor_peak_hours): the
+    batched year decides as the agent node's controller, house for house, and the trigger heats."""
+    days = 8
+    specs = _mixed_specs(3)
+    houses = [fh.build_house(3, s, days) for s in specs]
+    inputs = fleet_sim.prepare(houses, specs, days)
+    variant = tmp_path / "peaks.safetensors"
+    with_config(fleet_sim.SHIPPED_POLICY, variant, comfort_floor_peak_hours=3)
+    metrics, _ = fleet_sim.simulate(inputs, "shipped", str(variant))
+    shipped, _ = fleet_sim.simulate(inputs, "shipped")
+    catalogue = fh.tank_catalogue()
+    for i, (house, spec) in enumerate(zip(houses, specs)):
+        tank = catalogue[spec.tank]
+        env = EWHVecEnv([house], tank=tank, t_init_c=spec.t_init_c)
+        agent = PPOController(checkpoint=str(variant), volume_l=tank.volume_l, rated_power_w=tank.rated_power_w)
+        trace = run_controllers(env, [agent], days * 96)
+        s = summarize_arrays(house, {k: v[0] for k, v in trace.items()}, ComfortBand(), TariffParams(), tank)
+        assert (metrics["bill_eur"][i], metrics["cold_draws"][i]) == (s["bill_eur"]["total_eur"],
+                                                                        s["comfort_violations"]), i
+    assert metrics["ewh_kwh"].sum() != shipped["ewh_kwh"].sum()
+
+
 def test_the_shipped_learners_comfort_floor_acts_in_the_fleet(monkeypatch):
     """The batched year runs the shipped actor's comfort floor (the scalar equality above holds
     with it): switched off, the same houses heat less and draw colder."""
@@ -269,7 +293,7 @@ def test_the_shipped_learners_comfort_floor_acts_in_the_fleet(monkeypatch):
     with_floor, _ = fleet_sim.simulate(inputs, "shipped")
     arrays = fleet_sim.actor_arrays(fleet_sim.SHIPPED_POLICY)
     assert arrays[-1][0] > 0  # the shipped checkpoint has a floor
-    monkeypatch.setattr(fleet_sim, "actor_arrays", lambda _: (*arrays[:-1], np.zeros(3)))
+    monkeypatch.setattr(fleet_sim, "actor_arrays", lambda _: (*arrays[:-1], np.zeros(5)))
     without, _ = fleet_sim.simulate(inputs, "shipped")
     assert with_floor["ewh_kwh"].sum() > without["ewh_kwh"].sum()
     assert with_floor["cold_draws"].sum() <= without["cold_draws"].sum()

@@ -270,7 +270,8 @@ def test_pretraining_keeps_the_expert_hours_one_output_layer_and_the_test_year_p
         assert torch.equal(w, w[:, :1].expand_as(w)) == shared, name
 
 
-def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path):
+@pytest.mark.parametrize("peak_hours", [0, 3])
+def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path, peak_hours):
     """A checkpoint trained with the comfort floor, its actor then silenced (asks for heat never,
     so every heating is the floor's or the backup's): the `ppo` controller (numpy, greedy, its own
     draw estimate from the readings) decides as the trainer's greedy run, one for one, and the
@@ -281,7 +282,8 @@ def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_control
     from ewh_sim.comfort import ComfortBand
     from ewh_sim.datasets import builtin_house
 
-    cfg = dataclasses.replace(CFG, comfort_floor_raise_c=8.0, comfort_floor_draw_l=5.0)
+    cfg = dataclasses.replace(CFG, comfort_floor_raise_c=8.0, comfort_floor_draw_l=5.0,
+                              comfort_floor_peak_hours=peak_hours)
     run = RunSpec(run_dir=str(tmp_path), seeds=(0,), test_houses=("house5",), days=3)
     train(cfg, run, progress=False)
     tensors, meta = load_checkpoint(tmp_path / PRETRAINED)

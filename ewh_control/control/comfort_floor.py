@@ -14,6 +14,13 @@ none): over a step the mean temperature mu (Eq. 7) changes by
 drawn at the tap in the step just past follow from two readings of mu and the command. A day of
 those estimates is kept per house; the draws of the coming hour a day ago are the forecast
 (persistence). The trainer and the agent node run the same code (N houses at once, or one).
+
+Peaks (`peak_hours`, issue #24): the learner lets the tank run down to T_min, and the backup H
+then heats whenever T_b gets there, often in the evening on top of the household's highest load,
+which sets the month's peak (Eq. 1). With `peak_hours` the floor also heats ahead of the hours
+whose net load a day ago, with the element on, would top the month's peak so far (floored at
+2.5 kW, Eq. 1), while heating now does not: the tank then rides through those hours on its own
+heat. The month's peak is the agent's own figure (net load + u_prev x rated power per step).
 """
 
 from __future__ import annotations
@@ -23,9 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ewh_sim.tank import TankParams, heat_capacity_j_per_k
+from tariff_monitor.tariff import TariffParams
 
 QUARTERS_PER_DAY = 96
 HOUR_STEPS = 4
+PEAK_FLOOR_W = TariffParams().peak_floor_kw * 1000.0  # Eq. 1: a month's peak counts at least this
 
 
 def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np.ndarray:
@@ -45,11 +54,12 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 
 @dataclass(frozen=True)
 class FloorParams:
-    """PPOConfig.comfort_floor_raise_c / comfort_floor_draw_l / comfort_floor_guard_kw."""
+    """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew a day ago that call for the floor
-    guard_kw: float = np.inf   # no floor heating in a step whose net household load exceeds this
+    guard_kw: float = np.inf   # no floor heating for draws in a step whose net household load exceeds this
+    peak_hours: int = 0        # heat ahead of these coming hours' peaks a day ago (0: off; module doc)
 
 
 class ComfortFloor:
@@ -65,17 +75,36 @@ class ComfortFloor:
         self.slot_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)     # the step each slot holds
         self.last_mu_c = np.full(n, np.nan)        # mu at the last observed step's start
         self.step = -1                             # that step's number: the step about to run
+        # peak_hours: each step's observed net load (slot step % 96), the month's peak so far
+        self.net_w = np.zeros((n, QUARTERS_PER_DAY))
+        self.net_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)
+        self.month_peak_w = np.zeros(n)
+        self.month = np.full(n, -1, dtype=np.int64)  # each house's local month (year * 12 + month - 1) of `step`
 
-    def observe(self, step: int, t_mean_c, u_prev) -> None:
+    def observe(self, step: int, t_mean_c, u_prev, net_load_w=None, month=-1) -> None:
         """The readings at the start of step `step`: mu now and the command applied during the step
-        before (its draw is estimated only if that step's start was observed too)."""
-        if self.params.raise_c <= 0:
+        before (its draw is estimated only if that step's start was observed too); with peak_hours
+        also this step's net load P_D - P_PV [W] and its local month (mdp.month_calendar's key)."""
+        p = self.params
+        if p.raise_c <= 0:
             return
         mu = np.asarray(t_mean_c, dtype=float)
-        if step - 1 == self.step:
+        previous = step - 1 == self.step
+        if previous:
             slot = (step - 1) % QUARTERS_PER_DAY
             self.drawn_l[:, slot] = np.nan_to_num(tap_litres_drawn(self.last_mu_c, mu, u_prev, self.tank))
             self.slot_step[slot] = step - 1
+        if p.peak_hours > 0:
+            if net_load_w is None:
+                raise ValueError("the comfort floor's peak_hours needs each step's net load and month")
+            if previous:  # the step just past: its net load with the element as commanded (Eq. 5)
+                offtake_w = self.net_w[:, slot] + np.asarray(u_prev, dtype=float) * self.tank.rated_power_w
+                self.month_peak_w = np.maximum(self.month_peak_w, offtake_w)
+            month = np.broadcast_to(np.asarray(month, dtype=np.int64), self.month.shape)
+            self.month_peak_w = np.where(month == self.month, self.month_peak_w, 0.0)
+            self.month = month.copy()
+            self.net_w[:, step % QUARTERS_PER_DAY] = np.asarray(net_load_w, dtype=float)
+            self.net_step[step % QUARTERS_PER_DAY] = step
         self.last_mu_c, self.step = mu.copy(), step
 
     def expected_l(self) -> np.ndarray:
@@ -86,6 +115,16 @@ class ComfortFloor:
         held = self.slot_step[slots] == steps
         return self.drawn_l[:, slots[held]].sum(axis=1)
 
+    def peak_ahead_w(self) -> np.ndarray:
+        """The highest net load [W] of the coming peak_hours a day ago (steps k-95 .. k-96+4h for
+        the step k about to run; -inf where none was observed)."""
+        steps = self.step - QUARTERS_PER_DAY + 1 + np.arange(self.params.peak_hours * HOUR_STEPS)
+        slots = steps % QUARTERS_PER_DAY
+        held = slots[self.net_step[slots] == steps]
+        if held.size == 0:
+            return np.full(self.net_w.shape[0], -np.inf)
+        return self.net_w[:, held].max(axis=1)
+
     def u(self, t_backup_c, t_min_c: float, net_load_w) -> np.ndarray:
         """1 where the floor asks for heat this step (ORed into the policy's proposal; the backup H
         of Eq. 10 keeps the last word), else 0; int8, one per house. Call after observe()."""
@@ -93,13 +132,21 @@ class ComfortFloor:
         if p.raise_c <= 0:
             return np.zeros(self.drawn_l.shape[0], dtype=np.int8)
         low = np.asarray(t_backup_c, dtype=float) < t_min_c + p.raise_c
-        calm = np.asarray(net_load_w, dtype=float) <= p.guard_kw * 1000.0
-        return (low & calm & (self.expected_l() >= p.draw_l)).astype(np.int8)
+        net = np.asarray(net_load_w, dtype=float)
+        want = (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
+        if p.peak_hours > 0:
+            level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)
+            element_w = self.tank.rated_power_w
+            want |= (net + element_w <= level_w) & (self.peak_ahead_w() + element_w > level_w)
+        return (low & want).astype(np.int8)
 
     def get_state(self) -> dict[str, np.ndarray]:
-        return {"drawn_l": self.drawn_l.copy(), "slot_step": self.slot_step.copy(),
-                "last_mu_c": self.last_mu_c.copy(),
-                "step": np.array([self.step], dtype=np.int64)}
+        out = {"drawn_l": self.drawn_l.copy(), "slot_step": self.slot_step.copy(),
+               "last_mu_c": self.last_mu_c.copy(), "step": np.array([self.step], dtype=np.int64)}
+        if self.params.peak_hours > 0:
+            out.update(net_w=self.net_w.copy(), net_step=self.net_step.copy(),
+                       month_peak_w=self.month_peak_w.copy(), month=self.month.copy())
+        return out
 
     def set_state(self, saved: dict[str, np.ndarray]) -> None:
         if tuple(saved["drawn_l"].shape) != self.drawn_l.shape:
@@ -109,3 +156,8 @@ class ComfortFloor:
         self.slot_step = np.array(saved["slot_step"], dtype=np.int64)
         self.last_mu_c = np.array(saved["last_mu_c"], dtype=float)
         self.step = int(saved["step"][0])
+        if self.params.peak_hours > 0:
+            self.net_w = np.array(saved["net_w"], dtype=float)
+            self.net_step = np.array(saved["net_step"], dtype=np.int64)
+            self.month_peak_w = np.array(saved["month_peak_w"], dtype=float)
+            self.month = np.array(saved["month"], dtype=np.int64)

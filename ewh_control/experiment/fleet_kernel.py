@@ -8,8 +8,8 @@ controllers' act():
      asks 1 where P(u=1) >= 0.5, its forward pass (Eq. 16 inputs, ewh_control.learning.
      numpy_policy) in float32 as NumpyPolicy computes it, for all the houses of the step at
      once (vectorised over the houses, each house's operations in the same order), ORed with
-     its comfort floor (ewh_control.control.comfort_floor, the same float64 operations) when
-     it has one;
+     its comfort floor (ewh_control.control.comfort_floor, the same float64 operations, the
+     draw and the peak triggers) when it has one;
   2. the backup H (Eq. 10) on T_b decides the applied u;
   3. ewh_sim.tank_kernel.step_tanks, the plant's own compiled step, per tank size (houses of a
      chunk are grouped by tank size, each group with its TankParams' coefficients);
@@ -113,8 +113,8 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     per row [C]) for load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
     pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV). The actor's
-    comfort floor: floor = (raise [K], tap litres, guard [W]), off at raise 0; est (G, 6) per tank
-    group as _tap_litres takes it."""
+    comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W]),
+    off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
     n_steps, n = load.shape
     t_top = t_init.copy()
     t_bot = t_init.copy()
@@ -133,6 +133,9 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     floor_on = kind == ACTOR and floor[0] > 0.0
     drawn = np.zeros((n, 96))        # the floor's day of estimated tap litres, slot = step % 96
     last_mu = np.empty(n)
+    peak_steps = int(floor[3]) * 4   # the peak trigger: the day's net loads, the month's own peak
+    net_day = np.zeros((n, 96))
+    floor_peak, floor_month = np.zeros(n), np.full(n, -1, np.int64)
     z, h1, h2 = np.empty((w0.shape[0], n), np.float32), np.empty((w0.shape[1], n), np.float32), \
         np.empty((w1.shape[1], n), np.float32)
     acc, logit = np.empty(n, np.float32), np.empty(n, np.float32)
@@ -167,15 +170,34 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
             else:
                 u = int(u_actor[i])
                 if floor_on:
+                    element = est[group[i], 2]
                     if k > 0:
                         drawn[i, (k - 1) % 96] = _tap_litres(last_mu[i], t_mean[i], u_prev[i], est[group[i]])
+                        if peak_steps > 0:  # the step just past, with the element as commanded
+                            offtake = net_day[i, (k - 1) % 96] + float(u_prev[i]) * element
+                            if offtake > floor_peak[i]:
+                                floor_peak[i] = offtake
                     last_mu[i] = t_mean[i]
+                    now = load[k, i] - pv[i]
+                    if peak_steps > 0:
+                        if mo != floor_month[i]:
+                            floor_peak[i] = 0.0
+                            floor_month[i] = mo
+                        net_day[i, k % 96] = now
                     expected = 0.0
                     for j in range(4):  # the coming hour a day ago: steps k-96 .. k-93
                         if k - 96 + j >= 0:
                             expected += drawn[i, (k - 96 + j) % 96]
-                    if (t_b < t_min + floor[0] and load[k, i] - pv[i] <= floor[2]
-                            and expected >= floor[1]):
+                    want = now <= floor[2] and expected >= floor[1]
+                    if peak_steps > 0 and not want:
+                        level = floor_peak[i] if floor_peak[i] > floor[4] else floor[4]
+                        if now + element <= level:
+                            ahead = -np.inf  # the coming peak hours a day ago: steps k-95 ..
+                            for j in range(1, peak_steps + 1):
+                                if k - 96 + j >= 0 and net_day[i, (k - 96 + j) % 96] > ahead:
+                                    ahead = net_day[i, (k - 96 + j) % 96]
+                            want = ahead + element > level
+                    if t_b < t_min + floor[0] and want:
                         u = 1
             if t_b <= t_min:  # the backup H, Eq. 10
                 u = 1

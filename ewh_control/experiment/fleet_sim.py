@@ -15,6 +15,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
+from ewh_control.control.comfort_floor import PEAK_FLOOR_W
 from ewh_control.control.decision import Observation
 from ewh_control.control.rules import RuleBasedController
 from ewh_control.experiment import fleet_houses as fh
@@ -84,7 +85,8 @@ def kernel_actor(p):
         bq = np.repeat(b2[0, 0][None, :], 96, axis=0)
         mix = np.ones((96, 1), np.float32)
     arrays = [np.ascontiguousarray(a, dtype=np.float32) for a in (w0, b0, w1, b1, wq, bq, mix)]
-    floor = np.array([p.floor.raise_c, p.floor.draw_l, p.floor.guard_kw * 1000.0])
+    floor = np.array([p.floor.raise_c, p.floor.draw_l, p.floor.guard_kw * 1000.0, p.floor.peak_hours,
+                      PEAK_FLOOR_W])
     return (*arrays, p.kind == "expert", p.n_inputs == 6, floor)
 
 

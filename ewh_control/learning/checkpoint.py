@@ -50,9 +50,23 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
 
 def save_checkpoint(path: Path, tensors: dict, meta: dict) -> None:
     """Write torch `tensors` atomically: a temporary file in the same directory, fsync, os.replace."""
-    arrays = {k: v.detach().contiguous().numpy() for k, v in tensors.items()}
+    _save_arrays(path, {k: v.detach().contiguous().numpy() for k, v in tensors.items()}, meta)
+
+
+def _save_arrays(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     header = {"ewh_control": json.dumps({**meta, "sha256": _digest(arrays)}, sort_keys=True)}
     write_atomically(path, save(arrays, metadata=header))
+
+
+def with_config(src: str | Path, dst: str | Path, **changes) -> None:
+    """A copy of checkpoint `src` at `dst`, the same weights under a config with `changes` (PPOConfig
+    fields that do not shape the weights, e.g. the comfort floor's): to run a trained actor
+    behind another floor (bench/floor_variants.py)."""
+    arrays, meta = read_checkpoint(Path(src))
+    meta.pop("sha256")
+    PPOConfig(**{**meta["config"], **changes})  # refuses an unknown field or a bad value
+    meta["config"] = {**meta["config"], **changes}
+    _save_arrays(Path(dst), arrays, meta)
 
 
 def read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:

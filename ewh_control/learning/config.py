@@ -69,15 +69,19 @@ class PPOConfig:
     # Comfort floor (0 = off; control.comfort_floor): heat while T_b < T_min + comfort_floor_raise_c
     # [K] if the coming hour drew >= comfort_floor_draw_l tap litres a day ago, as estimated from
     # the tank's heat balance (the agent node runs it too), unless the step's net household load
-    # exceeds comfort_floor_guard_kw; the backup H stays last.
+    # exceeds comfort_floor_guard_kw; the backup H stays last. With comfort_floor_peak_hours > 0
+    # it also heats (below the same T_min + raise) ahead of the coming hours whose net load a day
+    # ago, with the element on, would top the month's peak so far, where heating now does not.
     comfort_floor_raise_c: float = 0.0
     comfort_floor_draw_l: float = 20.0
     comfort_floor_guard_kw: float = float("inf")
+    comfort_floor_peak_hours: int = 0
 
     @property
     def floor(self) -> FloorParams:
         """The comfort floor's parameters (control.comfort_floor.FloorParams)."""
-        return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw)
+        return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw,
+                           self.comfort_floor_peak_hours)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -93,6 +97,8 @@ class PPOConfig:
                 and self.comfort_floor_guard_kw > 0):
             raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0, "
                              "comfort_floor_guard_kw > 0")
+        if not 0 <= self.comfort_floor_peak_hours <= 23:
+            raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

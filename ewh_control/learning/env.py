@@ -101,7 +101,7 @@ class EWHVecEnv:
         self.f_e = np.stack([f[0] for f in features])[rows]
         self.f_p_w = np.stack([f[1] for f in features])[rows]
         self.quarter = np.stack(quarters)[rows]
-        if self.tracks_peak:
+        if self.tracks_peak or floor.peak_hours > 0:  # the local month of every step
             months = {(h.start_s, h.step_s): month_calendar(self.stamp_s[np.flatnonzero(rows == r)[0]])
                       for r, h in enumerate(distinct)}
             self.month = np.stack([months[(h.start_s, h.step_s)][0] for h in distinct])[rows]
@@ -122,8 +122,17 @@ class EWHVecEnv:
         self.month_peak_w = np.zeros(self.n)  # the month's highest offtake so far
         self.peak_month = np.full(self.n, -1, dtype=np.int64)
         self.floor = ComfortFloor(self.n, self.floor_params, self.tank_params)
-        self.floor.observe(0, self.tank.t_mean_c, np.zeros(self.n))
+        self._observe_floor(np.zeros(self.n))
         return self.state()
+
+    def _observe_floor(self, u_prev: np.ndarray) -> None:
+        """The comfort floor's readings at the start of step k, as the agent node has them."""
+        i = self.data_index
+        if self.floor_params.peak_hours > 0:
+            self.floor.observe(self.k, self.tank.t_mean_c, u_prev, self.load_w[:, i] - self.pv_w[:, i],
+                               self.month[:, i])
+        else:
+            self.floor.observe(self.k, self.tank.t_mean_c, u_prev)
 
     @property
     def data_index(self) -> int:
@@ -163,7 +172,7 @@ class EWHVecEnv:
         self.k += 1
         self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
                                            axis=1)
-        self.floor.observe(self.k, self.tank.t_mean_c, u)
+        self._observe_floor(u)
         end = np.full(self.n, i == self.n_steps - 1)
         return StepOutput(reward_kw=r, u=u, p_ewh_w=result.p_el_w, t_outlet_c=result.t_outlet_c,
                           cold_draw=cold, episode_end=end)

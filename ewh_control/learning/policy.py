@@ -12,7 +12,7 @@ import numpy as np
 
 from ewh_control.control.comfort_floor import ComfortFloor
 from ewh_control.control.decision import Observation
-from ewh_control.learning.mdp import local_quarter
+from ewh_control.learning.mdp import local_quarter, month_calendar
 from ewh_sim.tank import TankParams
 
 POLICIES = Path(__file__).resolve().parent / "policies"
@@ -33,8 +33,9 @@ class PPOController:
 
     A checkpoint trained with the comfort floor (PPOConfig.comfort_floor_raise_c) runs it too, as
     the trainer does: the floor estimates each step's tap draw from the mean temperature's heat
-    balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of yesterday's draws;
-    a step missing from the stamps counts as one without a draw.
+    balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of yesterday's draws
+    (and, with comfort_floor_peak_hours, of yesterday's peaks: the month's peak from the readings'
+    net load and u_prev x `rated_power_w`); a step missing from the stamps counts as one without a draw.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
     (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes
@@ -108,7 +109,12 @@ class PPOController:
         floor = self._floor
         if floor.params.raise_c <= 0:
             return 0
-        floor.observe(round(obs.stamp_s / floor.tank.step_s), np.array([obs.t_mean_c]), np.array([obs.u_prev]))
+        step = round(obs.stamp_s / floor.tank.step_s)
+        if floor.params.peak_hours > 0:  # the month's peak: the agent's own net load and commands
+            floor.observe(step, np.array([obs.t_mean_c]), np.array([obs.u_prev]),
+                          np.array([obs.load_w - obs.pv_w]), month_calendar(obs.stamp_s, self.timezone)[0])
+        else:
+            floor.observe(step, np.array([obs.t_mean_c]), np.array([obs.u_prev]))
         return int(floor.u(np.array([obs.t_backup_c]), self._policy.t_min_c,
                            np.array([obs.load_w - obs.pv_w]))[0])
 
