@@ -29,6 +29,7 @@ import pandas as pd
 import pytest
 
 from ewh_control.experiment import grid as experiment
+from ewh_control.learning.checkpoint import CheckpointError
 from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffParams
 
@@ -255,6 +256,17 @@ def test_work_dir_of_another_configuration_is_refused(grid, tmp_path):
         experiment.run_grid("quick", tmp_path / "report", tmp_path, jobs=2)
     assert (tmp_path / "config.json").read_text() == stored
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
+
+
+def test_a_cached_training_of_other_options_is_refused_by_name(grid, tmp_path, monkeypatch):
+    """A change to one actor's PPOConfig (here the shipped learner's floor) does not reuse its
+    cached run: the grid names the run folder to remove; the unchanged config reuses it."""
+    _, work, _ = grid
+    shutil.copytree(work / "train" / "shipped", tmp_path / "train" / "shipped")
+    assert experiment._train_job("shipped", PRESET, str(tmp_path), None) == str(tmp_path / "train" / "shipped")
+    monkeypatch.setitem(experiment.ACTORS, "shipped", {**experiment.ACTORS["shipped"], "comfort_floor_peak_hours": 2})
+    with pytest.raises(CheckpointError, match=r"comfort_floor_peak_hours.*remove .*train/shipped to train it again"):
+        experiment._train_job("shipped", PRESET, str(tmp_path), None)
 
 
 # --- The grid on Ray -----------------------------------------------------------------------

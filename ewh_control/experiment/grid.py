@@ -51,7 +51,7 @@ from ewh_control.learning.config import SHIPPED_LEVERS
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
-from ewh_control.learning.train import FINAL, PRETRAINED, Progress, RunSpec, train
+from ewh_control.learning.train import FINAL, PRETRAINED, Progress, RunSpec, check_finished_run, train
 from ewh_control.planning.mpc import MPCController
 from ewh_control.planning.optimum import SOLVER_DEFAULTS
 from ewh_control.scoring.summary import summarize_arrays
@@ -168,9 +168,14 @@ def _train_job(controller: str, preset: Preset, work: str, position: int | None)
     """Every seed of one actor, pre-trained and tested in one vectorised batch (the trainer's);
     its own bar at terminal line `position`, none when None (a Ray worker's, not the driver's)."""
     run_dir = Path(work) / "train" / RUN_DIRS[controller]
-    if not (run_dir / "results.json").exists():
-        spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.test_houses(controller),
-                       days=preset.days)
+    spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.test_houses(controller),
+                   days=preset.days)
+    if (run_dir / "results.json").exists():  # cached: only if trained as this grid would train it
+        try:
+            check_finished_run(run_dir, actor_config(controller, preset), spec)
+        except CheckpointError as err:
+            raise CheckpointError(f"{err} (remove {run_dir} to train it again)") from None
+    else:
         progress = Progress(enabled=position is not None, position=position or 0,
                             label=f"{RUN_DIRS[controller]} ")
         train(actor_config(controller, preset), spec, progress=progress)
@@ -395,6 +400,10 @@ def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: Tar
                     if f.name not in ("pv_forecast", "house") and f.default is not MISSING}}
 
 
+def _without_ppo(config: dict) -> dict:
+    return {k: v for k, v in config.items() if k != "ppo"}
+
+
 def grid_jobs(preset: Preset, work: str, trainer_bars: bool) -> list[tuple]:
     """(job function, args) of every independent piece of the grid: the baselines (seconds)
     first, then the longest. One training per actor, not per seed: the trainer steps every seed
@@ -427,7 +436,9 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2, executor: s
     work.mkdir(parents=True, exist_ok=True)
     config = grid_config(preset_name, preset, band, tariff, tank)
     stored = work / "config.json"
-    if stored.exists() and json.loads(stored.read_text()) != json.loads(json.dumps(config)):
+    # Each actor's training checks its own PPOConfig (_train_job), so one actor's new options
+    # retrain that actor alone; everything else must be as stored.
+    if stored.exists() and _without_ppo(json.loads(stored.read_text())) != _without_ppo(json.loads(json.dumps(config))):
         raise SystemExit(f"error: {stored} was written by another grid configuration; "
                          f"use another --work directory or delete it")
     write_atomically(stored, json.dumps(config, indent=1))

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController
-from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from ewh_control.learning.env import EWHVecEnv, actor_input, comfort_floor, new_trace, record_step, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
@@ -74,11 +74,19 @@ def _check_compatible(path: Path, meta: dict, cfg: PPOConfig, run: RunSpec | Non
     if run is not None:
         expected["run"] = _run_key(run)
     for key, value in expected.items():
-        stored = meta[key]
+        # a field added since the file was written is at its default there (every lever's default
+        # is the paper's, the behaviour before the field existed)
+        stored = {**asdict(PPOConfig()), **meta[key]} if key == "config" else meta[key]
         diff = sorted(k for k in set(value) | set(stored) if value.get(k) != stored.get(k))
         if diff:
             raise CheckpointError(f"{path}: written by a run with other {key} values for {diff}; "
                                   f"use another --run-dir or the same options")
+
+
+def check_finished_run(run_dir: Path, cfg: PPOConfig, run: RunSpec) -> None:
+    """CheckpointError unless the finished run in `run_dir` was trained with `cfg` and `run`: a
+    cached result of other options must not stand for these (the experiment grid's cache)."""
+    _check_compatible(run_dir / FINAL, read_checkpoint(run_dir / FINAL)[1], cfg, run)
 
 
 def _run_key(run: RunSpec) -> dict:
