@@ -6,7 +6,7 @@ project's load model (ewh_sim.load) scaled to a larger yearly energy, and more h
 (ewh_sim.dhw, DHWcalc-style). They are built on the fly from seeds, nothing is downloaded.
 
 Usage: .venv/bin/python bench/optimum_gap.py --house house1 public-r12 [--days 365] [--first-day 0]
-       [--mpc] [--cache DIR]
+       [--mpc] [--no-optimum] [--cache DIR]
 (prints one line per house and controller; asserts nothing)
 """
 
@@ -66,24 +66,29 @@ def main() -> None:
     p.add_argument("--days", type=int, default=365)
     p.add_argument("--first-day", type=int, default=0)
     p.add_argument("--mpc", action="store_true", help="also run MPC (persistence) through the env")
+    p.add_argument("--no-optimum", action="store_true",
+                   help="only HC (and MPC): the optimum takes minutes of CPU per house-year")
     p.add_argument("--cache", type=Path, help="the optimum's cache (default: none)")
     args = p.parse_args()
     band, tank, tariff = ComfortBand(), TankParams(), TariffParams()
     for name in args.house:
         full = public_house(name) if name in PUBLIC else load_house(name, days=args.first_day + args.days)
         house = full.window(args.first_day * 96, args.days * 96)
-        opt = solve_cached(house, args.cache)
+        opt = None if args.no_optimum else solve_cached(house, args.cache)
         ctrls = [HysteresisController()] + ([MPCController()] if args.mpc else [])
         env = EWHVecEnv([house] * len(ctrls), tank=tank, band=band)
         trace = run_controllers(env, ctrls, env.n_steps)
-        rows = {"optimum": opt.realised}
+        rows = {} if opt is None else {"optimum": opt.realised}
         for i, c in enumerate(ctrls):
             rows[c.name] = score(house, {k: v[i] for k, v in trace.items()}, band, tariff, tank)
         hc_cold = rows["hc"]["comfort_violations"]
-        d = opt.bound_detail
-        print(f"{name}: optimum {opt.realised_eur:.2f} EUR, bound {opt.bound_eur:.2f} EUR (LP {d['lp_eur']:.2f}, "
-              f"Lagrangian {d['lagrangian_eur']:.2f}), gap {100 * opt.gap:.2f} %, cold draws "
-              f"{opt.realised['comfort_violations']} (HC {hc_cold}), {opt.cpu_s:.0f} s CPU", flush=True)
+        if opt is None:
+            print(f"{name}:", flush=True)
+        else:
+            d = opt.bound_detail
+            print(f"{name}: optimum {opt.realised_eur:.2f} EUR, bound {opt.bound_eur:.2f} EUR (LP {d['lp_eur']:.2f}, "
+                  f"Lagrangian {d['lagrangian_eur']:.2f}), gap {100 * opt.gap:.2f} %, cold draws "
+                  f"{opt.realised['comfort_violations']} (HC {hc_cold}), {opt.cpu_s:.0f} s CPU", flush=True)
         for label, row in rows.items():
             peaks = ", ".join(f"{m} {kw:.2f}" for m, kw in row["monthly_peaks_kw"])
             print(f"  {label:8s} {row['bill_eur']['total_eur']:8.2f} EUR  MMP {row['mmp_kw']:.3f} kW  cold draws "
