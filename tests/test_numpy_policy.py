@@ -166,7 +166,8 @@ def test_the_launcher_running_the_shipped_policy_loads_no_torch(ros_domain, tmp_
 
 def test_the_default_is_the_shipped_learner_and_the_papers_actor_when_learning_online():
     """The agent's default checkpoint was trained with learning.config.SHIPPED_LEVERS (net load in
-    the actor, comfort floor), one agent per grid seed; online learning starts from the paper's."""
+    the actor, comfort floor with its peak trigger), one agent per grid seed; online learning
+    starts from the paper's."""
     from ewh_control.learning.config import SHIPPED_LEVERS
     from ewh_control.learning.policy import PPOController
 
@@ -175,4 +176,5 @@ def test_the_default_is_the_shipped_learner_and_the_papers_actor_when_learning_o
     assert {k: meta["config"][k] for k in SHIPPED_LEVERS} == SHIPPED_LEVERS
     policy = load_numpy_policy(SHIPPED_POLICY)
     assert policy.n_inputs == 6 and policy.floor.raise_c == SHIPPED_LEVERS["comfort_floor_raise_c"]
+    assert policy.floor.peak_hours == SHIPPED_LEVERS["comfort_floor_peak_hours"]
     assert PPOController(learn_online=True).checkpoint == PAPER_POLICY
