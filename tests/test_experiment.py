@@ -264,7 +264,9 @@ def test_a_cached_training_of_other_options_is_refused_by_name(grid, tmp_path, m
     _, work, _ = grid
     shutil.copytree(work / "train" / "shipped", tmp_path / "train" / "shipped")
     assert experiment._train_job("shipped", PRESET, str(tmp_path), None) == str(tmp_path / "train" / "shipped")
-    monkeypatch.setitem(experiment.ACTORS, "shipped", {**experiment.ACTORS["shipped"], "comfort_floor_peak_hours": 2})
+    shipped = experiment.ACTORS["shipped"]
+    monkeypatch.setitem(experiment.ACTORS, "shipped",
+                        {**shipped, "comfort_floor_peak_hours": shipped.get("comfort_floor_peak_hours", 0) + 1})
     with pytest.raises(CheckpointError, match=r"comfort_floor_peak_hours.*remove .*train/shipped to train it again"):
         experiment._train_job("shipped", PRESET, str(tmp_path), None)
 

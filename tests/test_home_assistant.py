@@ -274,10 +274,12 @@ def test_bridge_announces_itself_to_home_assistant_and_honours_the_pause_switch(
         switch = next(p for p in configs.values() if p["_component"] == "switch")
         home.client.publish(switch["command_topic"], switch.get("payload_on", "ON"), qos=1)
         wait_for("the paused relay on", lambda: heater.relay == 1 and state("command_reason") == "paused")
-        assert state("agent_paused") == switch.get("state_on", "ON") and state("relay_command") == "ON"
+        # each state has its own topic and the bridge's tick: wait for it, do not race it
+        wait_for("the switch's state on", lambda: state("agent_paused") == switch.get("state_on", "ON")
+                 and state("relay_command") == "ON", 5)
         home.client.publish(switch["command_topic"], switch.get("payload_off", "OFF"), qos=1)
         wait_for("the agent's command again", lambda: heater.relay == 0 and state("command_reason") == "policy")
-        assert state("agent_paused") == "OFF"
+        wait_for("the switch's state off", lambda: state("agent_paused") == "OFF", 5)
 
         command.update(u=1.0, u_policy=0.0)         # the agent's own backup (Eq. 10) overrode its policy
         wait_for("reason backup", lambda: heater.relay == 1 and state("command_reason") == "backup")

@@ -76,6 +76,9 @@ class PPOConfig:
     comfort_floor_draw_l: float = 20.0
     comfort_floor_guard_kw: float = float("inf")
     comfort_floor_peak_hours: int = 0
+    # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
+    # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
+    teacher_epochs: int = 0
 
     @property
     def floor(self) -> FloorParams:
@@ -97,6 +100,8 @@ class PPOConfig:
                 and self.comfort_floor_guard_kw > 0):
             raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0, "
                              "comfort_floor_guard_kw > 0")
+        if self.teacher_epochs < 0:
+            raise ValueError(f"teacher_epochs must be >= 0, got {self.teacher_epochs}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):

@@ -38,6 +38,7 @@ from ewh_control.learning.env import EWHVecEnv, actor_input, comfort_floor, new_
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
 from ewh_control.learning.rollout import RolloutBuilder, agent_view
+from ewh_control.learning.teacher import imitate, teacher_samples
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffMeter
@@ -269,6 +270,16 @@ def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Ph
     return phase, agents
 
 
+def _teach(ppo: PPO, cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> None:
+    """Behaviour cloning of the optimum before pre-training (PPOConfig.teacher_epochs); the
+    optimum of the training house is cached in RUN_DIR/teacher (planning.optimum's cache)."""
+    house = builtin_house(run.train_house, days=run.days)
+    x, u = teacher_samples(house, cfg, band, Path(run.run_dir) / "teacher")
+    agree = imitate(ppo, x, u, cfg.teacher_epochs, seed=run.seeds[0])
+    print(f"teacher: the actors take the optimum's command in {100 * agree.min():.1f}-"
+          f"{100 * agree.max():.1f} % of the free states of {run.train_house}", file=sys.stderr)
+
+
 def hc_cold_draw_rate(house, band: ComfortBand) -> float:
     """HC's cold-draw steps per step over one data year of `house` (PPO-Lagrangian's yardstick);
     at least one per year, so the target stays positive on a house where HC is never cold."""
@@ -394,6 +405,8 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
     else:
         if stored is not None and stored[1]["phase"] == "pretrain":
             pretrain.restore(ckpt, *stored)
+        elif cfg.teacher_epochs > 0:  # a fresh start: the actor first imitates the optimum
+            _teach(pretrain.ppo, cfg, run, band)
         if not _run_phase(pretrain, cfg, run, band, agents, progress, budget):
             return None
         save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
