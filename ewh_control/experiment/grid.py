@@ -168,17 +168,16 @@ def _train_job(controller: str, preset: Preset, work: str, position: int | None)
     """Every seed of one actor, pre-trained and tested in one vectorised batch (the trainer's);
     its own bar at terminal line `position`, none when None (a Ray worker's, not the driver's)."""
     run_dir = Path(work) / "train" / RUN_DIRS[controller]
+    cfg = actor_config(controller, preset)
     spec = RunSpec(run_dir=str(run_dir), seeds=preset.seeds, test_houses=preset.test_houses(controller),
                    days=preset.days)
     if (run_dir / "results.json").exists():  # cached: only if trained as this grid would train it
-        try:
-            check_finished_run(run_dir, actor_config(controller, preset), spec)
-        except CheckpointError as err:
-            raise CheckpointError(f"{err} (remove {run_dir} to train it again)") from None
+        check_finished_run(run_dir, cfg, spec, hint=f"remove {run_dir} to train it again")
     else:
         progress = Progress(enabled=position is not None, position=position or 0,
                             label=f"{RUN_DIRS[controller]} ")
-        train(actor_config(controller, preset), spec, progress=progress)
+        teacher = _house_optimum(spec.train_house, preset, work).u if cfg.teacher_epochs > 0 else None
+        train(cfg, spec, progress=progress, teacher_schedule=teacher)
     return str(run_dir)
 
 
@@ -202,11 +201,16 @@ def _baseline_job(preset: Preset, work: str) -> str:
 
 
 def _optimum_job(house: str, preset: Preset, work: str) -> str:
-    """The house's optimum into the cache WORK/optimum (nothing to do when the key is there)."""
+    _house_optimum(house, preset, work)
+    return house
+
+
+def _house_optimum(house: str, preset: Preset, work: str):
+    """The house's optimum from the cache WORK/optimum, solved into it when its key is not there
+    (the yardstick rows, and the teacher's schedule of the training house)."""
     from ewh_control.planning.optimum import solve_cached
 
-    solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR)
-    return house
+    return solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR)
 
 
 class _Timed:
@@ -400,10 +404,6 @@ def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: Tar
                     if f.name not in ("pv_forecast", "house") and f.default is not MISSING}}
 
 
-def _without_ppo(config: dict) -> dict:
-    return {k: v for k, v in config.items() if k != "ppo"}
-
-
 def grid_jobs(preset: Preset, work: str, trainer_bars: bool) -> list[tuple]:
     """(job function, args) of every independent piece of the grid: the baselines (seconds)
     first, then the longest. One training per actor, not per seed: the trainer steps every seed
@@ -436,9 +436,9 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2, executor: s
     work.mkdir(parents=True, exist_ok=True)
     config = grid_config(preset_name, preset, band, tariff, tank)
     stored = work / "config.json"
-    # Each actor's training checks its own PPOConfig (_train_job), so one actor's new options
-    # retrain that actor alone; everything else must be as stored.
-    if stored.exists() and _without_ppo(json.loads(stored.read_text())) != _without_ppo(json.loads(json.dumps(config))):
+    # all but "ppo" as stored: each actor's cached training checks its own PPOConfig (_train_job)
+    if stored.exists() and {k: v for k, v in json.loads(stored.read_text()).items() if k != "ppo"} != \
+            {k: v for k, v in json.loads(json.dumps(config)).items() if k != "ppo"}:
         raise SystemExit(f"error: {stored} was written by another grid configuration; "
                          f"use another --work directory or delete it")
     write_atomically(stored, json.dumps(config, indent=1))

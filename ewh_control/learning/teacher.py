@@ -6,6 +6,11 @@ Behaviour cloning fits the actor's P(u=1) to the optimum's commands along the op
 trajectory through the plant (the backup H, Eq. 10, where it decides, is left out of the loss:
 the actor's final neuron decides there anyway). PPO's pre-training then starts from these
 weights instead of from scratch (PPOConfig.teacher_epochs; 0, the paper's, skips it).
+
+The schedule comes from outside this room (planning realises its schedules in learning's env,
+so learning does not import planning): the optimum CLI's schedule.csv
+(`python -m ewh_control.planning.optimum --house training --out DIR`, then the trainer's
+`--teacher-schedule DIR/training/schedule.csv`), or the experiment grid's optimum cache.
 """
 
 from __future__ import annotations
@@ -24,13 +29,34 @@ from ewh_sim.household import HouseholdData
 BATCH = 1024  # samples per behaviour-cloning step
 
 
-def teacher_samples(house: HouseholdData, cfg: PPOConfig, band: ComfortBand,
-                    cache: Path | None) -> tuple[np.ndarray, np.ndarray]:
-    """(actor inputs (n, 5 or 6) float32, the optimum's applied u (n,) float32) along one year of
-    `house` under the optimum's schedule (solved, or read from `cache`, by planning.optimum)."""
-    from ewh_control.planning.optimum import solve_cached
+def read_schedule(path: str | Path, house: HouseholdData) -> np.ndarray:
+    """The u column (int8) of a schedule.csv (`stamp_s,u`, one row per step of `house`, as the
+    optimum CLI writes it); ValueError naming the file and row of anything else."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as err:
+        raise ValueError(f"teacher schedule {path}: {err.strerror}") from None
+    if not lines or lines[0].strip() != "stamp_s,u":
+        raise ValueError(f"teacher schedule {path}: the header must be 'stamp_s,u'")
+    if len(lines) - 1 != len(house):
+        raise ValueError(f"teacher schedule {path}: {len(lines) - 1} rows, {house.name} has {len(house)} steps")
+    u = np.empty(len(house), np.int8)
+    for k, line in enumerate(lines[1:]):
+        stamp, _, value = line.partition(",")
+        expected = house.start_s + house.step_s * k
+        if value.strip() not in ("0", "1") or not stamp.strip().lstrip("-").isdigit() or int(stamp) != expected:
+            raise ValueError(f"teacher schedule {path}, row {k + 2}: expected '{expected:.0f},0' or "
+                             f"'{expected:.0f},1' (the steps of {house.name}), got {line!r}")
+        u[k] = int(value)
+    return u
 
-    schedule = np.asarray(solve_cached(house, cache, band=band).u, dtype=np.int8)
+
+def teacher_samples(house: HouseholdData, cfg: PPOConfig, band: ComfortBand,
+                    schedule: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(actor inputs (n, 5 or 6) float32, the applied u (n,) float32) along one year of `house`
+    under the optimum's `schedule` (u per step) through the env, the backup H on top."""
+    schedule = np.asarray(schedule, dtype=np.int8)
     env = EWHVecEnv([house], band=band, extra=cfg.critic_extra_state or cfg.actor_net_load)
     x = np.empty((env.n_steps, 5 + cfg.actor_net_load), np.float32)
     u = np.empty(env.n_steps, np.float32)

@@ -38,7 +38,7 @@ from ewh_control.learning.env import EWHVecEnv, actor_input, comfort_floor, new_
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
 from ewh_control.learning.rollout import RolloutBuilder, agent_view
-from ewh_control.learning.teacher import imitate, teacher_samples
+from ewh_control.learning.teacher import imitate, read_schedule, teacher_samples
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.datasets import builtin_house
 from tariff_monitor.tariff import TariffMeter
@@ -84,10 +84,13 @@ def _check_compatible(path: Path, meta: dict, cfg: PPOConfig, run: RunSpec | Non
                                   f"use another --run-dir or the same options")
 
 
-def check_finished_run(run_dir: Path, cfg: PPOConfig, run: RunSpec) -> None:
-    """CheckpointError unless the finished run in `run_dir` was trained with `cfg` and `run`: a
-    cached result of other options must not stand for these (the experiment grid's cache)."""
-    _check_compatible(run_dir / FINAL, read_checkpoint(run_dir / FINAL)[1], cfg, run)
+def check_finished_run(run_dir: Path, cfg: PPOConfig, run: RunSpec, hint: str = "") -> None:
+    """CheckpointError (ending in `hint`) unless the finished run in `run_dir` was trained with
+    `cfg` and `run`: a cached result of other options must not stand for these (the grid's cache)."""
+    try:
+        _check_compatible(run_dir / FINAL, read_checkpoint(run_dir / FINAL)[1], cfg, run)
+    except CheckpointError as err:
+        raise CheckpointError(f"{err} ({hint})" if hint else str(err)) from None
 
 
 def _run_key(run: RunSpec) -> dict:
@@ -270,11 +273,11 @@ def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Ph
     return phase, agents
 
 
-def _teach(ppo: PPO, cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> None:
-    """Behaviour cloning of the optimum before pre-training (PPOConfig.teacher_epochs); the
-    optimum of the training house is cached in RUN_DIR/teacher (planning.optimum's cache)."""
+def _teach(ppo: PPO, cfg: PPOConfig, run: RunSpec, band: ComfortBand, schedule: np.ndarray) -> None:
+    """Behaviour cloning of the optimum's `schedule` of the training house before pre-training
+    (PPOConfig.teacher_epochs)."""
     house = builtin_house(run.train_house, days=run.days)
-    x, u = teacher_samples(house, cfg, band, Path(run.run_dir) / "teacher")
+    x, u = teacher_samples(house, cfg, band, schedule)
     agree = imitate(ppo, x, u, cfg.teacher_epochs, seed=run.seeds[0])
     print(f"teacher: the actors take the optimum's command in {100 * agree.min():.1f}-"
           f"{100 * agree.max():.1f} % of the free states of {run.train_house}", file=sys.stderr)
@@ -383,8 +386,14 @@ def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
 
 
 def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
-          progress: bool | Progress = True, stop_after_updates: int | None = None) -> dict | None:
-    """Run or resume both phases; the results dict, or None when stopped by the update budget."""
+          progress: bool | Progress = True, stop_after_updates: int | None = None,
+          teacher_schedule: np.ndarray | None = None) -> dict | None:
+    """Run or resume both phases; the results dict, or None when stopped by the update budget.
+    With PPOConfig.teacher_epochs, `teacher_schedule` is the optimum's u per step of the
+    training house (learning.teacher)."""
+    if cfg.teacher_epochs > 0 and teacher_schedule is None:
+        raise ValueError("teacher_epochs needs the optimum's schedule of the training house "
+                         "(--teacher-schedule FILE: the optimum CLI's schedule.csv)")
     if isinstance(progress, bool):
         progress = Progress(enabled=progress)
     torch.set_num_threads(1)
@@ -406,7 +415,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
         if stored is not None and stored[1]["phase"] == "pretrain":
             pretrain.restore(ckpt, *stored)
         elif cfg.teacher_epochs > 0:  # a fresh start: the actor first imitates the optimum
-            _teach(pretrain.ppo, cfg, run, band)
+            _teach(pretrain.ppo, cfg, run, band, teacher_schedule)
         if not _run_phase(pretrain, cfg, run, band, agents, progress, budget):
             return None
         save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
@@ -444,6 +453,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="checkpoint and stop after this many updates in this invocation "
                         "(time-sliced runs); re-run to continue")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--teacher-schedule", default=None, metavar="FILE",
+                   help="with --teacher-epochs: the optimum's schedule.csv of the training house "
+                        "(python -m ewh_control.planning.optimum --house training --out DIR)")
     for f in dataclasses.fields(PPOConfig):
         kind = {bool: lambda s: s.lower() in ("1", "true", "yes")}.get(type(f.default), type(f.default))
         p.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default,
@@ -459,9 +471,12 @@ def main(argv: list[str] | None = None) -> int:
                   checkpoint_every_updates=args.checkpoint_every)
     t0 = time.perf_counter()
     try:
+        schedule = None
+        if args.teacher_schedule is not None:
+            schedule = read_schedule(args.teacher_schedule, builtin_house(run.train_house, days=run.days))
         results = train(cfg, run, progress=not args.no_progress,
-                        stop_after_updates=args.stop_after_updates)
-    except CheckpointError as e:
+                        stop_after_updates=args.stop_after_updates, teacher_schedule=schedule)
+    except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if results is None:
