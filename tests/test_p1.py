@@ -195,7 +195,9 @@ def test_p1_reader_feeds_the_wall_clock_tariff_monitor_over_tcp(ros_domain):
             Parameter("reconnect_min_s", value=0.1), Parameter("reconnect_max_s", value=0.4)])
         monitor = TariffMonitorNode(parameter_overrides=[
             Parameter("clock_mode", value="wall"), Parameter("step_s", value=1.0),
-            Parameter("stale_s", value=0.5)])
+            # a whole period: the meter's average stays fresh through a reconnect's gap (with
+            # 0.5 s a slow reconnect left a period on the mean net power, 0.8 kW, once in CI)
+            Parameter("stale_s", value=1.0)])
         probe = Node("probe")
         grid, tariff = [], []
         probe.subs = [record_subscription(probe, GRID, grid.append),
