@@ -9,7 +9,7 @@ import yaml
 
 from ewh_control.hardware import ha_discovery as ha
 from ewh_control.hardware.bridge_config import load_config, parse_config
-from ewh_control.hardware.bridge_core import BridgeCore, Publish
+from ewh_control.hardware.bridge_core import PAUSE_RESTORE_S, BridgeCore, Publish
 from ewh_control.hardware.failsafe import Failsafe, FailsafeParams, Mode
 from ewh_sim.comfort import ComfortBand
 
@@ -147,12 +147,32 @@ def test_the_pause_reaches_the_relay_at_the_next_tick_however_young_the_connecti
             bridge.on_disconnect("broker gone")
             bridge.on_message(ha.pause_command_topic(conf), b"OFF", 140.0)
         connected(bridge, mono_s)
+        if not mono_s:  # the broker's retained switch state, as after any earlier run
+            bridge.on_message(ha.state_topic(conf, "agent_paused"), b"OFF", 100.0)
         bridge.on_message(TEMPERATURE, temperature(56.0), 100.0 + mono_s)
         relay = published(bridge.tick(100.0 + mono_s, mono_s), RELAY)
         assert [p.payload for p in relay] == ["off"]    # Eq. 10 at T_max, no agent yet
         bridge.on_message(ha.pause_command_topic(conf), b"ON", 100.5 + mono_s)
         relay = published(bridge.tick(100.5 + mono_s, mono_s + 0.5), RELAY)   # 0.5 s << reading_timeout_s
         assert [p.payload for p in relay] == ["on"]
+
+
+@pytest.mark.parametrize("retained", [b"ON", None])
+def test_until_the_pause_is_known_a_new_connection_holds_the_relay_for_a_moment(retained):
+    """The agent's command (off) comes before the switch's retained state: nothing goes to the
+    relay or Home Assistant until the state comes (paused: on) or PAUSE_RESTORE_S passes (none
+    retained: the agent's off); the relay never flips off and back on."""
+    bridge = agent_commanding(0)
+    conf = bridge.config.home_assistant
+    assert published(bridge.tick(100.0, 0.2)) == []
+    if retained is not None:
+        bridge.on_message(ha.state_topic(conf, "agent_paused"), retained, 100.3)
+        actions = bridge.tick(100.3, 0.3)
+        assert [p.payload for p in published(actions, RELAY)] == ["on"]
+        assert {p.payload for p in published(actions, ha.state_topic(conf, "relay_command"))} == {"ON"}
+    else:
+        assert published(bridge.tick(100.9, 0.9)) == []
+        assert [p.payload for p in published(bridge.tick(101.0, PAUSE_RESTORE_S), RELAY)] == ["off"]
 
 
 def test_a_restarted_bridge_takes_the_pause_from_the_retained_switch_state():

@@ -24,6 +24,10 @@ from ewh_control.hardware.failsafe import Failsafe, Mode, Output, RelayLink
 
 PAUSED = Output(1, Mode.APPLIANCE_THERMOSTAT, "agent paused from Home Assistant: relay on, the appliance "
                                               "thermostat rules")
+# After a connect, while the pause switch's retained state may still be on its way (a restarted
+# bridge), the relay keeps what it does for this long [s] instead of taking a command the pause
+# would overrule the moment it arrives (seen: a paused heater switched off for one tick).
+PAUSE_RESTORE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,7 @@ class BridgeCore:
         self.mode: Mode | None = None
         self.link = RelayLink(config.relay.republish_s, failsafe.params.reading_timeout_s)
         self.polled_at = -math.inf
-        self.connected = False
+        self.connected, self.connected_mono_s = False, -math.inf
         self.home = HomeAssistantLink(config, sw_version) if config.home_assistant is not None else None
 
     def last_will(self) -> Publish | None:
@@ -137,6 +141,7 @@ class BridgeCore:
         if refused is not None:
             return [("error", f"MQTT broker refused the connection: {refused}")]
         self.connected, self.polled_at = True, -math.inf   # re-send the command, ask for readings now
+        self.connected_mono_s = mono_s
         self.link.reconnected(mono_s)
         b = self.config.broker
         out = [("info", f"connected to MQTT broker {b.host}:{b.port}")]
@@ -175,6 +180,8 @@ class BridgeCore:
         if paused:
             self.failsafe.u, out = PAUSED.u, PAUSED
         actions = self._mode_change(now_s, out, reading) if out.mode != self.mode else []
+        if self.home and not self.home.pause_known and mono_s - self.connected_mono_s < PAUSE_RESTORE_S:
+            return actions   # the pause switch's retained state may still come (PAUSE_RESTORE_S)
         if self.connected and self.link.due(out, mono_s, now_s, self.latest.get("relay_state"), ordered=paused):
             relay = self.config.relay
             actions.append(("mqtt", Publish(relay.command_topic, relay.payload_on if out.u else relay.payload_off,
