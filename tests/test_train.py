@@ -300,3 +300,15 @@ def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_control
     np.testing.assert_array_equal(trace["u"], greedy[8.0]["u"])
     floor_only = (greedy[8.0]["u"] == 1) & (greedy[0.0]["u"] == 0)
     assert floor_only[:, 96:].sum() >= 4 and not floor_only[:, :96].any()  # from day 2 on
+
+
+def test_a_checkpoint_written_before_a_config_field_existed_compares_at_its_default():
+    """A header without a field added since (here teacher_epochs) is the run of its default: it
+    resumes under the default, and is refused under another value, naming the field."""
+    from ewh_control.learning.train import _check_compatible
+
+    old = {"architecture": CFG.architecture(),
+           "config": {k: v for k, v in dataclasses.asdict(CFG).items() if k != "teacher_epochs"}}
+    _check_compatible(Path("old.safetensors"), old, CFG, None)
+    with pytest.raises(CheckpointError, match=r"other config values for \['teacher_epochs'\]"):
+        _check_compatible(Path("old.safetensors"), old, dataclasses.replace(CFG, teacher_epochs=3), None)

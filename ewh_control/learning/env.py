@@ -21,6 +21,7 @@ import numpy as np
 
 from ewh_control.control.comfort_floor import ComfortFloor, FloorParams
 from ewh_control.control.decision import Observation
+from ewh_control.learning.config import PPOConfig
 from ewh_control.learning.mdp import (
     P_C_KW,
     QUARTERS_PER_DAY,
@@ -202,6 +203,13 @@ class EWHVecEnv:
         if self.tracks_peak:
             self.month_peak_w = np.array(saved["month_peak_w"], dtype=float).reshape(self.n)
             self.peak_month = np.array(saved["peak_month"], dtype=np.int64).reshape(self.n)
+
+
+def config_env(houses: list[HouseholdData], cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
+    """The env a PPOConfig learns in: its reward, the extra state its actor or critic reads, its
+    comfort floor (the trainer's phases and the teacher's samples)."""
+    return EWHVecEnv(houses, band=band, reward=cfg.reward,
+                     extra=cfg.critic_extra_state or cfg.actor_net_load, floor=cfg.floor)
 
 
 def comfort_floor(env: EWHVecEnv) -> np.ndarray:

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from ewh_control.learning.config import PPOConfig
-from ewh_control.learning.env import EWHVecEnv, actor_input
+from ewh_control.learning.env import actor_input, config_env
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import HouseholdData
 
@@ -57,7 +57,7 @@ def teacher_samples(house: HouseholdData, cfg: PPOConfig, band: ComfortBand,
     """(actor inputs (n, 5 or 6) float32, the applied u (n,) float32) along one year of `house`
     under the optimum's `schedule` (u per step) through the env, the backup H on top."""
     schedule = np.asarray(schedule, dtype=np.int8)
-    env = EWHVecEnv([house], band=band, extra=cfg.critic_extra_state or cfg.actor_net_load)
+    env = config_env([house], cfg, band)  # the floor observes only: the schedule acts
     x = np.empty((env.n_steps, 5 + cfg.actor_net_load), np.float32)
     u = np.empty(env.n_steps, np.float32)
     for k in range(env.n_steps):

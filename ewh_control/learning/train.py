@@ -34,7 +34,15 @@ from tqdm import tqdm
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController
 from ewh_control.learning.checkpoint import FORMAT, CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
-from ewh_control.learning.env import EWHVecEnv, actor_input, comfort_floor, new_trace, record_step, run_controllers
+from ewh_control.learning.env import (
+    EWHVecEnv,
+    actor_input,
+    comfort_floor,
+    config_env,
+    new_trace,
+    record_step,
+    run_controllers,
+)
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPO, PPOConfig, Rollout
 from ewh_control.learning.rollout import RolloutBuilder, agent_view
@@ -262,7 +270,7 @@ def _run_phase(phase: Phase, cfg: PPOConfig, run: RunSpec, band: ComfortBand, ag
 
 def _pretrain_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand) -> tuple[Phase, list[dict]]:
     houses = _houses([run.train_house] * len(run.seeds), run.days, cfg.envs_per_agent)
-    env = _env(houses, cfg, band)
+    env = config_env(houses, cfg, band)
     agents = [{"seed": s, "house": run.train_house} for s in run.seeds]
     ppo = PPO(cfg, band, list(run.seeds))
     ppo.share_hour_heads = cfg.actor == "expert" and cfg.expert_pretrain_shared_head  # pre-training only
@@ -292,17 +300,12 @@ def hc_cold_draw_rate(house, band: ComfortBand) -> float:
     return max(float(cold), 1.0) / env.n_steps
 
 
-def _env(houses, cfg: PPOConfig, band: ComfortBand) -> EWHVecEnv:
-    return EWHVecEnv(houses, band=band, reward=cfg.reward,
-                     extra=cfg.critic_extra_state or cfg.actor_net_load, floor=cfg.floor)
-
-
 def _test_phase(cfg: PPOConfig, run: RunSpec, band: ComfortBand,
                 pretrained: dict[str, torch.Tensor]) -> tuple[Phase, list[dict]]:
     """One agent per (seed, house), seed-major, from that seed's pre-trained weights."""
     agents = [{"seed": s, "house": h, "pretrained_agent": i, "sampling_seed": s * 1009 + 1 + j}
               for i, s in enumerate(run.seeds) for j, h in enumerate(run.test_houses)]
-    env = _env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
+    env = config_env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
     # Test-phase generators are seeded apart from pre-training's (same seed, other stream).
     ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
     rows = torch.tensor([a["pretrained_agent"] for a in agents])
@@ -320,7 +323,7 @@ def greedy_traces(cfg: PPOConfig, run: RunSpec, band: ComfortBand, agents: list[
     """TRACE_FIELDS (N envs, n_steps) of every test agent's pre-trained actor acting greedily (the
     likelier action, behind the backup H) on its test house without learning, as the agent node
     runs a checkpoint: the deterministic counterpart of the stochastic online test year."""
-    env = _env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
+    env = config_env(_houses([a["house"] for a in agents], run.days, cfg.envs_per_agent), cfg, band)
     ppo = PPO(cfg, band, [a["sampling_seed"] for a in agents])
     rows = torch.tensor([a["pretrained_agent"] for a in agents])
     ppo.load_state_tensors({k: v.index_select(0, rows) for k, v in pretrained.items()
