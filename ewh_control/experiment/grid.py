@@ -52,7 +52,7 @@ from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
 from ewh_control.learning.mdp import reward_kw
 from ewh_control.learning.ppo import PPOConfig
 from ewh_control.learning.train import FINAL, PRETRAINED, Progress, RunSpec, check_finished_run, train
-from ewh_control.planning.mpc import MPCController
+from ewh_control.planning.mpc import MPC_SOURCES, MPCController
 from ewh_control.planning.optimum import SOLVER_DEFAULTS
 from ewh_control.scoring.summary import summarize_arrays
 from ewh_sim.comfort import ComfortBand
@@ -237,7 +237,7 @@ def _mpc_path(house: str, forecast: str, preset: Preset, work: Path) -> Path:
 
     ctrl = _mpc_controller(house, forecast)
     settings = {"mpc": {f.name: getattr(ctrl, f.name) for f in fields(ctrl) if f.name not in ("band", "tank")}}
-    key = cache_key(builtin_house(house, days=preset.days), ctrl.tank, ctrl.band, TariffParams(), settings)
+    key = cache_key(builtin_house(house, days=preset.days), ctrl.tank, ctrl.band, TariffParams(), settings, MPC_SOURCES)
     return Path(work) / "mpc" / f"{house}.{forecast}-{key}.npz"
 
 
@@ -436,9 +436,9 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2, executor: s
     work.mkdir(parents=True, exist_ok=True)
     config = grid_config(preset_name, preset, band, tariff, tank)
     stored = work / "config.json"
-    # all but "ppo" as stored: each actor's cached training checks its own PPOConfig (_train_job)
-    if stored.exists() and {k: v for k, v in json.loads(stored.read_text()).items() if k != "ppo"} != \
-            {k: v for k, v in json.loads(json.dumps(config)).items() if k != "ppo"}:
+    own = ("ppo", "optimum")   # each cached training / optimum checks its own (_train_job, cache_key)
+    if stored.exists() and {k: v for k, v in json.loads(stored.read_text()).items() if k not in own} != \
+            {k: v for k, v in json.loads(json.dumps(config)).items() if k not in own}:
         raise SystemExit(f"error: {stored} was written by another grid configuration; "
                          f"use another --work directory or delete it")
     write_atomically(stored, json.dumps(config, indent=1))

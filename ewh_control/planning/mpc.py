@@ -38,6 +38,9 @@ from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
 
+# The planning modules MPC runs (a cached MPC run's key, experiment.grid._mpc_path; the
+# optimum's own, optimum.py, bound.py and polish.py, do not change it).
+MPC_SOURCES = ("forecasts.py", "highs.py", "model.py", "mpc.py", "problem.py")
 PV_FORECASTS = ("perfect", "persistence", "clearsky")
 LOAD_FORECASTS = ("profile", "perfect")
 
