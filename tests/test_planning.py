@@ -51,49 +51,9 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
         for j in range(len(ctrls)):
             row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
             assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
-
-
-def test_the_second_pass_finds_a_cheaper_schedule_than_relax_and_fix_on_a_week():
-    """house3's first week: relax-and-fix 17.31 EUR realised, the second pass 17.02 (one MILP over
-    the week in HiGHS: 17.02); the second pass is kept, with no cold draw, above the bound."""
-    result = solve_house(load_house("house3", days=7))
-    first, second = result.passes["relax_and_fix"], result.passes["polish"]
-    assert second["bill_eur"] < 0.995 * first["bill_eur"], result.passes
-    assert result.passes["kept"] == "polish" and result.realised_eur == second["bill_eur"]
-    assert result.realised["comfort_violations"] == 0
-    assert result.bound_eur <= result.realised_eur
-    again, _ = realise(load_house("house3", days=7), result.u)   # the kept schedule is what is scored
-    assert again["bill_eur"]["total_eur"] == result.realised_eur
-
-
-def test_each_window_of_the_second_pass_holds_the_first_pass_commands():
-    """polish.incumbent is the first pass's commands as the window programme's columns: its
-    objective is their bill terms by hand (schedule_cost); polish.admit widens the programme just
-    enough to hold it (the rows it already met keep their sides)."""
-    from ewh_control.planning.polish import admit, incumbent, rest_of_month_peaks
-    from ewh_control.planning.problem import programme, schedule_cost
-
-    house = load_house("house1", days=1).window(56, 40)   # midday PV to the evening draws
-    model = TankModel.from_params(TANK)
-    stamps = house.start_s + house.step_s * np.arange(len(house))
-    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
-    prog = programme(model, window, 47.0, 2.0, BAND, TARIFF, margin_c=0.2, u_first=1)
-    u = (np.random.default_rng(0).random(len(house)) < 0.4).astype(np.int8)
-    x = incumbent(model, prog, window, 47.0, 2.0, u, forced=1)
-    assert x[0] == 1     # H's command now comes first
-    u[0] = 1
-    assert prog.cost @ x + prog.constant == pytest.approx(schedule_cost(u, window, TARIFF, model), abs=1e-9)
-    row_lo, row_hi, col_lo, col_hi = admit(prog, x)
-    act = prog.a @ x
-    assert np.all(row_lo <= act) and np.all(act <= row_hi) and np.all(col_lo <= x) and np.all(x <= col_hi)
-    held = (prog.row_lo <= act) & (act <= prog.row_hi)
-    assert not held.all()   # these commands break some comfort or T_max rows of the model
-    # (within the 1e-9 that keeps x feasible for HiGHS's tolerance checks)
-    np.testing.assert_allclose(row_lo[held], prog.row_lo[held], rtol=0, atol=1.5e-9)
-    np.testing.assert_allclose(row_hi[held], prog.row_hi[held], rtol=0, atol=1.5e-9)
-    # the rest of each month's offtake peak, by hand
-    np.testing.assert_array_equal(rest_of_month_peaks(np.array([0, 0, 0, 1, 1]), np.array([1.0, 3, 2, 5, 4])),
-                                  [3, 3, 2, 5, 4, 0])
+    first = solve_house(load_house("house1", days=7))
+    assert first.bound_eur <= first.realised_eur
+    assert first.realised["comfort_violations"] == 0
 
 
 def test_mpc_with_perfect_forecasts_is_within_3_percent_of_the_optimum():
@@ -119,10 +79,6 @@ def test_bad_input_gives_clear_errors_or_the_documented_fallback():
         solve_house(big)
     with pytest.raises(ValueError, match="time limits must be > 0"):
         solve_house(house.window(0, 8), time_limit_s=0)
-    with pytest.raises(ValueError, match="polish_time_limit_s=0"):
-        solve_house(house.window(0, 8), polish_time_limit_s=0)
-    with pytest.raises(ValueError, match="stride_steps"):
-        solve_house(house.window(0, 8), polish_window_steps=16, polish_stride_steps=32)
     # a time limit too short for any MILP: rounded LP schedules, still scored and bounded
     hurried = solve_house(house.window(0, 32), time_limit_s=1e-6)
     assert hurried.hit_time_limit and set(hurried.block_status) == {"rounded LP"}
@@ -382,7 +338,7 @@ def test_the_cache_keys_hash_every_planning_module_they_run(module, sources):
         seen.add(name)
         for node in ast.walk(ast.parse((here / name).read_text())):
             if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("ewh_control.planning."):
-                module = node.module.rsplit(".", 1)[1] + ".py"
-                if module not in seen:
-                    todo.append(module)
+                found = node.module.rsplit(".", 1)[1] + ".py"
+                if found not in seen:
+                    todo.append(found)
     assert seen == set(sources)

@@ -11,11 +11,10 @@ Given the whole window's PV, load and draws (any dataset or imported file):
    `lookahead_steps` (24 h) after them, with the month's realised peak so far as its free peak
    level and the year LP's mean temperature at the lookahead's end as terminal heat; the
    committed steps then run through the plant with the backup H (Eq. 10) on top. Re-planning
-   from the plant's state keeps model error from accumulating.
-3. Second pass (ewh_control.planning.polish): the run walked again in 3-day MILPs with every
-   command binary, the first pass's schedule as the rest of the run and as each window's first
-   incumbent; kept where it realises a lower bill with no more cold draws.
-4. Realised optimum: the kept schedule played by a controller through the vectorised env
+   from the plant's state keeps model error from accumulating. Run at the margin_c (0.2 K) comfort
+   margin and once more at none (`second_margin_c`); the cheaper realised schedule with no more
+   cold draws is kept (`passes`).
+3. Realised optimum: that schedule played by a controller through the vectorised env
    (EWHVecEnv.run_controllers) and metered as the experiment meters every baseline.
 
 Gap = (realised - bound) / realised: it holds the model's error, the decomposition and the
@@ -23,11 +22,11 @@ integer rounding at once. Time limits: `block_time_limit_s` per MILP and `time_l
 of a house's MILPs; on either, HiGHS's best schedule is used (or the rounded LP when it has
 none) and counted in `block_status`; the bound is unaffected (LPs are always solved to the end).
 
-Cost: about 10 min of one core per house-year (the bound's day MILPs, 2,190 block MILPs, 183
-window MILPs of the second pass, the realisations); houses are independent, so `solve_many`
-runs them in worker processes (both cores) and keeps each result in a cache keyed by a hash of
-everything it depends on (the data, the tank, comfort band, tariff, initial temperature, the
-solver settings and the optimum's source), so a rerun solves nothing.
+Cost: 5-10 min of one core per house-year (most of it the bound's 2-day MILPs, then two passes
+of 2,190 block MILPs and the year LP); houses are independent, so `solve_many` runs them in
+worker processes (both cores) and keeps each result in a cache keyed by a hash of everything it
+depends on (the data, the tank, comfort band, tariff, initial temperature, the solver settings
+and this package's source), so a rerun solves nothing.
 `python -m ewh_control.planning.optimum --house house1 --out DIR`.
 """
 
@@ -47,9 +46,8 @@ import numpy as np
 
 from ewh_control.planning.bound import lagrangian_bound
 from ewh_control.planning.model import TankModel
-from ewh_control.planning.polish import closed_loop, polish
 from ewh_control.planning.problem import Window, local_months, plan, programme, run_window
-from ewh_sim.comfort import ComfortBand
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams, TwoLayerTank
 from tariff_monitor.tariff import TariffParams
@@ -86,7 +84,7 @@ class OptimumResult:
     cpu_s: float = 0.0               # process CPU time of the solve (solve_s is wall time)
     trace: dict = field(default_factory=dict)  # TRACE_FIELDS of the realisation (EWHVecEnv)
     bound_detail: dict = field(default_factory=dict)  # the LP and Lagrangian bounds, day MILPs
-    passes: dict = field(default_factory=dict)  # each pass's realised bill, MMP, cold draws; which is kept
+    passes: dict = field(default_factory=dict)  # each margin's realised bill, MMP, cold draws; which is kept
 
     @property
     def realised_eur(self) -> float:
@@ -110,14 +108,12 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, margin_c: float = 0.2,
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 10.0, mip_rel_gap: float = 1e-3,
                 commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 0,
-                bound_block_steps: int = 96,
-                bound_time_limit_s: float = 5.0, polish_window_steps: int = 288, polish_stride_steps: int = 192,
-                polish_time_limit_s: float = 2.0, progress=None) -> OptimumResult:
+                bound_block_steps: int = 192, bound_time_limit_s: float = 5.0,
+                second_margin_c: float | None = 0.0, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months)."""
-    if not min(time_limit_s, block_time_limit_s, bound_time_limit_s, polish_time_limit_s) > 0:
+    if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
-                         f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}, "
-                         f"polish_time_limit_s={polish_time_limit_s!r}")
+                         f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
     if commit_steps < 1 or lookahead_steps < 0:
         raise ValueError(f"commit_steps must be >= 1 and lookahead_steps >= 0, got {commit_steps}, "
                          f"{lookahead_steps}")
@@ -139,56 +135,67 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     month = year.month
     starts = list(range(0, n, commit_steps)) + [n]
 
-    def relax_and_fix(lo, hi, t_mean_c, t_backup_c, forced, peak_so_far):
-        end = min(hi + lookahead_steps, n)
-        t_m, s0 = model.state_from_readings(t_backup_c, t_mean_c)
-        months_here = np.unique(month[lo:end])
-        window = Window(pv_w=house.pv_w[lo:end], load_w=house.load_w[lo:end], e_draw_j=e_draw[lo:end],
-                        month=np.searchsorted(months_here, month[lo:end]),
-                        peak_weight_eur_per_kw=year.peak_weight_eur_per_kw[months_here],
-                        peak_floor_kw=peak_so_far[months_here])
-        left = time_limit_s - (time.perf_counter() - started)
-        limit = max(min(block_time_limit_s, left / -(-(n - lo) // commit_steps)), 1e-3)
-        t_end = None if end == n else min(float(lp.t_c[end]), band.t_max_c)
-        kwargs = dict(margin_c=margin_c, time_limit_s=limit, mip_rel_gap=mip_rel_gap, u_first=forced,
-                      integer_steps=hi - lo + integer_lookahead_steps)
-        try:
-            block = plan(model, window, t_m, s0, band, tariff, t_end_min_c=t_end, **kwargs)
-        except ValueError:  # the terminal heat is out of reach from this state: plan without it
-            block = plan(model, window, t_m, s0, band, tariff, **kwargs)
-        except RuntimeError:  # HiGHS failed on this block's LP both ways: heat as H would
-            return np.zeros(hi - lo, dtype=np.int8), "no plan (H)"
-        return block.u[:hi - lo], block.status
+    def relax_and_fix(margin: float) -> tuple[np.ndarray, dict, bool]:
+        plant = TwoLayerTank(tank, n=1, t_init_c=t_init_c)
+        u_sched = np.zeros(n, dtype=np.int8)
+        peak_so_far = np.array(year.peak_floor_kw, dtype=float)
+        statuses: dict[str, int] = {}
+        hit = False
+        blocks = range(len(starts) - 1)
+        for d in (progress(blocks, desc=house.name, unit="block") if progress else blocks):
+            lo, hi = starts[d], starts[d + 1]
+            t_m, s0 = model.state_from_readings(float(plant.t_backup_c[0]), float(plant.t_mean_c[0]))
+            t_b = float(plant.t_backup_c[0])
+            forced = 1 if t_b <= band.t_min_c else (0 if t_b >= band.t_max_c else None)
+            end = min(hi + lookahead_steps, n)
+            months_here = np.unique(month[lo:end])
+            floor = peak_so_far[months_here]
+            window = Window(pv_w=house.pv_w[lo:end], load_w=house.load_w[lo:end], e_draw_j=e_draw[lo:end],
+                            month=np.searchsorted(months_here, month[lo:end]),
+                            peak_weight_eur_per_kw=year.peak_weight_eur_per_kw[months_here],
+                            peak_floor_kw=floor)
+            left = time_limit_s - (time.perf_counter() - started)
+            limit = max(min(block_time_limit_s, left / (len(starts) - 1 - d)), 1e-3)
+            t_end = None if end == n else min(float(lp.t_c[end]), band.t_max_c)
+            kwargs = dict(margin_c=margin, time_limit_s=limit, mip_rel_gap=mip_rel_gap, u_first=forced,
+                          integer_steps=hi - lo + integer_lookahead_steps)
+            try:
+                block = plan(model, window, t_m, s0, band, tariff, t_end_min_c=t_end, **kwargs)
+            except ValueError:  # the terminal heat is out of reach from this state: plan without it
+                block = plan(model, window, t_m, s0, band, tariff, **kwargs)
+            except RuntimeError:  # HiGHS failed on this block's LP both ways: heat as H would
+                block = None
+            status = "no plan (H)" if block is None else block.status
+            statuses[status] = statuses.get(status, 0) + 1
+            hit |= status != "optimal"
+            block_u = np.zeros(hi - lo, dtype=np.int8) if block is None else block.u
+            for k in range(lo, hi):
+                u_sched[k] = block_u[k - lo]
+                u = backup_action(plant.t_backup_c, block_u[k - lo], band)
+                p = plant.step(u, min(house.draw_l[k], tank.max_draw_l_per_step)).p_el_w[0]
+                off_kw = max(0.0, (house.load_w[k] + p - house.pv_w[k]) / 1000.0)
+                peak_so_far[month[k]] = max(peak_so_far[month[k]], off_kw)
+        return u_sched, statuses, hit
 
-    first = closed_loop(house, tank, band, month, year.peak_floor_kw, t_init_c, starts, relax_and_fix, progress)
-    statuses = dict(first.statuses)
-    u_sched = first.u
-    realised, trace = realise(house, u_sched, tank, band, tariff, t_init_c)
-    passes = {"relax_and_fix": _pass_row(realised, first.statuses)}
-    if polish_window_steps:
-        second = polish(house, first, year, e_draw, tank, band, tariff, t_init_c, margin_c,
-                        window_steps=polish_window_steps, stride_steps=polish_stride_steps,
-                        time_limit_s=polish_time_limit_s, mip_rel_gap=mip_rel_gap)
-        realised2, trace2 = realise(house, second.u, tank, band, tariff, t_init_c)
-        passes["polish"] = _pass_row(realised2, second.statuses)
-        # the polished schedule replaces the first only where the plant agrees: a lower bill, and
-        # no more cold draws
-        if (realised2["bill_eur"]["total_eur"] < realised["bill_eur"]["total_eur"]
-                and realised2["comfort_violations"] <= realised["comfort_violations"]):
-            realised, trace, u_sched = realised2, trace2, second.u
-            passes["kept"] = "polish"
-    passes.setdefault("kept", "relax_and_fix")
-    hit = any(status != "optimal" for row in passes.values() if isinstance(row, dict) for status in row["block_status"])
+    # Relax-and-fix at margin_c, then (second_margin_c) once more at another margin: the model's
+    # T_b is the cautious one, so a smaller margin rarely lets H act; the cheaper realised schedule
+    # with no more cold draws is kept (`passes`).
+    passes = {}
+    kept = None
+    for margin in [margin_c] + ([second_margin_c] if second_margin_c not in (None, margin_c) else []):
+        u_try, status_try, hit_try = relax_and_fix(margin)
+        real_try, trace_try = realise(house, u_try, tank, band, tariff, t_init_c)
+        passes[f"margin_{margin:g}"] = {"bill_eur": real_try["bill_eur"]["total_eur"], "mmp_kw": real_try["mmp_kw"],
+                                        "comfort_violations": real_try["comfort_violations"]}
+        if kept is None or (real_try["bill_eur"]["total_eur"] < kept[0]["bill_eur"]["total_eur"]
+                            and real_try["comfort_violations"] <= kept[0]["comfort_violations"]):
+            kept = (real_try, trace_try, u_try, status_try, hit_try, f"margin_{margin:g}")
+    realised, trace, u_sched, statuses, hit, passes["kept"] = kept
     return OptimumResult(house=house.name, u=u_sched, bound_eur=bound, realised=realised,
                          solve_s=time.perf_counter() - started, block_status=statuses,
                          calibration=calibration(model, house, trace["u"], tank, t_init_c),
                          hit_time_limit=hit, cpu_s=time.process_time() - started_cpu, trace=trace,
                          bound_detail=bound_detail, passes=passes)
-
-
-def _pass_row(realised: dict, statuses: dict) -> dict:
-    return {"bill_eur": realised["bill_eur"]["total_eur"], "mmp_kw": realised["mmp_kw"],
-            "comfort_violations": realised["comfort_violations"], "block_status": dict(statuses)}
 
 
 BOUND_CUT_HOUR = 14   # local hour the Lagrangian bound's blocks start at
@@ -197,7 +204,7 @@ BOUND_CUT_HOUR = 14   # local hour the Lagrangian bound's blocks start at
 def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_steps: int = 96,
                  cut_hour: int = BOUND_CUT_HOUR) -> np.ndarray:
     """Block index of each of n steps for the Lagrangian bound: blocks of `block_steps`; when
-    they are days, the first cut at the first local `cut_hour`:00 (an hour off after a DST
+    they are whole days, the first cut at the first local `cut_hour`:00 (an hour off after a DST
     change), else from the run's start. Any partition gives a proven bound; cut in the
     afternoon, after the PV heating, a day passes on a full tank whose heat the LP duals price
     well, not the night's floor-hugging trickle of fractional heating, which a midnight cut
@@ -206,19 +213,22 @@ def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_ste
     from zoneinfo import ZoneInfo
 
     steps = np.arange(n)
-    if block_steps * step_s != 86400:
+    day_steps = int(round(86400 / step_s))
+    if block_steps % day_steps or day_steps * step_s != 86400:
         return steps // block_steps
     local = datetime.fromtimestamp(start_s, ZoneInfo(timezone))
-    first_cut = int((cut_hour * 3600 - (local.hour * 3600 + local.minute * 60)) // step_s) % block_steps
+    first_cut = int((cut_hour * 3600 - (local.hour * 3600 + local.minute * 60)) // step_s) % day_steps
     return (steps + (block_steps - first_cut) % block_steps) // block_steps
 
 
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
-                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, block_steps: int = 96,
+                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, block_steps: int = 192,
                  time_limit_s: float = 5.0, lp_eur: float | None = None) -> tuple[float, dict]:
     """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
-    (no margin), the larger of its LP relaxation and its Lagrangian bound (day MILPs priced by
-    the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of the covered share."""
+    (no margin), the larger of its LP relaxation and its Lagrangian bound (MILPs of `block_steps`,
+    two days, priced by the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of
+    the covered share. Two-day blocks see heat carried over a night in whole element-quarters, which
+    day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time)."""
     model = TankModel.from_params(tank)
     n = len(house)
     stamps = house.start_s + house.step_s * np.arange(n)
@@ -305,13 +315,12 @@ def write_outputs(out: Path, result: OptimumResult, house: HouseholdData) -> Non
 
 
 SOLVER_DEFAULTS = {"t_init_c": 50.0, "margin_c": 0.2, "time_limit_s": 3600.0, "block_time_limit_s": 5.0,
-                   "mip_rel_gap": 1e-3, "commit_steps": 16, "lookahead_steps": 96, "bound_block_steps": 96,
-                   "bound_time_limit_s": 5.0, "polish_window_steps": 288, "polish_stride_steps": 192,
-                   "polish_time_limit_s": 2.0}
+                   "mip_rel_gap": 1e-3, "commit_steps": 16, "lookahead_steps": 96, "bound_block_steps": 192,
+                   "bound_time_limit_s": 5.0, "second_margin_c": 0.0}
 
 
 # The modules the optimum runs (the MPC's own, mpc.py and forecasts.py, do not change it).
-OPTIMUM_SOURCES = ("bound.py", "highs.py", "model.py", "optimum.py", "polish.py", "problem.py")
+OPTIMUM_SOURCES = ("bound.py", "highs.py", "model.py", "optimum.py", "problem.py")
 
 
 def cache_key(house: HouseholdData, tank: TankParams, band: ComfortBand, tariff: TariffParams,
@@ -408,11 +417,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--block-time-limit", type=float, default=5.0, help="solver seconds per block MILP")
     parser.add_argument("--mip-gap", type=float, default=1e-3, help="relative MILP gap HiGHS stops at")
     parser.add_argument("--bound-time-limit", type=float, default=5.0,
-                        help="solver seconds per day MILP of the Lagrangian bound (its proven dual bound counts)")
+                        help="solver seconds per 2-day MILP of the Lagrangian bound (its proven dual bound counts)")
     parser.add_argument("--margin", type=float, default=0.2, help="K kept above T_min on the backup sensor")
-    parser.add_argument("--polish-time-limit", type=float, default=2.0,
-                        help="solver seconds per 3-day MILP of the second pass (polish.py)")
-    parser.add_argument("--no-polish", action="store_true", help="the relax-and-fix schedule only (no second pass)")
     parser.add_argument("--jobs", type=int, default=2, help="houses solved at once (worker processes)")
     parser.add_argument("--cache", type=Path, help="cache of solved houses (default OUT/cache); "
                                                     "a house whose inputs did not change is not solved again")
@@ -427,8 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         houses = {h.name: h for h in (load_house(name, days=args.days) for name in args.house)}
         settings = dict(margin_c=args.margin, time_limit_s=args.time_limit,
                         block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
-                        bound_time_limit_s=args.bound_time_limit, polish_time_limit_s=args.polish_time_limit,
-                        **({"polish_window_steps": 0} if args.no_polish else {}))
+                        bound_time_limit_s=args.bound_time_limit)
 
         def done(result: OptimumResult) -> None:
             write_outputs(args.out, result, houses[result.house])
