@@ -103,7 +103,7 @@ def test_lagrangian_bound_of_relaxed_blocks_is_the_lp_and_of_binary_blocks_above
 
 
 def test_the_day_bound_cuts_its_days_in_the_afternoon():
-    """Day blocks start at 14:00 local (after the PV heating) rather than at the run's midnight:
+    """Bound blocks start at 14:00 local (after the PV heating) rather than at the run's midnight:
     any partition is a proven bound, and on house1's first week this one is the tighter (the
     night's fractional trickle heating is not split between two day MILPs)."""
     from ewh_control.planning.bound import lagrangian_bound
@@ -125,3 +125,10 @@ def test_the_day_bound_cuts_its_days_in_the_afternoon():
                                 upper, time_limit_s=60.0)
     fixed = detail["lp_eur"] - midnight.lp_eur    # the same LP; the report's figures hold the fixed tax
     assert detail["lagrangian_eur"] - fixed > midnight.bound_eur + 0.03
+    # the optimum's blocks are two of those days each (14:00 every other day): the coarser
+    # partition of the same cuts, so with the same duals never below the day blocks' bound
+    pairs = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192)
+    assert np.flatnonzero(np.diff(pairs)).tolist() == list(range(55, n, 192))
+    days = lagrangian_bound(programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0), blocks, upper,
+                            time_limit_s=60.0)
+    assert detail["lagrangian_eur"] - fixed >= days.bound_eur - 1e-6

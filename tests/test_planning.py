@@ -40,7 +40,7 @@ def test_optimum_on_a_tiny_horizon_equals_brute_force_through_the_plant(brute_fo
 
 def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
     """The proven bound (the larger of the LP and the Lagrangian day-MILP bound) under every
-    baseline's realised bill, on each house's first two days; the first week's optimum above it."""
+    baseline's realised bill, on each house's first two days; a week's optimum above it."""
     houses = [load_house(f"house{i}", days=2) for i in range(1, 6)]
     ctrls = [HysteresisController()] + [RuleBasedController(t_rbc_h=float(t)) for t in (10, 11, 12, 13)]
     env = EWHVecEnv([h for h in houses for _ in ctrls])
@@ -51,7 +51,13 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
         for j in range(len(ctrls)):
             row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
             assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
-    first = solve_house(load_house("house1", days=7))
+    # house3's first week: relax-and-fix realises 17.31 EUR at the 0.2 K margin and 17.03 at none;
+    # the cheaper (no more cold draws) is kept and scored, above the bound
+    week = load_house("house3", days=7)
+    first = solve_house(week)
+    passes = first.passes
+    assert passes["kept"] == "margin_0" and passes["margin_0"]["bill_eur"] < 0.995 * passes["margin_0.2"]["bill_eur"]
+    assert first.realised_eur == passes["margin_0"]["bill_eur"] == realise(week, first.u)[0]["bill_eur"]["total_eur"]
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
 
