@@ -215,7 +215,7 @@ def yardstick_sections(out: Path, frame: pd.DataFrame, houses: list[str], best: 
         "The optimum is the bill-optimal schedule given the whole period's PV, load and draws, run "
         "through the same plant, backup H and meter; the bound is a proven lower bound on any "
         "schedule's bill (the larger of its programme's LP relaxation and a Lagrangian bound of "
-        "day MILPs priced by the LP's duals, ewh_control.planning.bound)." + timing,
+        "2-day MILPs priced by the LP's duals, ewh_control.planning.bound)." + timing,
         yardstick_table(means, frame, houses),
         "## Share of the HC -> optimum saving captured [%]",
         "(HC - X) / (HC - optimum) per house, for the bill and for the MMP, and the mean over houses. "
