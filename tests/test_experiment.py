@@ -258,6 +258,20 @@ def test_work_dir_of_another_configuration_is_refused(grid, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
 
 
+def test_a_work_dir_of_other_solver_settings_is_reused(grid, tmp_path):
+    """The optimum's settings are left to its own cache key (a changed setting re-solves that
+    house): the work folder is not refused, and its config.json then records today's settings."""
+    out, work, _ = grid
+    shutil.copytree(work, tmp_path / "work")
+    stored = tmp_path / "work" / "config.json"
+    config = json.loads(stored.read_text())
+    config["optimum"]["commit_steps"] += 1
+    stored.write_text(json.dumps(config, indent=1))
+    experiment.run_grid("quick", tmp_path / "report", tmp_path / "work", jobs=2)
+    assert json.loads(stored.read_text())["optimum"] == json.loads((work / "config.json").read_text())["optimum"]
+    assert (tmp_path / "report" / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
+
+
 def test_a_cached_training_of_other_options_is_refused_by_name(grid, tmp_path, monkeypatch):
     """A change to one actor's PPOConfig (here the shipped learner's floor) does not reuse its
     cached run: the grid names the run folder to remove; the unchanged config reuses it."""

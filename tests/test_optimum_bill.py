@@ -132,3 +132,44 @@ def test_the_day_bound_cuts_its_days_in_the_afternoon():
     days = lagrangian_bound(programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0), blocks, upper,
                             time_limit_s=60.0)
     assert detail["lagrangian_eur"] - fixed >= days.bound_eur - 1e-6
+
+
+def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkeypatch):
+    """A block split into its days is the bound of another partition with the same duals: with
+    every 2-day block's MILP taken as stopped early 1 EUR below its proof, the bound is exactly
+    the day blocks' own (every dualised row between the days in place); solved to the end, no
+    block is split, and a partition the split does not refine is refused."""
+    from ewh_control.planning import bound
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.optimum import bound_blocks
+    from ewh_control.planning.problem import programme, run_window
+    from ewh_sim.importer import load_house
+
+    house = load_house("house1", days=4)
+    n = len(house)
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
+    prog = programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
+    upper = np.full(window.peak_floor_kw.size, float(house.load_w.max() + TANK.rated_power_w) / 1000)
+    days = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone)
+    pairs = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192)
+    by_days = bound.lagrangian_bound(prog, days, upper, time_limit_s=60.0)
+    whole = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, split_of_step=days)
+    assert whole.not_optimal == whole.split == 0 and whole.bound_eur >= by_days.bound_eur - 1e-9
+    solve = bound._block_bound
+
+    def stopped_early(h, prog, csc, part, d, *args):
+        value, optimal = solve(h, prog, csc, part, d, *args)
+        return (value - 1.0, False) if part is pairs_seen[0] else (value, optimal)
+
+    pairs_seen = []
+    partition = bound._partition
+    monkeypatch.setattr(bound, "_partition", lambda *a: pairs_seen.append(r := partition(*a)) or r)
+    monkeypatch.setattr(bound, "_block_bound", stopped_early)
+    split = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, split_of_step=days)
+    assert split.not_optimal == split.split == whole.blocks == 3
+    assert split.bound_eur == pytest.approx(by_days.bound_eur, abs=1e-6)
+    assert split.split_gain_eur == pytest.approx(by_days.bound_eur - whole.bound_eur + 3.0, abs=1e-6)
+    with pytest.raises(ValueError, match="split_of_step must refine day_of_step"):
+        bound.lagrangian_bound(prog, days, upper, split_of_step=pairs)

@@ -238,6 +238,11 @@ def test_the_commands_write_their_outputs(tmp_path):
     assert summary["bound_eur"] <= summary["realised_bill_eur"]
     schedule = (tmp_path / "opt" / "house1" / "schedule.csv").read_text().splitlines()
     assert schedule[0] == "stamp_s,u" and len(schedule) == 97
+    assert set(summary["passes"]) == {"margin_0.2", "margin_0", "kept"}
+    assert optimum.main(["--house", "house1", "--days", "1", "--second-margin", "none",
+                         "--out", str(tmp_path / "one")]) == 0
+    one = json.loads((tmp_path / "one" / "summary.json").read_text())["houses"][0]
+    assert one["passes"] == {"margin_0.2": summary["passes"]["margin_0.2"], "kept": "margin_0.2"}
     assert optimum.main(["--house", "house1", "--days", "1", "--time-limit", "0", "--out", str(tmp_path)]) == 2
     assert compare.main(["--house", "house1", "--days", "1", "--forecast", "persistence", "--skip-baselines",
                          "--out", str(tmp_path / "cmp")]) == 0

@@ -35,8 +35,10 @@ class LagrangianBound:
     bound_eur: float      # L(y) + the programme's constant
     lp_eur: float         # the LP relaxation's optimum + constant (L(y) at the relaxed days)
     blocks: int
-    not_optimal: int      # day MILPs stopped by their time limit (their dual bound is used)
+    not_optimal: int      # block MILPs stopped by their time limit (their dual bound is used)
     solve_s: float
+    split: int = 0        # of those, blocks whose finer split (`split_of_step`) counted instead
+    split_gain_eur: float = 0.0   # what the splits added to the bound
 
 
 def _highs(quiet: bool = True) -> highspy.Highs:
@@ -60,8 +62,74 @@ def lp_duals(prog: Programme) -> tuple[float, np.ndarray]:
     return float(h.getInfo().objective_function_value), np.asarray(h.getSolution().row_dual)
 
 
+@dataclass(frozen=True)
+class _Partition:
+    """The programme's rows and prices under one partition of its steps into blocks."""
+    block: np.ndarray       # block index of each step
+    col_block: np.ndarray   # of each column (u, T, s per step; -1 for the month peaks)
+    coupling: np.ndarray    # rows that tie one block to another: dualised
+    first: np.ndarray       # each row's (first) block
+    dual_term: np.ndarray   # y_r b_r of each dualised row (0 elsewhere), b_r the side y_r binds
+    reduced: np.ndarray     # c - A_C^T y
+    mu: np.ndarray          # (blocks, months): each block's share of a month peak's price
+    months: list            # per block, the months whose peak rows it holds
+
+
+def _partition(prog: Programme, a: csr_matrix, y: np.ndarray, block: np.ndarray) -> _Partition:
+    n, j = prog.n, prog.j
+    col_block = np.concatenate([block, block, block, np.full(j, -1)])
+    row_of = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+    blocks_of_entry = col_block[a.indices]
+    state = blocks_of_entry >= 0
+    first = np.full(a.shape[0], np.iinfo(int).max)
+    last = np.full(a.shape[0], np.iinfo(int).min)
+    np.minimum.at(first, row_of[state], blocks_of_entry[state])
+    np.maximum.at(last, row_of[state], blocks_of_entry[state])
+    coupling = first != last
+    y_c = np.where(coupling, y, 0.0)
+    side = np.where(y_c > 0, prog.row_lo, np.where(y_c < 0, prog.row_hi, 0.0))
+    if not np.all(np.isfinite(side[y_c != 0])):
+        raise RuntimeError("a dualised row has its multiplier on an infinite side")
+    # mu_dj: block d's share of month j's peak price (its peak rows' LP duals, >= 0)
+    peak_entry = ~state
+    mu = np.zeros((block.max() + 1, j))
+    np.add.at(mu, (first[row_of[peak_entry]], a.indices[peak_entry] - 3 * n),
+              np.maximum(y[row_of[peak_entry]], 0.0) * a.data[peak_entry])
+    peak_block, peak_month = first[row_of[peak_entry]], a.indices[peak_entry] - 3 * n
+    months = [np.unique(peak_month[peak_block == d]) for d in range(block.max() + 1)]
+    return _Partition(block=block, col_block=col_block, coupling=coupling, first=first,
+                      dual_term=np.where(y_c != 0, y_c * side, 0.0), reduced=prog.cost - a.T @ y_c, mu=mu,
+                      months=months)
+
+
+def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int,
+                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
+    """(proven lower bound of block d's own programme priced by the partition, solved to optimality?)."""
+    n = prog.n
+    months = part.months[d]
+    cols = np.r_[np.flatnonzero(part.col_block == d), 3 * n + months]
+    rows = np.flatnonzero(~part.coupling & (part.first == d))
+    sub = csr_matrix(csc[:, cols][rows])
+    cost = np.r_[part.reduced[np.flatnonzero(part.col_block == d)], part.mu[d, months]]
+    integrality = np.zeros(cols.size, dtype=bool)
+    integrality[: np.count_nonzero(part.block == d)] = integer      # the block's u come first
+    _pass(h, cost, sub, prog.row_lo[rows], prog.row_hi[rows], col_lo[cols], col_hi[cols], integrality)
+    h.setOptionValue("time_limit", float(time_limit_s))
+    h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
+    h.run()
+    status = h.getModelStatus()
+    info = h.getInfo()
+    optimal = status == highspy.HighsModelStatus.kOptimal
+    value = float(info.mip_dual_bound) if integer else float(info.objective_function_value)
+    h.clearModel()
+    if not np.isfinite(value) or not (optimal or integer):
+        raise RuntimeError(f"block {d}: HiGHS gave no bound ({h.modelStatusToString(status)})")
+    return value, optimal
+
+
 def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.ndarray,
-                     time_limit_s: float = 5.0, mip_rel_gap: float = 1e-6, integer: bool = True) -> LagrangianBound:
+                     time_limit_s: float = 5.0, mip_rel_gap: float = 1e-6, integer: bool = True,
+                     split_of_step: np.ndarray | None = None) -> LagrangianBound:
     """L(y*) of the programme (columns u, T, s per step, p_j per month) split into the blocks
     `day_of_step` (non-decreasing block index per step), y* the LP's duals.
 
@@ -70,65 +138,47 @@ def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.nd
     peak rows, >= 0) and p_j^d >= each of the block's offtakes, so within a block the peak keeps
     its max structure (a one-block window is the exact MILP). `p_upper_kw` bounds every peak
     from above (the largest net load + the element: no optimum exceeds it), so each peak's own
-    minimisation is finite whatever the sign of its price."""
+    minimisation is finite whatever the sign of its price.
+
+    `split_of_step`, a finer partition (each of its blocks inside one of `day_of_step`'s): a
+    block whose MILP stops at its time limit is also solved as its finer blocks, the rows between
+    them dualised with the same y*. That is the bound of another partition (a block split, the
+    rest unchanged), so the block counts the larger of the two: a long block whose MILP HiGHS
+    cannot close in time costs no more than the short blocks it is made of (an exact long
+    block is never below them, by weak duality)."""
     started = time.perf_counter()
-    n, j = prog.n, prog.j
-    lp_value, y = lp_duals(prog)
+    n = prog.n
     block = np.asarray(day_of_step, dtype=int)
-    col_block = np.concatenate([block, block, block, np.full(j, -1)])   # u, T, s; peaks: -1
+    if split_of_step is not None and np.any(np.diff(split_of_step)[np.diff(block) > 0] == 0):
+        raise ValueError("split_of_step must refine day_of_step: one of its blocks spans two of day_of_step's")
+    lp_value, y = lp_duals(prog)
     a = prog.a.tocsr()
-    row_of = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
-    blocks_of_entry = col_block[a.indices]
-    state = blocks_of_entry >= 0
-    first = np.full(a.shape[0], np.iinfo(int).max)
-    last = np.full(a.shape[0], np.iinfo(int).min)
-    np.minimum.at(first, row_of[state], blocks_of_entry[state])
-    np.maximum.at(last, row_of[state], blocks_of_entry[state])
-    coupling = first != last                      # rows that tie one block to another
-    # L(y) = y b + min (c - A_C^T y) x over the rest; b the row side y's sign makes binding
-    y_c = np.where(coupling, y, 0.0)
-    lo, hi = prog.row_lo, prog.row_hi
-    side = np.where(y_c > 0, lo, np.where(y_c < 0, hi, 0.0))
-    if not np.all(np.isfinite(side[y_c != 0])):
-        raise RuntimeError("a dualised row has its multiplier on an infinite side")
-    reduced = prog.cost - a.T @ y_c
-    total = float(np.dot(y_c, side))
+    coarse = _partition(prog, a, y, block)
+    fine = None if split_of_step is None else _partition(prog, a, y, np.asarray(split_of_step, dtype=int))
     col_lo, col_hi = prog.col_lo.copy(), prog.col_hi.copy()
     col_hi[3 * n:] = np.maximum(p_upper_kw, col_lo[3 * n:])
-    # mu_dj: block d's share of month j's peak price (its peak rows' LP duals, >= 0)
-    peak_entry = ~state
-    mu = np.zeros((block.max() + 1, j))
-    np.add.at(mu, (first[row_of[peak_entry]], a.indices[peak_entry] - 3 * n),
-              np.maximum(y[row_of[peak_entry]], 0.0) * a.data[peak_entry])
-    rest = prog.cost[3 * n:] - mu.sum(axis=0)      # what is left of w_j for p_j itself: a box
+    # L(y) = y b + min (c - A_C^T y) x over the rest; what is left of w_j for p_j itself: a box
+    rest = prog.cost[3 * n:] - coarse.mu.sum(axis=0)
+    total = float(coarse.dual_term.sum())
     total += float(np.sum(np.where(rest >= 0, rest * col_lo[3 * n:], rest * col_hi[3 * n:])))
-    own = ~coupling
-    csc = csc_matrix(a[own])
-    own_block, own_lo, own_hi = first[own], lo[own], hi[own]
+    csc = csc_matrix(a)
     h = _highs()
-    not_optimal = 0
-    days = np.unique(block)
+    not_optimal = split_blocks = 0
+    gain = 0.0
+    days = np.unique(coarse.block)
+    args = (col_lo, col_hi, time_limit_s, mip_rel_gap, integer)
     for d in days:
-        months = np.unique(
-            a.indices[peak_entry][first[row_of[peak_entry]] == d] - 3 * n)
-        cols = np.r_[np.flatnonzero(col_block == d), 3 * n + months]
-        rows = np.flatnonzero(own_block == d)
-        sub = csr_matrix(csc[:, cols][rows])
-        cost = np.r_[reduced[np.flatnonzero(col_block == d)], mu[d, months]]
-        integrality = np.zeros(cols.size, dtype=bool)
-        integrality[: np.count_nonzero(block == d)] = integer      # the block's u come first
-        _pass(h, cost, sub, own_lo[rows], own_hi[rows], col_lo[cols], col_hi[cols], integrality)
-        h.setOptionValue("time_limit", float(time_limit_s))
-        h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
-        h.run()
-        status = h.getModelStatus()
-        info = h.getInfo()
-        optimal = status == highspy.HighsModelStatus.kOptimal
+        value, optimal = _block_bound(h, prog, csc, coarse, d, *args)
         not_optimal += not optimal
-        value = float(info.mip_dual_bound) if integer else float(info.objective_function_value)
-        if not np.isfinite(value) or not (optimal or integer):
-            raise RuntimeError(f"block {d}: HiGHS gave no bound ({h.modelStatusToString(status)})")
+        if not optimal and fine is not None:
+            inner = fine.coupling & ~coarse.coupling & (coarse.first == d)   # rows between its finer blocks
+            split_value = float(fine.dual_term[inner].sum()) + sum(
+                _block_bound(h, prog, csc, fine, s, *args)[0] for s in np.unique(fine.block[coarse.block == d]))
+            if split_value > value:
+                split_blocks += 1
+                gain += split_value - value
+                value = split_value
         total += value
-        h.clearModel()
     return LagrangianBound(bound_eur=total + prog.constant, lp_eur=lp_value + prog.constant, blocks=days.size,
-                           not_optimal=not_optimal, solve_s=time.perf_counter() - started)
+                           not_optimal=not_optimal, solve_s=time.perf_counter() - started, split=split_blocks,
+                           split_gain_eur=gain)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import inspect
 import json
 import sys
 import time
@@ -104,13 +105,17 @@ class OptimumResult:
                 "bound_detail": self.bound_detail, "passes": self.passes}
 
 
+BOUND_BLOCK_STEPS = 192   # the Lagrangian bound's blocks: two days of 15-min steps
+
+
 def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, margin_c: float = 0.2,
-                time_limit_s: float = 3600.0, block_time_limit_s: float = 10.0, mip_rel_gap: float = 1e-3,
+                time_limit_s: float = 3600.0, block_time_limit_s: float = 5.0, mip_rel_gap: float = 1e-3,
                 commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 0,
-                bound_block_steps: int = 192, bound_time_limit_s: float = 5.0,
+                bound_block_steps: int = BOUND_BLOCK_STEPS, bound_time_limit_s: float = 5.0,
                 second_margin_c: float | None = 0.0, progress=None) -> OptimumResult:
-    """The realised optimum and the proven bound of one house's run (<= 12 months)."""
+    """The realised optimum and the proven bound of one house's run (<= 12 months). These
+    defaults are the experiment's (`SOLVER_DEFAULTS` reads them from here)."""
     if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
                          f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
@@ -222,25 +227,33 @@ def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_ste
 
 
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
-                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, block_steps: int = 192,
-                 time_limit_s: float = 5.0, lp_eur: float | None = None) -> tuple[float, dict]:
+                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0,
+                 block_steps: int = BOUND_BLOCK_STEPS, time_limit_s: float = 5.0,
+                 lp_eur: float | None = None) -> tuple[float, dict]:
     """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
     (no margin), the larger of its LP relaxation and its Lagrangian bound (MILPs of `block_steps`,
     two days, priced by the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of
     the covered share. Two-day blocks see heat carried over a night in whole element-quarters, which
-    day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time)."""
+    day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time); a
+    block whose MILP stops at `time_limit_s` counts its two days' MILPs instead when they prove
+    more (the blocks' split, `bound.lagrangian_bound`)."""
     model = TankModel.from_params(tank)
     n = len(house)
     stamps = house.start_s + house.step_s * np.arange(n)
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
     fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
     p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
+    day_steps = int(round(86400 / house.step_s))
+    split = (bound_blocks(house.start_s, n, house.step_s, tariff.timezone, day_steps)
+             if block_steps > day_steps and block_steps % day_steps == 0 else None)
     lag = lagrangian_bound(programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0),
                            bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
-                           np.full(len(year.peak_floor_kw), p_upper_kw), time_limit_s=time_limit_s)
+                           np.full(len(year.peak_floor_kw), p_upper_kw), time_limit_s=time_limit_s,
+                           split_of_step=split)
     lp_eur = lag.lp_eur if lp_eur is None else lp_eur
     detail = {"lp_eur": lp_eur + fixed_eur, "lagrangian_eur": lag.bound_eur + fixed_eur, "day_milps": lag.blocks,
-              "day_milps_time_limit": lag.not_optimal, "bound_solve_s": lag.solve_s}
+              "day_milps_time_limit": lag.not_optimal, "split_blocks": lag.split,
+              "split_gain_eur": lag.split_gain_eur, "bound_solve_s": lag.solve_s}
     return max(lp_eur, lag.bound_eur) + fixed_eur, detail
 
 
@@ -314,9 +327,10 @@ def write_outputs(out: Path, result: OptimumResult, house: HouseholdData) -> Non
     write_json_atomically(out / house.name / "summary.json", result.row())
 
 
-SOLVER_DEFAULTS = {"t_init_c": 50.0, "margin_c": 0.2, "time_limit_s": 3600.0, "block_time_limit_s": 5.0,
-                   "mip_rel_gap": 1e-3, "commit_steps": 16, "lookahead_steps": 96, "bound_block_steps": 192,
-                   "bound_time_limit_s": 5.0, "second_margin_c": 0.0}
+# The solver settings (all of solve_house's keyword defaults): the experiment's, and the cache key's.
+SOLVER_DEFAULTS = {name: p.default for name, p in inspect.signature(solve_house).parameters.items()
+                   if p.default is not inspect.Parameter.empty and name != "progress"
+                   and not isinstance(p.default, (TankParams, ComfortBand, TariffParams))}
 
 
 # The modules the optimum runs (the MPC's own, mpc.py and forecasts.py, do not change it).
@@ -405,6 +419,15 @@ def solve_many(houses: list[HouseholdData], cache: Path | None, jobs: int = 2, o
     return results
 
 
+def _margin_or_none(text: str) -> float | None:
+    if text.strip().lower() == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected K or 'none', got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m ewh_control.planning.optimum",
@@ -413,12 +436,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--house", nargs="+", required=True, help="built-in house names or data files")
     parser.add_argument("--days", type=int, default=365, help="days from the data's start (<= 12 months)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--time-limit", type=float, default=3600.0, help="solver seconds per house")
-    parser.add_argument("--block-time-limit", type=float, default=5.0, help="solver seconds per block MILP")
-    parser.add_argument("--mip-gap", type=float, default=1e-3, help="relative MILP gap HiGHS stops at")
-    parser.add_argument("--bound-time-limit", type=float, default=5.0,
+    d = SOLVER_DEFAULTS
+    parser.add_argument("--time-limit", type=float, default=d["time_limit_s"], help="solver seconds per house")
+    parser.add_argument("--block-time-limit", type=float, default=d["block_time_limit_s"],
+                        help="solver seconds per block MILP")
+    parser.add_argument("--mip-gap", type=float, default=d["mip_rel_gap"], help="relative MILP gap HiGHS stops at")
+    parser.add_argument("--bound-time-limit", type=float, default=d["bound_time_limit_s"],
                         help="solver seconds per 2-day MILP of the Lagrangian bound (its proven dual bound counts)")
-    parser.add_argument("--margin", type=float, default=0.2, help="K kept above T_min on the backup sensor")
+    parser.add_argument("--margin", type=float, default=d["margin_c"], help="K kept above T_min on the backup sensor")
+    parser.add_argument("--second-margin", type=_margin_or_none, default=d["second_margin_c"],
+                        help="K of the second relax-and-fix pass (the cheaper with no more cold draws is kept); "
+                             "'none': one pass only")
     parser.add_argument("--jobs", type=int, default=2, help="houses solved at once (worker processes)")
     parser.add_argument("--cache", type=Path, help="cache of solved houses (default OUT/cache); "
                                                     "a house whose inputs did not change is not solved again")
@@ -433,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
         houses = {h.name: h for h in (load_house(name, days=args.days) for name in args.house)}
         settings = dict(margin_c=args.margin, time_limit_s=args.time_limit,
                         block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
-                        bound_time_limit_s=args.bound_time_limit)
+                        bound_time_limit_s=args.bound_time_limit, second_margin_c=args.second_margin)
 
         def done(result: OptimumResult) -> None:
             write_outputs(args.out, result, houses[result.house])
