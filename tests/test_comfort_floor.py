@@ -132,3 +132,23 @@ def test_the_env_runs_the_floor_from_the_tanks_own_readings():
     assert not comfort_floor(env).any()
     env.set_state(saved)
     np.testing.assert_array_equal(comfort_floor(env), [1, 0])
+
+
+def test_over_several_days_the_forecast_is_the_hours_mean_draw():
+    """draw_days 3: 30 L at step 4-5 two days ago, 12 L at step 6 a day ago (estimated from mu),
+    nothing three days ago: the hour from step 4 of today expects (30 + 12 + 0) / 3 L."""
+    floor = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=13.5, draw_days=3), TANK)
+    per_litre_k = 30.0 / 200.0
+    drawn = {96 + 4: 15.0, 96 + 5: 15.0, 192 + 6: 12.0}
+    mu = 55.0
+    for k in range(3 * 96 + 4):
+        floor.observe(k, [mu], [0])
+        loss = (TANK.ua_top_w_per_k + TANK.ua_bottom_w_per_k) * (mu - TANK.ambient_c) * TANK.step_s \
+            / (200 * 0.988 * 4181.0)
+        mu -= loss + drawn.get(k, 0.0) * per_litre_k
+    floor.observe(3 * 96 + 4, [mu], [0])
+    np.testing.assert_allclose(floor.expected_l(), [42.0 / 3], atol=0.05)
+    assert floor.u([47.0], 45.0, [0.0]).tolist() == [1]
+    assert ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=13.5), TANK).expected_l().tolist() == [0.0]
+    with pytest.raises(ValueError, match="draw_days must be >= 1"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, draw_days=0), TANK)

@@ -123,6 +123,10 @@ def test_the_defaults_are_the_papers_mdp():
     assert "critic_extra_state" not in cfg.architecture()
     with pytest.raises(ValueError, match="reward"):
         PPOConfig(reward="bill")
+    assert cfg.floor.draw_days == 1     # the floor's forecast: the coming hour a day ago
+    for days in (0, 29):
+        with pytest.raises(ValueError, match=f"comfort_floor_draw_days must be 1..28, got {days}"):
+            PPOConfig(comfort_floor_draw_days=days)
 
 
 @pytest.mark.parametrize("actor", ["expert", "fc"])

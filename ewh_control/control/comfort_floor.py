@@ -11,9 +11,11 @@ none): over a step the mean temperature mu (Eq. 7) changes by
     C dmu = P u dt - UA (mu - T_amb) dt - E_draw,     E_draw = rho c_p V_tap (T_tap - T_in)
 
 (ewh_sim.tank's energy balance; the mixing valve delivers V_tap litres at T_tap), so the litres
-drawn at the tap in the step just past follow from two readings of mu and the command. A day of
-those estimates is kept per house; the draws of the coming hour a day ago are the forecast
-(persistence). The trainer and the agent node run the same code (N houses at once, or one).
+drawn at the tap in the step just past follow from two readings of mu and the command. The last
+`draw_days` days of those estimates are kept per house; the forecast of the coming hour is its
+mean litres over those days at the same hour (1 day: persistence, which misses draws that come
+at another time each day; over a week it is the hour's draw frequency). The trainer and the
+agent node run the same code (N houses at once, or one).
 
 Peaks (`peak_hours`, issue #24): the learner lets the tank run down to T_min, and the backup H
 then heats whenever T_b gets there, often in the evening on top of the household's highest load,
@@ -57,22 +59,26 @@ class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
-    draw_l: float = 20.0       # tap litres the coming hour drew a day ago that call for the floor
+    draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
     guard_kw: float = np.inf   # no floor heating for draws in a step whose net household load exceeds this
     peak_hours: int = 0        # heat ahead of these coming hours' peaks a day ago (0: off; module doc)
+    draw_days: int = 1         # days of estimated draws the forecast averages (1: a day ago)
 
 
 class ComfortFloor:
-    """The floor's state for N houses: the last day's estimated tap draws, per step.
+    """The floor's state for N houses: the last draw_days days' estimated tap draws, per step.
 
     Steps are numbered by the caller (the trainer's step counter, the node's stamp / step_s): a
     slot holds the estimate of one numbered step, so a gap in the readings leaves holes (read as
     no draw) instead of shifting the day."""
 
     def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams()) -> None:
+        if params.draw_days < 1:
+            raise ValueError(f"the comfort floor's draw_days must be >= 1, got {params.draw_days}")
         self.params, self.tank = params, tank
-        self.drawn_l = np.zeros((n, QUARTERS_PER_DAY))                     # slot step % 96
-        self.slot_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)     # the step each slot holds
+        self.slots = QUARTERS_PER_DAY * params.draw_days
+        self.drawn_l = np.zeros((n, self.slots))                     # slot step % slots
+        self.slot_step = np.full(self.slots, -1, dtype=np.int64)     # the step each slot holds
         self.last_mu_c = np.full(n, np.nan)        # mu at the last observed step's start
         self.step = -1                             # that step's number: the step about to run
         # peak_hours: each step's observed net load (slot step % 96), the month's peak so far
@@ -91,14 +97,15 @@ class ComfortFloor:
         mu = np.asarray(t_mean_c, dtype=float)
         previous = step - 1 == self.step
         if previous:
-            slot = (step - 1) % QUARTERS_PER_DAY
+            slot = (step - 1) % self.slots
             self.drawn_l[:, slot] = np.nan_to_num(tap_litres_drawn(self.last_mu_c, mu, u_prev, self.tank))
             self.slot_step[slot] = step - 1
         if p.peak_hours > 0:
             if net_load_w is None:
                 raise ValueError("the comfort floor's peak_hours needs each step's net load and month")
             if previous:  # the step just past: its net load with the element as commanded (Eq. 5)
-                offtake_w = self.net_w[:, slot] + np.asarray(u_prev, dtype=float) * self.tank.rated_power_w
+                offtake_w = self.net_w[:, (step - 1) % QUARTERS_PER_DAY] \
+                    + np.asarray(u_prev, dtype=float) * self.tank.rated_power_w
                 self.month_peak_w = np.maximum(self.month_peak_w, offtake_w)
             month = np.broadcast_to(np.asarray(month, dtype=np.int64), self.month.shape)
             self.month_peak_w = np.where(month == self.month, self.month_peak_w, 0.0)
@@ -108,12 +115,16 @@ class ComfortFloor:
         self.last_mu_c, self.step = mu.copy(), step
 
     def expected_l(self) -> np.ndarray:
-        """Tap litres of the coming hour a day ago: steps k-96 .. k-93 for the step k about to run
-        (a step not observed counts as no draw)."""
-        steps = self.step - QUARTERS_PER_DAY + np.arange(HOUR_STEPS)
-        slots = steps % QUARTERS_PER_DAY
-        held = self.slot_step[slots] == steps
-        return self.drawn_l[:, slots[held]].sum(axis=1)
+        """Tap litres of the coming hour, the mean over the last draw_days days: steps k-96d ..
+        k-96d+3 for the step k about to run, d = 1 .. draw_days (a step not observed counts as no
+        draw)."""
+        days = np.arange(1, self.params.draw_days + 1)
+        steps = (self.step - QUARTERS_PER_DAY * days[:, None] + np.arange(HOUR_STEPS)).ravel()
+        slots = steps % self.slots
+        total = np.zeros(self.drawn_l.shape[0])
+        for slot in slots[self.slot_step[slots] == steps]:   # in order: the fleet kernel adds alike
+            total += self.drawn_l[:, slot]
+        return total / self.params.draw_days
 
     def peak_ahead_w(self) -> np.ndarray:
         """The highest net load [W] of the coming peak_hours a day ago (steps k-95 .. k-96+4h for

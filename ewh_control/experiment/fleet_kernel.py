@@ -113,7 +113,7 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     per row [C]) for load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
     pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV). The actor's
-    comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W]),
+    comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W], draw days),
     off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
     n_steps, n = load.shape
     t_top = t_init.copy()
@@ -131,7 +131,9 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     for g in range(groups.size - 1):
         group[groups[g]:groups[g + 1]] = g
     floor_on = kind == ACTOR and floor[0] > 0.0
-    drawn = np.zeros((n, 96))        # the floor's day of estimated tap litres, slot = step % 96
+    draw_days = int(floor[5])
+    slots = 96 * draw_days
+    drawn = np.zeros((n, slots))     # the floor's days of estimated tap litres, slot = step % slots
     last_mu = np.empty(n)
     peak_steps = int(floor[3]) * 4   # the peak trigger: the day's net loads, the month's own peak
     net_day = np.zeros((n, 96))
@@ -172,7 +174,7 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
                 if floor_on:
                     element = est[group[i], 2]
                     if k > 0:
-                        drawn[i, (k - 1) % 96] = _tap_litres(last_mu[i], t_mean[i], u_prev[i], est[group[i]])
+                        drawn[i, (k - 1) % slots] = _tap_litres(last_mu[i], t_mean[i], u_prev[i], est[group[i]])
                         if peak_steps > 0:  # the step just past, with the element as commanded
                             offtake = net_day[i, (k - 1) % 96] + float(u_prev[i]) * element
                             if offtake > floor_peak[i]:
@@ -185,9 +187,11 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
                             floor_month[i] = mo
                         net_day[i, k % 96] = now
                     expected = 0.0
-                    for j in range(4):  # the coming hour a day ago: steps k-96 .. k-93
-                        if k - 96 + j >= 0:
-                            expected += drawn[i, (k - 96 + j) % 96]
+                    for dd in range(1, draw_days + 1):  # the coming hour dd days ago: k-96dd .. k-96dd+3
+                        for j in range(4):
+                            if k - 96 * dd + j >= 0:
+                                expected += drawn[i, (k - 96 * dd + j) % slots]
+                    expected /= draw_days
                     want = now <= floor[2] and expected >= floor[1]
                     if peak_steps > 0 and not want:
                         level = floor_peak[i] if floor_peak[i] > floor[4] else floor[4]

@@ -72,10 +72,12 @@ class PPOConfig:
     # exceeds comfort_floor_guard_kw; the backup H stays last. With comfort_floor_peak_hours > 0
     # it also heats (below the same T_min + raise) ahead of the coming hours whose net load a day
     # ago, with the element on, would top the month's peak so far, where heating now does not.
+    # comfort_floor_draw_days > 1: the coming hour's litres are their mean over that many days.
     comfort_floor_raise_c: float = 0.0
     comfort_floor_draw_l: float = 20.0
     comfort_floor_guard_kw: float = float("inf")
     comfort_floor_peak_hours: int = 0
+    comfort_floor_draw_days: int = 1
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
     teacher_epochs: int = 0
@@ -84,7 +86,7 @@ class PPOConfig:
     def floor(self) -> FloorParams:
         """The comfort floor's parameters (control.comfort_floor.FloorParams)."""
         return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw,
-                           self.comfort_floor_peak_hours)
+                           self.comfort_floor_peak_hours, self.comfort_floor_draw_days)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -102,6 +104,8 @@ class PPOConfig:
                              "comfort_floor_guard_kw > 0")
         if self.teacher_epochs < 0:
             raise ValueError(f"teacher_epochs must be >= 0, got {self.teacher_epochs}")
+        if not 1 <= self.comfort_floor_draw_days <= 28:
+            raise ValueError(f"comfort_floor_draw_days must be 1..28, got {self.comfort_floor_draw_days}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
