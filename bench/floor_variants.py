@@ -37,7 +37,10 @@ VARIANTS = {"shipped (7 K, 20 L, 1.5 kW, peaks 2 h)": (7.0, 20.0, 1.5, 2, 1),
             "7 K, 5 L": (7.0, 5.0, 1.5, 0, 1), "7 K, always (0 L)": (7.0, 0.0, 1.5, 0, 1),
             "12 K, always (0 L)": (12.0, 0.0, 1.5, 0, 1),
             "7 K, 20 L, 1.5 kW, peaks 3 h": (7.0, 20.0, 1.5, 3, 1),
+            "peaks 2 h, 20 L mean of 7 days": (7.0, 20.0, 1.5, 2, 7),
+            "peaks 2 h, 15 L mean of 7 days": (7.0, 15.0, 1.5, 2, 7),
             "peaks 2 h, 10 L mean of 7 days": (7.0, 10.0, 1.5, 2, 7),
+            "peaks 2 h, 10 L mean of 3 days": (7.0, 10.0, 1.5, 2, 3),
             "peaks 2 h, 5 L mean of 7 days": (7.0, 5.0, 1.5, 2, 7),
             "peaks 2 h, 3 L mean of 7 days": (7.0, 3.0, 1.5, 2, 7)}
 
