@@ -67,12 +67,12 @@ class PPOConfig:
     comfort_lambda_lr: float = 0.05     # per update, per unit of relative excess of the rate
     comfort_lambda_max: float = 5.0     # cap of lambda, in the reward's unit per cold-draw step
     # Comfort floor (0 = off; control.comfort_floor): heat while T_b < T_min + comfort_floor_raise_c
-    # [K] if the coming hour drew >= comfort_floor_draw_l tap litres a day ago, as estimated from
-    # the tank's heat balance (the agent node runs it too), unless the step's net household load
-    # exceeds comfort_floor_guard_kw; the backup H stays last. With comfort_floor_peak_hours > 0
-    # it also heats (below the same T_min + raise) ahead of the coming hours whose net load a day
-    # ago, with the element on, would top the month's peak so far, where heating now does not.
-    # comfort_floor_draw_days > 1: the coming hour's litres are their mean over that many days.
+    # [K] if the coming hour drew >= comfort_floor_draw_l tap litres (their mean over the last
+    # comfort_floor_draw_days days at that hour; 1: a day ago), as estimated from the tank's heat
+    # balance (the agent node runs it too), unless the step's net household load exceeds
+    # comfort_floor_guard_kw; the backup H stays last. With comfort_floor_peak_hours > 0 it also
+    # heats (below the same T_min + raise) ahead of the coming hours whose net load a day ago,
+    # with the element on, would top the month's peak so far, where heating now does not.
     comfort_floor_raise_c: float = 0.0
     comfort_floor_draw_l: float = 20.0
     comfort_floor_guard_kw: float = float("inf")

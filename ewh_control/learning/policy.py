@@ -33,8 +33,9 @@ class PPOController:
 
     A checkpoint trained with the comfort floor (PPOConfig.comfort_floor_raise_c) runs it too, as
     the trainer does: the floor estimates each step's tap draw from the mean temperature's heat
-    balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of yesterday's draws
-    (and, with comfort_floor_peak_hours, of yesterday's peaks: the month's peak from the readings'
+    balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of the draws of
+    the coming hour, their mean over the last comfort_floor_draw_days days (and, with
+    comfort_floor_peak_hours, of yesterday's peaks: the month's peak from the readings'
     net load and u_prev x `rated_power_w`); a step missing from the stamps counts as one without a draw.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
