@@ -4,8 +4,8 @@ same run (issue #24: the shipped learner's comfort on a fleet).
 
 Each variant is the shipped checkpoint with only its floor's parameters changed
 (PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days, written to a
-temporary copy), so the fleet's compiled year (fleet_sim.simulate) and the agent's own controller (PPOController in the
-in-process loop) run it as they run the shipped one. draw_l 0 holds T_min + raise whenever the
+temporary copy), so the fleet's compiled year (fleet_sim.simulate) and the agent's own controller
+(PPOController in the in-process loop) run it as they run the shipped one. draw_l 0 holds T_min + raise whenever the
 net load is within the guard, whether or not the hour drew water a day ago.
 
 Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...] [--variants NAME ...]

@@ -271,7 +271,7 @@ def test_the_comfort_floors_variants_run_alike_in_the_fleet(tmp_path, floor):
     specs = _mixed_specs(3)
     houses = [fh.build_house(3, s, days) for s in specs]
     inputs = fleet_sim.prepare(houses, specs, days)
-    variant = tmp_path / "peaks.safetensors"
+    variant = tmp_path / "variant.safetensors"
     with_config(fleet_sim.SHIPPED_POLICY, variant, **floor)
     metrics, _ = fleet_sim.simulate(inputs, "shipped", str(variant))
     shipped, _ = fleet_sim.simulate(inputs, "shipped")
