@@ -3,10 +3,10 @@ cold-draw steps on fleet houses and on the built-in test and held-out houses, ag
 same run (issue #24: the shipped learner's comfort on a fleet).
 
 Each variant is the shipped checkpoint with only its floor's parameters changed
-(PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days, written to a
-temporary copy), so the fleet's compiled year (fleet_sim.simulate) and the agent's own controller
-(PPOController in the in-process loop) run it as they run the shipped one. draw_l 0 holds T_min + raise whenever the
-net load is within the guard, whether or not the hour drew water a day ago.
+(PPOConfig.comfort_floor_*, written to a temporary copy), so the fleet's compiled year
+(fleet_sim.simulate) and the agent's own controller (PPOController in the in-process loop) run
+it as they run the shipped one. draw_l 0 holds T_min + raise whenever the net load is within the
+guard, whether or not the hour drew water before.
 
 Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...] [--variants NAME ...]
 (prints two markdown tables; asserts nothing)
@@ -29,29 +29,32 @@ from ewh_control.scoring.summary import summarize  # noqa: E402
 from ewh_control.simulation.in_process import make_scenario, run_in_process  # noqa: E402
 from ewh_sim.datasets import HELDOUT_HOUSES  # noqa: E402
 
-# name -> (raise [K], draw [L], guard [kW], peak hours, draw days); the first is the shipped
-# checkpoint's own (SHIPPED_LEVERS)
-VARIANTS = {"shipped (7 K, 20 L, 1.5 kW, peaks 2 h)": (7.0, 20.0, 1.5, 2, 1),
-            "no floor": (0.0, 20.0, 1.5, 0, 1),
-            "7 K, 20 L, 1.5 kW (no peak trigger)": (7.0, 20.0, 1.5, 0, 1),
-            "7 K, 5 L": (7.0, 5.0, 1.5, 0, 1), "7 K, always (0 L)": (7.0, 0.0, 1.5, 0, 1),
-            "12 K, always (0 L)": (12.0, 0.0, 1.5, 0, 1),
-            "7 K, 20 L, 1.5 kW, peaks 3 h": (7.0, 20.0, 1.5, 3, 1),
-            "peaks 2 h, 20 L mean of 7 days": (7.0, 20.0, 1.5, 2, 7),
-            "peaks 2 h, 15 L mean of 7 days": (7.0, 15.0, 1.5, 2, 7),
-            "peaks 2 h, 10 L mean of 7 days": (7.0, 10.0, 1.5, 2, 7),
-            "peaks 2 h, 10 L mean of 3 days": (7.0, 10.0, 1.5, 2, 3),
-            "peaks 2 h, 5 L mean of 7 days": (7.0, 5.0, 1.5, 2, 7),
-            "peaks 2 h, 3 L mean of 7 days": (7.0, 3.0, 1.5, 2, 7)}
+# name -> the floor's fields (PPOConfig.comfort_floor_*) changed from the shipped checkpoint's
+# own (SHIPPED_LEVERS: 7 K, 20 L as the mean of 7 days, 1.5 kW guard, peaks 2 h), the first none
+DAY_AGO = {"comfort_floor_draw_days": 1}
+VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
+            "no floor": {"comfort_floor_raise_c": 0.0, "comfort_floor_peak_hours": 0},
+            "7 K, 20 L a day ago, 1.5 kW (no peak trigger)": {**DAY_AGO, "comfort_floor_peak_hours": 0},
+            "7 K, 5 L a day ago": {**DAY_AGO, "comfort_floor_peak_hours": 0, "comfort_floor_draw_l": 5.0},
+            "7 K, always (0 L)": {**DAY_AGO, "comfort_floor_peak_hours": 0, "comfort_floor_draw_l": 0.0},
+            "12 K, always (0 L)": {**DAY_AGO, "comfort_floor_peak_hours": 0, "comfort_floor_draw_l": 0.0,
+                                   "comfort_floor_raise_c": 12.0},
+            "peaks 2 h, 20 L a day ago": DAY_AGO,
+            "peaks 3 h, 20 L a day ago": {**DAY_AGO, "comfort_floor_peak_hours": 3},
+            **{f"peaks 2 h, {litres:g} L mean of 7 days": {"comfort_floor_draw_l": litres}
+               for litres in (15.0, 10.0, 5.0, 3.0)},
+            "peaks 2 h, 10 L mean of 3 days": {"comfort_floor_draw_l": 10.0, "comfort_floor_draw_days": 3},
+            **{f"peaks 2 h, {litres:g} L mean of 7 days or a day ago": {"comfort_floor_draw_l": litres,
+                                                                       "comfort_floor_day_ago": True}
+               for litres in (20.0, 15.0)},
+            **{f"peaks 2 h, 20 L mean of 7 days, any of {hours} h ahead": {"comfort_floor_draw_hours": hours}
+               for hours in (2, 3, 4)}}
 
 
-def variant_checkpoint(folder: Path, floor: tuple[float, float, float, int, int]) -> str:
-    """A copy of the shipped checkpoint in `folder` with the floor (raise [K], draw [L], guard [kW],
-    peak hours, draw days)."""
+def variant_checkpoint(folder: Path, changes: dict) -> str:
+    """A copy of the shipped checkpoint in `folder` with the floor's fields `changes`."""
     path = folder / f"{len(list(folder.iterdir()))}.safetensors"
-    with_config(SHIPPED_POLICY, path, comfort_floor_raise_c=floor[0], comfort_floor_draw_l=floor[1],
-                comfort_floor_guard_kw=floor[2], comfort_floor_peak_hours=floor[3],
-                comfort_floor_draw_days=floor[4])
+    with_config(SHIPPED_POLICY, path, **changes)
     return str(path)
 
 

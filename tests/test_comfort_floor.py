@@ -134,21 +134,59 @@ def test_the_env_runs_the_floor_from_the_tanks_own_readings():
     np.testing.assert_array_equal(comfort_floor(env), [1, 0])
 
 
-def test_over_several_days_the_forecast_is_the_hours_mean_draw():
-    """draw_days 3: 30 L at step 4-5 two days ago, 12 L at step 6 a day ago (estimated from mu),
-    nothing three days ago: the hour from step 4 of today expects (30 + 12 + 0) / 3 L."""
-    floor = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=13.5, draw_days=3), TANK)
+def _observe_draws(floor: ComfortFloor, drawn: dict[int, float], steps: int) -> None:
+    """Readings of mu for steps 0 .. steps of a 200 L tank, element off, losing heat as the tank
+    does and 0.15 K per tap litre of `drawn` (step -> L)."""
     per_litre_k = 30.0 / 200.0
-    drawn = {96 + 4: 15.0, 96 + 5: 15.0, 192 + 6: 12.0}
     mu = 55.0
-    for k in range(3 * 96 + 4):
+    for k in range(steps):
         floor.observe(k, [mu], [0])
         loss = (TANK.ua_top_w_per_k + TANK.ua_bottom_w_per_k) * (mu - TANK.ambient_c) * TANK.step_s \
             / (200 * 0.988 * 4181.0)
         mu -= loss + drawn.get(k, 0.0) * per_litre_k
-    floor.observe(3 * 96 + 4, [mu], [0])
+    floor.observe(steps, [mu], [0])
+
+
+def test_over_several_days_the_forecast_is_the_hours_mean_draw():
+    """draw_days 3: 30 L at step 4-5 two days ago, 12 L at step 6 a day ago (estimated from mu),
+    nothing three days ago: the hour from step 4 of today expects (30 + 12 + 0) / 3 L."""
+    floor = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=13.5, draw_days=3), TANK)
+    _observe_draws(floor, {96 + 4: 15.0, 96 + 5: 15.0, 192 + 6: 12.0}, 3 * 96 + 4)
     np.testing.assert_allclose(floor.expected_l(), [42.0 / 3], atol=0.05)
     assert floor.u([47.0], 45.0, [0.0]).tolist() == [1]
     assert ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=13.5), TANK).expected_l().tolist() == [0.0]
     with pytest.raises(ValueError, match="draw_days must be >= 1"):
         ComfortFloor(1, FloorParams(raise_c=5.0, draw_days=0), TANK)
+
+
+def test_with_day_ago_a_draw_of_yesterday_calls_for_the_floor_beside_the_weeks_mean():
+    """draw_days 7: 24 L in the coming hour a day ago only (mean 24 / 7 L, under the 20 L
+    threshold), then 30 L in each of that hour's last 7 days but yesterday (mean 180 / 7 L, a day
+    ago 0): with day_ago the forecast is the larger of the two, without it the mean."""
+    yesterday = {6 * 96 + 5: 24.0}
+    every_day_but_yesterday = {d * 96 + 5: 30.0 for d in range(6)}
+    for drawn, mean_l, day_ago_l in ((yesterday, 24.0 / 7, 24.0), (every_day_but_yesterday, 180.0 / 7, 0.0)):
+        both = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=20.0, draw_days=7, day_ago=True), TANK)
+        mean = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=20.0, draw_days=7), TANK)
+        for floor in (both, mean):
+            _observe_draws(floor, drawn, 7 * 96 + 4)
+        np.testing.assert_allclose(mean.expected_l(), [mean_l], atol=0.05)
+        np.testing.assert_allclose(both.expected_l(), [max(mean_l, day_ago_l)], atol=0.05)
+        assert both.u([47.0], 45.0, [0.0]).tolist() == [1]
+        assert mean.u([47.0], 45.0, [0.0]).tolist() == [int(mean_l >= 20.0)]
+
+
+def test_with_draw_hours_a_draw_two_hours_ahead_calls_for_the_floor_now():
+    """A day ago 24 L in the hour from step 8 after this one's time: the coming hour expects none,
+    the coming 3 hours' largest is that 24 L, so a floor over 3 hours heats now (before the
+    evening's load rises past the guard) and one over 1 hour does not."""
+    k = 96 + 4
+    floors = {hours: ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=20.0, draw_hours=hours), TANK)
+              for hours in (1, 3)}
+    for floor in floors.values():
+        _observe_draws(floor, {k - 96 + 8: 12.0, k - 96 + 9: 12.0}, k)
+    np.testing.assert_allclose(floors[1].expected_l(), [0.0], atol=0.05)
+    np.testing.assert_allclose(floors[3].expected_l(), [24.0], atol=0.05)
+    assert [floors[h].u([47.0], 45.0, [0.0]).tolist() for h in (1, 3)] == [[0], [1]]
+    with pytest.raises(ValueError, match="draw_hours must be 1..12, got 13"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, draw_hours=13), TANK)

@@ -127,6 +127,10 @@ def test_the_defaults_are_the_papers_mdp():
     for days in (0, 29):
         with pytest.raises(ValueError, match=f"comfort_floor_draw_days must be 1..28, got {days}"):
             PPOConfig(comfort_floor_draw_days=days)
+    assert (cfg.floor.day_ago, cfg.floor.draw_hours) == (False, 1)  # the coming hour, as the mean
+    for hours in (0, 13):
+        with pytest.raises(ValueError, match=f"comfort_floor_draw_hours must be 1..12, got {hours}"):
+            PPOConfig(comfort_floor_draw_hours=hours)
 
 
 @pytest.mark.parametrize("actor", ["expert", "fc"])

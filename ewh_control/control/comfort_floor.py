@@ -14,8 +14,12 @@ none): over a step the mean temperature mu (Eq. 7) changes by
 drawn at the tap in the step just past follow from two readings of mu and the command. The last
 `draw_days` days of those estimates are kept per house; the forecast of the coming hour is its
 mean litres over those days at the same hour (1 day: persistence, which misses draws that come
-at another time each day; over a week it is the hour's draw frequency). The trainer and the
-agent node run the same code (N houses at once, or one).
+at another time each day; over a week it is the hour's draw frequency). With `day_ago` either
+forecast calls for the floor, the week's mean or a day ago's litres: a draw that came back at
+the same hour yesterday is pre-heated for even where the week's mean is below the threshold.
+With `draw_hours` H the floor heats ahead of any of the coming H hours that expects a draw, so a
+tank can be heated before the evening's load rises past the guard instead of during it.
+The trainer and the agent node run the same code (N houses at once, or one).
 
 Peaks (`peak_hours`, issue #24): the learner lets the tank run down to T_min, and the backup H
 then heats whenever T_b gets there, often in the evening on top of the household's highest load,
@@ -56,13 +60,16 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 
 @dataclass(frozen=True)
 class FloorParams:
-    """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours."""
+    """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
+    _draw_hours."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
     guard_kw: float = np.inf   # no floor heating for draws in a step whose net household load exceeds this
     peak_hours: int = 0        # heat ahead of these coming hours' peaks a day ago (0: off; module doc)
     draw_days: int = 1         # days of estimated draws the forecast averages (1: a day ago)
+    day_ago: bool = False      # a day ago's litres of the coming hour call for the floor too
+    draw_hours: int = 1        # the coming hours whose draws call for the floor (each hour alone)
 
 
 class ComfortFloor:
@@ -75,6 +82,8 @@ class ComfortFloor:
     def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams()) -> None:
         if params.draw_days < 1:
             raise ValueError(f"the comfort floor's draw_days must be >= 1, got {params.draw_days}")
+        if not 1 <= params.draw_hours <= 12:
+            raise ValueError(f"the comfort floor's draw_hours must be 1..12, got {params.draw_hours}")
         self.params, self.tank = params, tank
         self.slots = QUARTERS_PER_DAY * params.draw_days
         self.drawn_l = np.zeros((n, self.slots))                     # slot step % slots
@@ -117,14 +126,26 @@ class ComfortFloor:
     def expected_l(self) -> np.ndarray:
         """Tap litres of the coming hour, the mean over the last draw_days days: steps k-96d ..
         k-96d+3 for the step k about to run, d = 1 .. draw_days (a step not observed counts as no
-        draw)."""
-        days = np.arange(1, self.params.draw_days + 1)
-        steps = (self.step - QUARTERS_PER_DAY * days[:, None] + np.arange(HOUR_STEPS)).ravel()
+        draw); with day_ago the larger of that mean and the d = 1 hour's own litres. With
+        draw_hours H, the largest such figure of the coming H hours (hour h: steps k-96d+4h ..)."""
+        p = self.params
+        days = np.arange(1, p.draw_days + 1)
+        best = np.full(self.drawn_l.shape[0], -np.inf)
+        for h in range(p.draw_hours):
+            steps = (self.step + HOUR_STEPS * h - QUARTERS_PER_DAY * days[:, None] + np.arange(HOUR_STEPS)).ravel()
+            hour = self._litres(steps) / p.draw_days
+            if p.day_ago:
+                hour = np.maximum(hour, self._litres(steps[:HOUR_STEPS]))
+            best = np.maximum(best, hour)
+        return best
+
+    def _litres(self, steps: np.ndarray) -> np.ndarray:
+        """The estimated litres of these steps, summed (one not held counts as no draw)."""
         slots = steps % self.slots
         total = np.zeros(self.drawn_l.shape[0])
         for slot in slots[self.slot_step[slots] == steps]:   # in order: the fleet kernel adds alike
             total += self.drawn_l[:, slot]
-        return total / self.params.draw_days
+        return total
 
     def peak_ahead_w(self) -> np.ndarray:
         """The highest net load [W] of the coming peak_hours a day ago (steps k-95 .. k-96+4h for

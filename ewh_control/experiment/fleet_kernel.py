@@ -113,8 +113,8 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     per row [C]) for load.shape[0] steps; the outputs (feeder_mw (S,), then per house) are filled in place.
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
     pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV). The actor's
-    comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W], draw days),
-    off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
+    comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W], draw
+    days, day ago 0/1, draw hours), off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
     n_steps, n = load.shape
     t_top = t_init.copy()
     t_bot = t_init.copy()
@@ -132,6 +132,8 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
         group[groups[g]:groups[g + 1]] = g
     floor_on = kind == ACTOR and floor[0] > 0.0
     draw_days = int(floor[5])
+    day_ago = floor[6] > 0.0         # a day ago's litres call for the floor too (FloorParams.day_ago)
+    draw_hours = int(floor[7])       # the coming hours whose draws call for it (FloorParams.draw_hours)
     slots = 96 * draw_days
     drawn = np.zeros((n, slots))     # the floor's days of estimated tap litres, slot = step % slots
     last_mu = np.empty(n)
@@ -186,12 +188,22 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
                             floor_peak[i] = 0.0
                             floor_month[i] = mo
                         net_day[i, k % 96] = now
-                    expected = 0.0
-                    for dd in range(1, draw_days + 1):  # the coming hour dd days ago: k-96dd .. k-96dd+3
-                        for j in range(4):
-                            if k - 96 * dd + j >= 0:
-                                expected += drawn[i, (k - 96 * dd + j) % slots]
-                    expected /= draw_days
+                    expected = -np.inf
+                    for h in range(draw_hours):  # the coming hour h, dd days ago: k-96dd+4h .. k-96dd+4h+3
+                        hour = 0.0
+                        recent = 0.0
+                        for dd in range(1, draw_days + 1):
+                            for j in range(4):
+                                past = k - 96 * dd + 4 * h + j
+                                if past >= 0:
+                                    hour += drawn[i, past % slots]
+                                    if dd == 1:
+                                        recent += drawn[i, past % slots]
+                        hour /= draw_days
+                        if day_ago and recent > hour:
+                            hour = recent
+                        if hour > expected:
+                            expected = hour
                     want = now <= floor[2] and expected >= floor[1]
                     if peak_steps > 0 and not want:
                         level = floor_peak[i] if floor_peak[i] > floor[4] else floor[4]

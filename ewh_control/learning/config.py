@@ -68,7 +68,8 @@ class PPOConfig:
     comfort_lambda_max: float = 5.0     # cap of lambda, in the reward's unit per cold-draw step
     # Comfort floor (0 = off; control.comfort_floor): heat while T_b < T_min + comfort_floor_raise_c
     # [K] if the coming hour drew >= comfort_floor_draw_l tap litres (their mean over the last
-    # comfort_floor_draw_days days at that hour; 1: a day ago), as estimated from the tank's heat
+    # comfort_floor_draw_days days at that hour; 1: a day ago; with comfort_floor_day_ago also
+    # when a day ago's hour alone drew that much), as estimated from the tank's heat
     # balance (the agent node runs it too), unless the step's net household load exceeds
     # comfort_floor_guard_kw; the backup H stays last. With comfort_floor_peak_hours > 0 it also
     # heats (below the same T_min + raise) ahead of the coming hours whose net load a day ago,
@@ -78,6 +79,8 @@ class PPOConfig:
     comfort_floor_guard_kw: float = float("inf")
     comfort_floor_peak_hours: int = 0
     comfort_floor_draw_days: int = 1
+    comfort_floor_day_ago: bool = False
+    comfort_floor_draw_hours: int = 1   # ... ahead of any of the coming hours that expects a draw
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
     teacher_epochs: int = 0
@@ -86,7 +89,8 @@ class PPOConfig:
     def floor(self) -> FloorParams:
         """The comfort floor's parameters (control.comfort_floor.FloorParams)."""
         return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw,
-                           self.comfort_floor_peak_hours, self.comfort_floor_draw_days)
+                           self.comfort_floor_peak_hours, self.comfort_floor_draw_days,
+                           self.comfort_floor_day_ago, self.comfort_floor_draw_hours)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -106,6 +110,8 @@ class PPOConfig:
             raise ValueError(f"teacher_epochs must be >= 0, got {self.teacher_epochs}")
         if not 1 <= self.comfort_floor_draw_days <= 28:
             raise ValueError(f"comfort_floor_draw_days must be 1..28, got {self.comfort_floor_draw_days}")
+        if not 1 <= self.comfort_floor_draw_hours <= 12:
+            raise ValueError(f"comfort_floor_draw_hours must be 1..12, got {self.comfort_floor_draw_hours}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
