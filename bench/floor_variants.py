@@ -48,7 +48,9 @@ VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
                                                                        "comfort_floor_day_ago": True}
                for litres in (20.0, 15.0)},
             **{f"peaks 2 h, 20 L mean of 7 days, any of {hours} h ahead": {"comfort_floor_draw_hours": hours}
-               for hours in (2, 3, 4)}}
+               for hours in (2, 3, 4)},
+            **{f"peaks 2 h, 20 L mean of 7 days, ahead of the backup below T_min + {k:g} K":
+               {"comfort_floor_preempt_c": k} for k in (1.0, 2.0, 3.0)}}
 
 
 def variant_checkpoint(folder: Path, changes: dict) -> str:

@@ -112,6 +112,25 @@ def test_the_peak_floors_month_peak_is_the_agents_own_and_restarts_each_month():
         floor.observe(109, [60.0], [0])
 
 
+def test_the_floor_heats_ahead_of_the_backup_where_that_tops_no_peak():
+    """preempt_c 2 K, a day ago 0.05 kW all day (no peak ahead: 2.45 kW with the element stays under
+    the month's peak so far, Eq. 1's 2.5 kW floor): at T_b 46.5 C (under 45 + 2) heat now at 0.05 kW
+    of net load, not at 0.2 kW (2.6 kW would top the peak), nor at T_b 47.5 C; without preempt_c none."""
+    def floor(preempt_c: float, net_w: float) -> ComfortFloor:
+        f = ComfortFloor(1, FloorParams(raise_c=5.0, draw_l=1e9, peak_hours=2, preempt_c=preempt_c), TANK)
+        for k in range(105):
+            f.observe(k, [60.0], [0], [50.0], 0)
+        f.observe(105, [60.0], [0], [net_w], 0)
+        return f
+
+    assert floor(2.0, 50.0).u([46.5], 45.0, [50.0]).tolist() == [1]
+    assert floor(2.0, 200.0).u([46.5], 45.0, [200.0]).tolist() == [0]
+    assert floor(2.0, 50.0).u([47.5], 45.0, [50.0]).tolist() == [0]
+    assert floor(0.0, 50.0).u([46.5], 45.0, [50.0]).tolist() == [0]
+    with pytest.raises(ValueError, match="preempt_c needs peak_hours"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, preempt_c=2.0), TANK)
+
+
 def test_the_env_runs_the_floor_from_the_tanks_own_readings():
     """The env's floor sees only mu: a 30 L draw at 01:00 yesterday calls for heat at 01:00 today."""
     n = 2 * 96

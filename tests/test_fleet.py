@@ -264,13 +264,14 @@ def test_ctrl_c_stops_the_fleet_cleanly(tmp_path, executor):
 @pytest.mark.parametrize("floor", [{"comfort_floor_peak_hours": 3},
                                    {"comfort_floor_draw_days": 7, "comfort_floor_draw_l": 5.0},
                                    {"comfort_floor_draw_days": 7, "comfort_floor_day_ago": True},
-                                   {"comfort_floor_draw_days": 7, "comfort_floor_draw_hours": 3}])
+                                   {"comfort_floor_draw_days": 7, "comfort_floor_draw_hours": 3},
+                                   {"comfort_floor_draw_days": 7, "comfort_floor_preempt_c": 2.0}])
 def test_the_comfort_floors_variants_run_alike_in_the_fleet(tmp_path, floor):
     """The shipped actor behind a floor with the peak trigger (comfort_floor_peak_hours), or with
     a week's mean draw as forecast (comfort_floor_draw_days), a day ago's beside it
-    (comfort_floor_day_ago), or the coming 3 hours' (comfort_floor_draw_hours): the batched year
-    decides as the agent node's controller, house for house, and the variant heats otherwise than
-    the shipped."""
+    (comfort_floor_day_ago), the coming 3 hours' (comfort_floor_draw_hours), or heating ahead of
+    the backup (comfort_floor_preempt_c): the batched year decides as the agent node's controller,
+    house for house, and the variant heats otherwise than the shipped."""
     days = 8
     specs = _mixed_specs(3)
     houses = [fh.build_house(3, s, days) for s in specs]
@@ -300,7 +301,7 @@ def test_the_shipped_learners_comfort_floor_acts_in_the_fleet(monkeypatch):
     with_floor, _ = fleet_sim.simulate(inputs, "shipped")
     arrays = fleet_sim.actor_arrays(fleet_sim.SHIPPED_POLICY)
     assert arrays[-1][0] > 0  # the shipped checkpoint has a floor
-    monkeypatch.setattr(fleet_sim, "actor_arrays", lambda _: (*arrays[:-1], np.r_[np.zeros(5), 1.0, 0.0, 1.0]))
+    monkeypatch.setattr(fleet_sim, "actor_arrays", lambda _: (*arrays[:-1], np.r_[np.zeros(5), 1.0, 0.0, 1.0, 0.0]))
     without, _ = fleet_sim.simulate(inputs, "shipped")
     assert with_floor["ewh_kwh"].sum() > without["ewh_kwh"].sum()
     assert with_floor["cold_draws"].sum() <= without["cold_draws"].sum()

@@ -131,6 +131,10 @@ def test_the_defaults_are_the_papers_mdp():
     for hours in (0, 13):
         with pytest.raises(ValueError, match=f"comfort_floor_draw_hours must be 1..12, got {hours}"):
             PPOConfig(comfort_floor_draw_hours=hours)
+    for preempt in ({"comfort_floor_preempt_c": 2.0},  # no floor, no peak trigger
+                    {"comfort_floor_preempt_c": 8.0, "comfort_floor_raise_c": 7.0, "comfort_floor_peak_hours": 2}):
+        with pytest.raises(ValueError, match="comfort_floor_preempt_c must be 0..comfort_floor_raise_c"):
+            PPOConfig(**preempt)
 
 
 @pytest.mark.parametrize("actor", ["expert", "fc"])

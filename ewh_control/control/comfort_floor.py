@@ -27,6 +27,10 @@ which sets the month's peak (Eq. 1). With `peak_hours` the floor also heats ahea
 whose net load a day ago, with the element on, would top the month's peak so far (floored at
 2.5 kW, Eq. 1), while heating now does not: the tank then rides through those hours on its own
 heat. The month's peak is the agent's own figure (net load + u_prev x rated power per step).
+With `preempt_c` (beside `peak_hours`) the floor also heats whenever T_b is within preempt_c of
+T_min and heating now tops no peak: the backup H would heat within the hour anyway (the next
+draw, or the losses, take T_b to T_min), and then at whatever load the house has, e.g. on the
+evening's peak after a holiday whose low load a day ago left the peak trigger silent.
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 @dataclass(frozen=True)
 class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
-    _draw_hours."""
+    _draw_hours / _preempt_c."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
@@ -70,6 +74,7 @@ class FloorParams:
     draw_days: int = 1         # days of estimated draws the forecast averages (1: a day ago)
     day_ago: bool = False      # a day ago's litres of the coming hour call for the floor too
     draw_hours: int = 1        # the coming hours whose draws call for the floor (each hour alone)
+    preempt_c: float = 0.0     # K above T_min under which it heats wherever that tops no peak (0: off)
 
 
 class ComfortFloor:
@@ -82,6 +87,8 @@ class ComfortFloor:
     def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams()) -> None:
         if params.draw_days < 1:
             raise ValueError(f"the comfort floor's draw_days must be >= 1, got {params.draw_days}")
+        if params.preempt_c > 0 and params.peak_hours == 0:
+            raise ValueError("the comfort floor's preempt_c needs peak_hours > 0 (the month's peak it keeps under)")
         if not 1 <= params.draw_hours <= 12:
             raise ValueError(f"the comfort floor's draw_hours must be 1..12, got {params.draw_hours}")
         self.params, self.tank = params, tank
@@ -166,11 +173,16 @@ class ComfortFloor:
         low = np.asarray(t_backup_c, dtype=float) < t_min_c + p.raise_c
         net = np.asarray(net_load_w, dtype=float)
         want = (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
-        if p.peak_hours > 0:
-            level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)
-            element_w = self.tank.rated_power_w
-            want |= (net + element_w <= level_w) & (self.peak_ahead_w() + element_w > level_w)
-        return (low & want).astype(np.int8)
+        if p.peak_hours == 0:
+            return (low & want).astype(np.int8)
+        level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)
+        element_w = self.tank.rated_power_w
+        fits = net + element_w <= level_w           # heating now does not top the month's peak
+        want |= fits & (self.peak_ahead_w() + element_w > level_w)
+        heat = low & want
+        if p.preempt_c > 0:  # ahead of the backup H, which would heat soon, wherever the load is then
+            heat |= fits & (np.asarray(t_backup_c, dtype=float) < t_min_c + p.preempt_c)
+        return heat.astype(np.int8)
 
     def get_state(self) -> dict[str, np.ndarray]:
         out = {"drawn_l": self.drawn_l.copy(), "slot_step": self.slot_step.copy(),

@@ -114,7 +114,7 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     load, draw: (S, N) [W, L per step, already clipped to the tank]; f_e, f_p: (days, N);
     pv of house i at step k = pv_shape[orientation[i], k] * kwp[i] (0 without PV). The actor's
     comfort floor: floor = (raise [K], tap litres, guard [W], peak hours, Eq. 1's peak floor [W], draw
-    days, day ago 0/1, draw hours), off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
+    days, day ago 0/1, draw hours, preempt [K]), off at raise 0; est (G, 6) per tank group as _tap_litres takes it."""
     n_steps, n = load.shape
     t_top = t_init.copy()
     t_bot = t_init.copy()
@@ -134,6 +134,7 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
     draw_days = int(floor[5])
     day_ago = floor[6] > 0.0         # a day ago's litres call for the floor too (FloorParams.day_ago)
     draw_hours = int(floor[7])       # the coming hours whose draws call for it (FloorParams.draw_hours)
+    preempt = floor[8]               # K above T_min: heat wherever that tops no peak (FloorParams.preempt_c)
     slots = 96 * draw_days
     drawn = np.zeros((n, slots))     # the floor's days of estimated tap litres, slot = step % slots
     last_mu = np.empty(n)
@@ -205,15 +206,17 @@ def run_year(kind, window, quarter, month, day, groups, coeffs, top_fraction, t_
                         if hour > expected:
                             expected = hour
                     want = now <= floor[2] and expected >= floor[1]
-                    if peak_steps > 0 and not want:
-                        level = floor_peak[i] if floor_peak[i] > floor[4] else floor[4]
-                        if now + element <= level:
-                            ahead = -np.inf  # the coming peak hours a day ago: steps k-95 ..
-                            for j in range(1, peak_steps + 1):
-                                if k - 96 + j >= 0 and net_day[i, (k - 96 + j) % 96] > ahead:
-                                    ahead = net_day[i, (k - 96 + j) % 96]
-                            want = ahead + element > level
+                    level = floor_peak[i] if floor_peak[i] > floor[4] else floor[4]
+                    fits = peak_steps > 0 and now + element <= level  # heating now tops no peak
+                    if fits and not want:
+                        ahead = -np.inf  # the coming peak hours a day ago: steps k-95 ..
+                        for j in range(1, peak_steps + 1):
+                            if k - 96 + j >= 0 and net_day[i, (k - 96 + j) % 96] > ahead:
+                                ahead = net_day[i, (k - 96 + j) % 96]
+                        want = ahead + element > level
                     if t_b < t_min + floor[0] and want:
+                        u = 1
+                    if fits and t_b < t_min + preempt:  # ahead of the backup H (FloorParams.preempt_c)
                         u = 1
             if t_b <= t_min:  # the backup H, Eq. 10
                 u = 1

@@ -87,7 +87,7 @@ def kernel_actor(p):
     arrays = [np.ascontiguousarray(a, dtype=np.float32) for a in (w0, b0, w1, b1, wq, bq, mix)]
     floor = np.array([p.floor.raise_c, p.floor.draw_l, p.floor.guard_kw * 1000.0, p.floor.peak_hours,
                       PEAK_FLOOR_W, p.floor.draw_days, p.floor.day_ago,
-                      p.floor.draw_hours])
+                      p.floor.draw_hours, p.floor.preempt_c])
     return (*arrays, p.kind == "expert", p.n_inputs == 6, floor)
 
 

@@ -81,6 +81,9 @@ class PPOConfig:
     comfort_floor_draw_days: int = 1
     comfort_floor_day_ago: bool = False
     comfort_floor_draw_hours: int = 1   # ... ahead of any of the coming hours that expects a draw
+    # With the peak trigger: heat whenever T_b < T_min + comfort_floor_preempt_c [K] and heating
+    # now does not top the month's peak so far, before the backup H heats at whatever load (0: off).
+    comfort_floor_preempt_c: float = 0.0
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
     teacher_epochs: int = 0
@@ -90,7 +93,8 @@ class PPOConfig:
         """The comfort floor's parameters (control.comfort_floor.FloorParams)."""
         return FloorParams(self.comfort_floor_raise_c, self.comfort_floor_draw_l, self.comfort_floor_guard_kw,
                            self.comfort_floor_peak_hours, self.comfort_floor_draw_days,
-                           self.comfort_floor_day_ago, self.comfort_floor_draw_hours)
+                           self.comfort_floor_day_ago, self.comfort_floor_draw_hours,
+                           self.comfort_floor_preempt_c)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -112,6 +116,10 @@ class PPOConfig:
             raise ValueError(f"comfort_floor_draw_days must be 1..28, got {self.comfort_floor_draw_days}")
         if not 1 <= self.comfort_floor_draw_hours <= 12:
             raise ValueError(f"comfort_floor_draw_hours must be 1..12, got {self.comfort_floor_draw_hours}")
+        if not 0 <= self.comfort_floor_preempt_c <= self.comfort_floor_raise_c or \
+                (self.comfort_floor_preempt_c > 0 and self.comfort_floor_peak_hours == 0):
+            raise ValueError(f"comfort_floor_preempt_c must be 0..comfort_floor_raise_c and needs "
+                             f"comfort_floor_peak_hours > 0, got {self.comfort_floor_preempt_c}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
