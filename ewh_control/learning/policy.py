@@ -35,8 +35,9 @@ class PPOController:
     the trainer does: the floor estimates each step's tap draw from the mean temperature's heat
     balance (a tank of `volume_l` with an element of `rated_power_w`) and heats ahead of the draws of
     the coming hour, their mean over the last comfort_floor_draw_days days (and, with
-    comfort_floor_peak_hours, of yesterday's peaks: the month's peak from the readings'
-    net load and u_prev x `rated_power_w`); a step missing from the stamps counts as one without a draw.
+    comfort_floor_peak_hours, of yesterday's peaks, and with comfort_floor_preempt_c of the backup
+    near T_min: the month's peak from the readings' net load and u_prev x `rated_power_w`); a step
+    missing from the stamps counts as one without a draw.
 
     With `learn_online` it keeps learning instead, as the trainer's test phase
     (ewh_control.learning.online, with torch): the stochastic policy acts, every step's P_EWH comes
