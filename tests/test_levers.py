@@ -6,8 +6,8 @@ from zoneinfo import ZoneInfo
 import numpy as np
 import pytest
 
-from ewh_control.learning.env import EWHVecEnv, critic_input
-from ewh_control.learning.mdp import EXTRA_FIELDS, marginal_bill_eur, month_calendar
+from ewh_control.learning.env import EWHVecEnv, config_env, critic_input
+from ewh_control.learning.mdp import EXTRA_FIELDS, marginal_bill_eur, month_calendar, reward_kw
 from ewh_control.learning.online import OnlineLearner
 from ewh_control.learning.ppo import PPO, PPOConfig
 from ewh_control.learning.train import collect, lagrange_step
@@ -24,6 +24,21 @@ def _house(load_w, draw_l=None, start=datetime(2022, 1, 31, tzinfo=TZ)) -> House
     n = len(load_w)
     return HouseholdData("h", start.timestamp(), np.zeros(n), np.asarray(load_w, float),
                          np.zeros(n) if draw_l is None else np.asarray(draw_l, float))
+
+
+def test_the_grid_weight_reaches_the_trainers_reward():
+    """PPOConfig.reward_grid_weight is what config_env's steps are rewarded with (mdp.reward_kw)."""
+    load = [300.0, 0.0]
+    house = HouseholdData("h", datetime(2022, 6, 1, 12, tzinfo=TZ).timestamp(), np.array([1500.0, 0.0]),
+                          np.asarray(load), np.zeros(2))
+    rewards = {}
+    for weight in (0.0, 0.7):
+        env = config_env([house], PPOConfig(reward_grid_weight=weight), BAND)
+        rewards[weight] = [float(env.step(np.array([1])).reward_kw[0]) for _ in load]
+    # 2.4 kW: 1.2 kW on PV (1.5 - 0.3) and 1.2 kW from the grid, then a night's 2.4 kW
+    assert rewards[0.0] == pytest.approx([1.2, 0.0], abs=1e-9)
+    assert rewards[0.7] == pytest.approx([1.2 - 0.7 * 1.2, -0.7 * 2.4], abs=1e-9)
+    assert rewards[0.7][0] == pytest.approx(float(reward_kw(2400.0, 300.0, 1500.0, grid_weight=0.7)))
 
 
 def test_marginal_bill_by_hand_across_a_month_boundary():
@@ -123,6 +138,11 @@ def test_the_defaults_are_the_papers_mdp():
     assert "critic_extra_state" not in cfg.architecture()
     with pytest.raises(ValueError, match="reward"):
         PPOConfig(reward="bill")
+    assert cfg.reward_grid_weight == 0.0  # Eq. 4 as written
+    for bad in ({"reward_grid_weight": -0.5}, {"reward_grid_weight": 11.0},
+                {"reward_grid_weight": 1.0, "reward": "marginal_bill"}):
+        with pytest.raises(ValueError, match="reward_grid_weight must be 0..10 and goes with reward eq4"):
+            PPOConfig(**bad)
     assert cfg.floor.draw_days == 1     # the floor's forecast: the coming hour a day ago
     for days in (0, 29):
         with pytest.raises(ValueError, match=f"comfort_floor_draw_days must be 1..28, got {days}"):

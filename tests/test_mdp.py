@@ -21,6 +21,19 @@ def test_reward_eq4_by_hand(p_ewh, p_load, p_pv, expected):
     assert reward_kw(p_ewh, p_load, p_pv) == pytest.approx(expected, abs=1e-12)
 
 
+@pytest.mark.parametrize("p_ewh, p_load, p_pv, expected", [
+    (0.0, 500.0, 0.0, 0.0),                   # EWH off: nothing to price
+    (2400.0, 0.0, 0.0, 0.0 - 2.4),            # a night's heating: 2.4 kW from the grid
+    (2400.0, 500.0, 1700.0, 1.2 - 1.2),       # half on PV (P_sc 1.2 kW), half from the grid
+    (2400.0, 300.0, 4000.0, 2.4 - 0.0),       # all on PV: Eq. 4 unchanged
+    (2400.0, 3000.0, 1000.0, -1.9 - 2.4),     # P_net 4.4 kW above P^c, no PV surplus
+])
+def test_reward_with_grid_weight_prices_the_ewh_offtake_by_hand(p_ewh, p_load, p_pv, expected):
+    assert reward_kw(p_ewh, p_load, p_pv, grid_weight=1.0) == pytest.approx(expected, abs=1e-12)
+    eq4 = reward_kw(p_ewh, p_load, p_pv)
+    assert reward_kw(p_ewh, p_load, p_pv, grid_weight=0.5) == pytest.approx(0.5 * (eq4 + expected), abs=1e-12)
+
+
 def test_reward_is_vectorised():
     r = reward_kw([0.0, 2400.0], [500.0, 500.0], [0.0, 0.0])
     np.testing.assert_allclose(r, [0.0, -0.4])

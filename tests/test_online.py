@@ -366,3 +366,17 @@ def test_the_online_learner_imports_no_rclpy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=ROOT)
     assert out.stdout.strip() == "False"
+
+
+def test_online_rewards_price_the_grid_offtake_with_the_configs_weight():
+    """A checkpoint trained with PPOConfig.reward_grid_weight learns online with the same reward
+    (the agent has P_EWH, the load and the PV it needs)."""
+    cfg = PPOConfig(rollout_steps=96, reward_grid_weight=0.7)
+    weights = {k: v for k, v in PPO(cfg, ComfortBand(), [0]).state_tensors().items() if k.startswith("model.")}
+    learner = OnlineLearner(cfg, ComfortBand(), weights, sampling_seed=1)
+    stamp = 1654077600.0  # 2022-06-01 12:00 Brussels
+    for k, (p_ewh_w, load_w, pv_w) in enumerate([(2400.0, 300.0, 1500.0), (2400.0, 0.0, 0.0)]):
+        learner.act(Observation(stamp + 900.0 * k, 50.0, 50.0, pv_w, load_w, 1, 1.0, 4000.0))
+        learner.observe_power(stamp + 900.0 * k, p_ewh_w)
+    got = [float(r) for r in learner.builder.reward_kw]
+    assert got == pytest.approx([1.2 - 0.7 * 1.2, -0.7 * 2.4], abs=1e-6)

@@ -51,6 +51,9 @@ class PPOConfig:
     # Reward: "eq4" (Eq. 4, fixed P^c) or "marginal_bill" (minus the step's marginal bill in EUR:
     # energy plus the capacity fee when the step raises the month's peak, mdp.marginal_bill_eur).
     reward: str = "eq4"
+    # With "eq4": the EWH's power from the grid (P_EWH - P_sc) also costs this much per kW of the
+    # reward, which Eq. 4 leaves free below P^c (mdp.reward_kw); 0 is the paper's Eq. 4.
+    reward_grid_weight: float = 0.0
     # Critic input: Eq. 17 plus the net household load, the month's peak so far, the share of the
     # month left and recent draws (mdp.EXTRA_FIELDS); the actor keeps Eq. 16.
     critic_extra_state: bool = False
@@ -110,6 +113,9 @@ class PPOConfig:
                 and self.comfort_floor_guard_kw > 0):
             raise ValueError("comfort_floor_raise_c and comfort_floor_draw_l must be >= 0, "
                              "comfort_floor_guard_kw > 0")
+        if not 0 <= self.reward_grid_weight <= 10 or (self.reward_grid_weight and self.reward != "eq4"):
+            raise ValueError(f"reward_grid_weight must be 0..10 and goes with reward eq4, got "
+                             f"{self.reward_grid_weight} with reward {self.reward!r}")
         if self.teacher_epochs < 0:
             raise ValueError(f"teacher_epochs must be >= 0, got {self.teacher_epochs}")
         if not 1 <= self.comfort_floor_draw_days <= 28:

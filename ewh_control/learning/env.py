@@ -64,10 +64,11 @@ class EWHVecEnv:
     def __init__(self, houses: list[HouseholdData], tank: TankParams = TankParams(),
                  band: ComfortBand = ComfortBand(), forecast: str = "perfect",
                  t_init_c: float = 50.0, p_c_kw: float = P_C_KW, reward: str = "eq4",
-                 extra: bool = False, floor: FloorParams = FloorParams()):
+                 extra: bool = False, floor: FloorParams = FloorParams(), grid_weight: float = 0.0):
         """reward "eq4" (Eq. 4) or "marginal_bill" (minus mdp.marginal_bill_eur); `extra` appends
         mdp.EXTRA_FIELDS to the state (PPOConfig.critic_extra_state); `floor` the comfort floor's
-        parameters (control.comfort_floor; off by default). All three are issue #24 levers."""
+        parameters (control.comfort_floor; off by default); `grid_weight` prices Eq. 4's grid offtake
+        (mdp.reward_kw). All four are issue #24 levers."""
         if not houses:
             raise ValueError("EWHVecEnv needs at least one house")
         lengths = {len(h) for h in houses}
@@ -79,6 +80,7 @@ class EWHVecEnv:
         self.n_steps = lengths.pop()
         self.tank_params, self.band, self.t_init_c, self.p_c_kw = tank, band, t_init_c, p_c_kw
         self.reward_kind, self.extra, self.floor_params = reward, extra, floor
+        self.grid_weight = grid_weight
         self.tracks_peak = reward == "marginal_bill" or extra  # the month's peak enters the MDP
         # The trainer repeats one house object per agent and env: per-step series that need
         # Python datetime work (forecast features Eq. 8-9, the quarter t of Eq. 7) are computed
@@ -168,7 +170,7 @@ class EWHVecEnv:
             r = -marginal_bill_eur(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], peak_before,
                                    self.tank_params.step_s)
         else:
-            r = reward_kw(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], self.p_c_kw)
+            r = reward_kw(result.p_el_w, self.load_w[:, i], self.pv_w[:, i], self.p_c_kw, self.grid_weight)
         cold = (draw > 0) & (result.t_outlet_c < self.band.t_min_c)
         self.k += 1
         self.mu_history_c = np.concatenate([self.tank.t_mean_c[:, None], self.mu_history_c[:, :3]],
@@ -209,7 +211,8 @@ def config_env(houses: list[HouseholdData], cfg: PPOConfig, band: ComfortBand) -
     """The env a PPOConfig learns in: its reward, the extra state its actor or critic reads, its
     comfort floor (the trainer's phases and the teacher's samples)."""
     return EWHVecEnv(houses, band=band, reward=cfg.reward,
-                     extra=cfg.critic_extra_state or cfg.actor_net_load, floor=cfg.floor)
+                     extra=cfg.critic_extra_state or cfg.actor_net_load, floor=cfg.floor,
+                     grid_weight=cfg.reward_grid_weight)
 
 
 def comfort_floor(env: EWHVecEnv) -> np.ndarray:

@@ -22,15 +22,21 @@ STATE_FIELDS = ("mu_t", "mu_t1", "mu_t2", "mu_t3", "tb_minus_tmin", "f_e", "pv_o
                 "t_cos", "t_sin", "t")
 
 
-def reward_kw(p_ewh_w, p_load_w, p_pv_w, p_c_kw: float = P_C_KW):
+def reward_kw(p_ewh_w, p_load_w, p_pv_w, p_c_kw: float = P_C_KW, grid_weight: float = 0.0):
     """Eq. 4: min(P^c - P_net, 0) + P_sc while the EWH draws power, else 0 (kW).
 
-    P_net is Eq. 5 and P_sc Eq. 6, both from the step's mean powers.
+    P_net is Eq. 5 and P_sc Eq. 6, both from the step's mean powers. With `grid_weight` w > 0
+    (PPOConfig.reward_grid_weight, issue #24, not the paper's) the EWH's power taken from the grid,
+    P_EWH - P_sc, costs w per kW as well: Eq. 4 alone prices no offtake below P^c, so heating on
+    half the element's power from PV scores as well as on PV alone and a night's heating is free.
     """
     p_ewh_w = np.asarray(p_ewh_w, dtype=float)
     p_net_kw = np.asarray(net_power_w(p_ewh_w, p_load_w, p_pv_w)) / 1000.0
     p_sc_kw = np.asarray(ewh_self_consumption_w(p_ewh_w, p_load_w, p_pv_w)) / 1000.0
-    return np.where(p_ewh_w != 0.0, np.minimum(p_c_kw - p_net_kw, 0.0) + p_sc_kw, 0.0)
+    r = np.minimum(p_c_kw - p_net_kw, 0.0) + p_sc_kw
+    if grid_weight:
+        r = r - grid_weight * (p_ewh_w / 1000.0 - p_sc_kw)
+    return np.where(p_ewh_w != 0.0, r, 0.0)
 
 
 def quarter_of_day(stamps_s, timezone: str = "Europe/Brussels") -> np.ndarray:

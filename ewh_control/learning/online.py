@@ -131,7 +131,8 @@ class OnlineLearner:
 
     def _reward(self, p_ewh_w: float) -> None:
         _, load_w, pv_w = self.pending
-        self.builder.reward(np.atleast_1d(reward_kw(p_ewh_w, load_w, pv_w, self.p_c_kw)))  # Eq. 4
+        self.builder.reward(np.atleast_1d(reward_kw(p_ewh_w, load_w, pv_w, self.p_c_kw,
+                                                      self.cfg.reward_grid_weight)))  # Eq. 4
         self.pending = None
 
     def _check_weights(self) -> None:
