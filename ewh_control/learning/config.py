@@ -148,7 +148,8 @@ class PPOConfig:
 # the paper's MDP: the net load in the actor (peaks), PPO-Lagrangian comfort in training, and the
 # comfort floor with its peak guard, its peak trigger (2 h ahead), its draw forecast (the
 # coming hour's mean over 7 days) and its heating ahead of the backup (within 1 K of T_min, where
-# that tops no peak), which the agent node runs from its own readings.
+# that tops no peak), which the agent node runs from its own readings; and in training, Eq. 4
+# with the EWH's grid offtake priced at 1 per kW (reward_grid_weight).
 SHIPPED_LEVERS = {"actor": "expert", "actor_net_load": True, "comfort_lagrangian": True,
                   "comfort_floor_raise_c": 7.0, "comfort_floor_guard_kw": 1.5, "comfort_floor_peak_hours": 2,
-                  "comfort_floor_draw_days": 7, "comfort_floor_preempt_c": 1.0}
+                  "comfort_floor_draw_days": 7, "comfort_floor_preempt_c": 1.0, "reward_grid_weight": 1.0}
