@@ -92,10 +92,9 @@ def _partition(prog: Programme, a: csr_matrix, y: np.ndarray, block: np.ndarray)
         raise RuntimeError("a dualised row has its multiplier on an infinite side")
     # mu_dj: block d's share of month j's peak price (its peak rows' LP duals, >= 0)
     peak_entry = ~state
-    mu = np.zeros((block.max() + 1, j))
-    np.add.at(mu, (first[row_of[peak_entry]], a.indices[peak_entry] - 3 * n),
-              np.maximum(y[row_of[peak_entry]], 0.0) * a.data[peak_entry])
     peak_block, peak_month = first[row_of[peak_entry]], a.indices[peak_entry] - 3 * n
+    mu = np.zeros((block.max() + 1, j))
+    np.add.at(mu, (peak_block, peak_month), np.maximum(y[row_of[peak_entry]], 0.0) * a.data[peak_entry])
     months = [np.unique(peak_month[peak_block == d]) for d in range(block.max() + 1)]
     return _Partition(block=block, col_block=col_block, coupling=coupling, first=first,
                       dual_term=np.where(y_c != 0, y_c * side, 0.0), reduced=prog.cost - a.T @ y_c, mu=mu,

@@ -228,7 +228,7 @@ def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_ste
 
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                  tariff: TariffParams = TariffParams(), t_init_c: float = 50.0,
-                 block_steps: int = BOUND_BLOCK_STEPS, time_limit_s: float = 5.0,
+                 block_steps: int = BOUND_BLOCK_STEPS, time_limit_s: float | None = None,
                  lp_eur: float | None = None) -> tuple[float, dict]:
     """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
     (no margin), the larger of its LP relaxation and its Lagrangian bound (MILPs of `block_steps`,
@@ -236,7 +236,10 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     the covered share. Two-day blocks see heat carried over a night in whole element-quarters, which
     day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time); a
     block whose MILP stops at `time_limit_s` counts its two days' MILPs instead when they prove
-    more (the blocks' split, `bound.lagrangian_bound`)."""
+    more (the blocks' split, `bound.lagrangian_bound`); None is solve_house's bound_time_limit_s
+    (SOLVER_DEFAULTS), so the two cannot drift apart."""
+    if time_limit_s is None:
+        time_limit_s = SOLVER_DEFAULTS["bound_time_limit_s"]
     model = TankModel.from_params(tank)
     n = len(house)
     stamps = house.start_s + house.step_s * np.arange(n)
