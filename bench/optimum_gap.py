@@ -6,8 +6,11 @@ project's load model (ewh_sim.load) scaled to a larger yearly energy, and more h
 (ewh_sim.dhw, DHWcalc-style). They are built on the fly from seeds, nothing is downloaded.
 
 Usage: .venv/bin/python bench/optimum_gap.py --house house1 public-r12 [--days 365] [--first-day 0]
-       [--mpc] [--no-optimum] [--cache DIR]
+       [--mpc] [--mpc-forecasts PV:LOAD ...] [--no-optimum] [--cache DIR]
 (prints one line per house and controller; asserts nothing)
+
+--mpc-forecasts runs MPC once per PV:LOAD pair of MPCController's forecasts (e.g. perfect:perfect
+knows the PV, the load and the draws of its horizon: what foresight is worth over persistence)
 """
 
 import argparse
@@ -66,6 +69,8 @@ def main() -> None:
     p.add_argument("--days", type=int, default=365)
     p.add_argument("--first-day", type=int, default=0)
     p.add_argument("--mpc", action="store_true", help="also run MPC (persistence) through the env")
+    p.add_argument("--mpc-forecasts", nargs="+", default=[], metavar="PV:LOAD",
+                   help="MPC with these forecasts too (pv_forecast:load_forecast, e.g. perfect:perfect)")
     p.add_argument("--no-optimum", action="store_true",
                    help="only HC (and MPC): the optimum takes minutes of CPU per house-year")
     p.add_argument("--cache", type=Path, help="the optimum's cache (default: none)")
@@ -76,11 +81,14 @@ def main() -> None:
         house = full.window(args.first_day * 96, args.days * 96)
         opt = None if args.no_optimum else solve_cached(house, args.cache)
         ctrls = [HysteresisController()] + ([MPCController()] if args.mpc else [])
+        pairs = [f.split(":") for f in args.mpc_forecasts]
+        ctrls += [MPCController(pv_forecast=pv, load_forecast=load, house=name) for pv, load in pairs]
+        labels = ["hc"] + (["mpc"] if args.mpc else []) + [f"mpc {f}" for f in args.mpc_forecasts]
         env = EWHVecEnv([house] * len(ctrls), tank=tank, band=band)
         trace = run_controllers(env, ctrls, env.n_steps)
         rows = {} if opt is None else {"optimum": opt.realised}
-        for i, c in enumerate(ctrls):
-            rows[c.name] = score(house, {k: v[i] for k, v in trace.items()}, band, tariff, tank)
+        for i, label in enumerate(labels):
+            rows[label] = score(house, {k: v[i] for k, v in trace.items()}, band, tariff, tank)
         hc_cold = rows["hc"]["comfort_violations"]
         if opt is None:
             print(f"{name}:", flush=True)
@@ -91,7 +99,7 @@ def main() -> None:
                   f"{opt.realised['comfort_violations']} (HC {hc_cold}), {opt.cpu_s:.0f} s CPU", flush=True)
         for label, row in rows.items():
             peaks = ", ".join(f"{m} {kw:.2f}" for m, kw in row["monthly_peaks_kw"])
-            print(f"  {label:8s} {row['bill_eur']['total_eur']:8.2f} EUR  MMP {row['mmp_kw']:.3f} kW  cold draws "
+            print(f"  {label:22s} {row['bill_eur']['total_eur']:8.2f} EUR  MMP {row['mmp_kw']:.3f} kW  cold draws "
                   f"{row['comfort_violations']}  peaks [kW]: {peaks}", flush=True)
 
 
