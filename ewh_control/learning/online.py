@@ -9,7 +9,8 @@ time, with exactly the trainer's calls (`ewh_control.train._test_phase` and `col
                       steps, before acting, the finished rollout goes to `PPO.update` (Eq. 11-15)
                       with V(x_k) as bootstrap;
   observe_power(...)  step k has run: its mean element power P_EWH gives the reward Eq. 4
-                      (`mdp.reward_kw`) with the load and PV of step k.
+                      (`mdp.reward_kw`, with the config's reward_grid_weight) with the load
+                      and PV of step k.
 
 A PPO with one agent seeded with `sampling_seed` (the trainer uses seed * 1009 + 1 + house index),
 the pre-trained weights of one agent of a trainer file and a fresh Adam, as the test phase does:
