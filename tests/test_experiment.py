@@ -74,6 +74,17 @@ def test_report_files_exist_and_are_linked(grid):
     assert json.loads((out / "config.json").read_text())["preset"] == "quick"
     versions = json.loads((out / "versions.json").read_text())   # what a re-run is compared on
     assert {"cpu", "cpu_simd", "numpy", "torch", "git_commit"} <= versions.keys()
+    # L5: every job's CPU, measured by the run that computed it; quick has no held-out houses
+    jobs = {(j["job"], j.get("house")): j for j in versions["job_cpu_s"]}
+    assert sorted(jobs) == sorted([("baselines (HC, RBC; every house)", None), ("training ppo", None),
+                                   ("training expert_ppo", None), ("training shipped", None),
+                                   *[(k, h) for k in ("optimum", "mpc_persistence") for h in ("house1", "house2")]])
+    assert all(j["cpu_s"] > 0 for j in jobs.values())
+    assert [k for k, j in jobs.items() if j["part"] == "issue24"] == [("training shipped", None)]
+    paper = sum(j["cpu_s"] for j in jobs.values() if j["part"] == "paper")
+    ratio = (paper + jobs["training shipped", None]["cpu_s"]) / paper
+    assert "- L5 the grid's CPU time with issue #24's additions at most 1.5x without them: " in goals
+    assert f"({ratio:.2f}x: " in goals
 
 
 def test_controllers_and_runs_as_the_preset_says(grid):

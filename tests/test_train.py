@@ -46,7 +46,9 @@ def _assert_same_run(a: Path, b: Path) -> None:
         for key in ta:
             bits = [t.contiguous().view(-1).view(torch.uint8) for t in (ta[key], tb[key])]
             assert torch.equal(*bits), f"{name}: {key} differs"  # bitwise: NaN outlets match too
-    assert json.loads((a / RESULTS).read_text()) == json.loads((b / RESULTS).read_text())
+    results = [json.loads((d / RESULTS).read_text()) for d in (a, b)]
+    cpu = [r.pop("cpu_s") for r in results]   # the finishing invocation's CPU: measured, not simulated
+    assert results[0] == results[1] and all(c["finishing_invocation"] > 0 for c in cpu)
 
 
 def test_a_run_gives_results_for_every_seed_and_house(reference):
@@ -68,6 +70,8 @@ def test_resume_after_stops_is_bit_identical(reference, tmp_path):
     assert (tmp_path / PRETRAINED).exists() and not (tmp_path / FINAL).exists()
     train(CFG, _run(tmp_path), progress=False)
     _assert_same_run(reference[0], tmp_path)
+    assert json.loads((tmp_path / RESULTS).read_text())["cpu_s"]["resumed"] is True
+    assert json.loads((reference[0] / RESULTS).read_text())["cpu_s"]["resumed"] is False
 
 
 def test_resume_after_kill_is_bit_identical(reference, tmp_path):

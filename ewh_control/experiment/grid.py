@@ -192,10 +192,12 @@ def _baseline_path(preset: Preset, work: Path) -> Path:
 def _baseline_job(preset: Preset, work: str) -> str:
     path = _baseline_path(preset, Path(work))
     if not path.exists():
+        started = time.process_time()
         houses = [builtin_house(h, days=preset.days) for h in preset.all_houses]
         traces = baseline_traces(houses, preset, ComfortBand())
         buf = io.BytesIO()
-        np.savez(buf, **{f"{h}.{c}.{f}": v for (h, c), tr in traces.items() for f, v in tr.items()})
+        np.savez(buf, job_cpu_s=time.process_time() - started,
+                 **{f"{h}.{c}.{f}": v for (h, c), tr in traces.items() for f, v in tr.items()})
         write_atomically(path, buf.getvalue())
     return str(path)
 
@@ -205,12 +207,15 @@ def _optimum_job(house: str, preset: Preset, work: str) -> str:
     return house
 
 
-def _house_optimum(house: str, preset: Preset, work: str):
+def _house_optimum(house: str, preset: Preset, work: str | Path):
     """The house's optimum from the cache WORK/optimum, solved into it when its key is not there
-    (the yardstick rows, and the teacher's schedule of the training house)."""
+    (the yardstick rows, and the teacher's schedule of the training house). A held-out house's
+    rows need the schedule only (the captured shares): its bound is the year LP's, without the
+    block MILPs that take ~90 % of a house-year's CPU (issue #24's CPU budget)."""
     from ewh_control.planning.optimum import solve_cached
 
-    return solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR)
+    settings = {"block_bound": False} if house in preset.heldout else {}
+    return solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR, **settings)
 
 
 class _Timed:
@@ -245,13 +250,14 @@ def _mpc_job(house: str, forecast: str, preset: Preset, work: str) -> str:
     """MPC with one PV forecast on one house: its trace, decision CPU times and failed plans."""
     path = _mpc_path(house, forecast, preset, Path(work))
     if not path.exists():
+        started = time.process_time()
         data = builtin_house(house, days=preset.days)
         timed = _Timed(_mpc_controller(house, forecast))
         env = EWHVecEnv([data], tank=timed.controller.tank, band=timed.controller.band)
         trace = run_controllers(env, [timed], env.n_steps)
         buf = io.BytesIO()
         np.savez(buf, decision_cpu_s=np.array(timed.cpu_s), failed_plans=timed.controller.failed_plans,
-                 **{f: trace[f][0] for f in TRACE_FIELDS})
+                 job_cpu_s=time.process_time() - started, **{f: trace[f][0] for f in TRACE_FIELDS})
         write_atomically(path, buf.getvalue())
     return str(path)
 
@@ -323,17 +329,17 @@ def collect_grid(preset: Preset, work: Path, band: ComfortBand, tariff: TariffPa
 def collect_yardsticks(preset: Preset, work: Path, houses: dict[str, HouseholdData], band: ComfortBand,
                        tariff: TariffParams, tank: TankParams) -> tuple[list[dict], dict]:
     """Rows `optimum` (realised), `optimum_bound` (bill_eur only: the proven lower bound, its
-    solver time in solve_cpu_s) and `mpc_<forecast>` (decision CPU time median and p99)."""
-    from ewh_control.planning.optimum import solve_cached
-
+    solver time in solve_cpu_s; test houses only) and `mpc_<forecast>` (decision CPU time median
+    and p99)."""
     rows, traces = [], {}
     for h in preset.all_houses:
         if preset.optimum:
-            result = solve_cached(houses[h], work / OPTIMUM_DIR)
+            result = _house_optimum(h, preset, work)
             row = csv_row(h, "optimum", 0, "", run_metrics(houses[h], result.trace, band, tariff, tank))
             rows.append({**row, "solve_cpu_s": result.cpu_s})
-            rows.append({"house": h, "controller": "optimum_bound", "run": 0, "seed": "",
-                         "bill_eur": result.bound_eur, "solve_cpu_s": result.cpu_s})
+            if h not in preset.heldout:  # there the year LP's bound alone (_house_optimum)
+                rows.append({"house": h, "controller": "optimum_bound", "run": 0, "seed": "",
+                             "bill_eur": result.bound_eur, "solve_cpu_s": result.cpu_s})
             traces[(h, "optimum")] = result.trace
         for forecast in preset.mpc_forecasts:
             with np.load(_mpc_path(h, forecast, preset, work)) as z:
@@ -346,6 +352,34 @@ def collect_yardsticks(preset: Preset, work: Path, houses: dict[str, HouseholdDa
                          "mpc_failed_plans": failed})
             traces[(h, f"mpc_{forecast}")] = trace
     return rows, traces
+
+
+def grid_cpu(preset: Preset, work: Path) -> list[dict]:
+    """Process CPU seconds of each job, as measured by the run that computed it (a cached result
+    keeps its figure; None where it was computed before the grid measured it), with its part:
+    `paper` (the grid before issue #24: the baselines, the paper's actors, the yardsticks on the
+    test houses) or `issue24` (the shipped learner, the yardsticks on the held-out houses). A
+    training counts its finishing invocation (`resumed`: an earlier one's share is missing)."""
+    def part(house: str) -> str:
+        return "paper" if house in preset.houses else "issue24"
+
+    with np.load(_baseline_path(preset, work)) as z:
+        jobs = [{"job": "baselines (HC, RBC; every house)", "part": "paper",
+                 "cpu_s": float(z["job_cpu_s"]) if "job_cpu_s" in z.files else None}]
+    for controller in ACTORS:
+        cpu = json.loads((work / "train" / RUN_DIRS[controller] / "results.json").read_text()).get("cpu_s")
+        jobs.append({"job": f"training {controller}", "part": "issue24" if controller in ON_HELDOUT else "paper",
+                     "cpu_s": cpu["finishing_invocation"] if cpu else None,
+                     "resumed": bool(cpu and cpu["resumed"])})
+    for h in preset.all_houses:
+        if preset.optimum:
+            jobs.append({"job": "optimum", "house": h, "part": part(h),
+                         "cpu_s": _house_optimum(h, preset, work).cpu_s})
+        for forecast in preset.mpc_forecasts:
+            with np.load(_mpc_path(h, forecast, preset, work)) as z:
+                jobs.append({"job": f"mpc_{forecast}", "house": h, "part": part(h),
+                             "cpu_s": float(z["job_cpu_s"]) if "job_cpu_s" in z.files else None})
+    return jobs
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -455,7 +489,7 @@ def run_grid(preset_name: str, out: Path, work: Path, jobs: int = 2, executor: s
     write_csv(out / "runs.csv", rows)
     write_atomically(out / "config.json", json.dumps(config, indent=1))
     timings = {"grid_wall_s": sum(invocations), "invocations_wall_s": invocations, "jobs": jobs,
-               "executor": executor}
+               "executor": executor, "job_cpu_s": grid_cpu(preset, work)}
     write_atomically(out / "versions.json", json.dumps({**versions, **timings}, indent=1))
     from ewh_control.experiment.report import write_report
 

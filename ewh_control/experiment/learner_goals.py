@@ -11,7 +11,10 @@ litres drawn below the tap's 40 C, and the share of the HC -> optimum saving cap
   every test house, and >= 92 % of the bill and >= 85 % of the MMP saving captured (mean over the
   test houses);
 - L3 generalises: L2's rules on the held-out houses;
-- L4 the paper stays reproducible: the paper's actors (`ppo`, `expert_ppo`) keep their rows.
+- L4 the paper stays reproducible: the paper's actors (`ppo`, `expert_ppo`) keep their rows;
+- L5 the grid's CPU time with issue #24's additions (the shipped learner, the yardsticks on the
+  held-out houses) is at most 1.5x the grid's without them (grid.grid_cpu: each job's process
+  CPU, measured by the run that computed it).
 "Best" RBC or MPC is the variant of lowest mean bill on that house (goals.best_variant).
 """
 
@@ -25,6 +28,8 @@ from ewh_control.experiment.goals import FAMILIES, best_variant
 MODES = {"shipped": "shipped, online", "shipped_greedy": "shipped, greedy"}
 LABELS = {"hc": "HC", "optimum": "optimum", **MODES}
 BILL_GOAL_PCT, MMP_GOAL_PCT = 92.0, 85.0
+CPU_GOAL_RATIO = 1.5
+PARTS = {"paper": "the grid before issue #24", "issue24": "issue #24's additions"}
 
 
 def _stats(rows: pd.DataFrame) -> dict[str, float]:
@@ -95,8 +100,36 @@ def goal_status(frame: pd.DataFrame, per_house: dict, houses: list[str], heldout
     return out
 
 
-def learner_section(frame: pd.DataFrame, houses: list[str], heldout: list[str]) -> str:
-    """Markdown: the per-house table of the shipped learner and the status of goals L1-L4."""
+def cpu_budget(jobs: list[dict]) -> tuple[str, str]:
+    """Markdown table of the grid's CPU seconds per part and kind of job, and goal L5's line."""
+    totals: dict[tuple[str, str], list] = {}
+    for j in jobs:
+        totals.setdefault((j["part"], j["job"]), []).append(j)
+    rows = []
+    for (part, job), group in totals.items():
+        cpu = [j["cpu_s"] for j in group]
+        houses = ", ".join(j["house"] for j in group if j.get("house"))
+        note = " (resumed: its last invocation)" if any(j.get("resumed") for j in group) else ""
+        rows.append([PARTS[part], job + (f" ({houses})" if houses else "") + note,
+                     "–" if None in cpu else f"{sum(cpu):.0f}"])
+    unmeasured = [j["job"] + (f" {j['house']}" if j.get("house") else "") for j in jobs if j["cpu_s"] is None]
+    sums = {p: sum(j["cpu_s"] or 0.0 for j in jobs if j["part"] == p) for p in PARTS}
+    for p, label in PARTS.items():
+        rows.append([f"**{label}**", "all", f"**{sums[p]:.0f}**"])
+    line = (f"L5 the grid's CPU time with issue #24's additions at most {CPU_GOAL_RATIO:g}x without them: ")
+    if unmeasured or not sums["paper"]:
+        line += "not measured (computed before the grid measured CPU: " + ", ".join(unmeasured) + ")"
+    else:
+        ratio = (sums["paper"] + sums["issue24"]) / sums["paper"]
+        line += (("reached" if ratio <= CPU_GOAL_RATIO else "not reached")
+                 + f" ({ratio:.2f}x: {sums['paper'] + sums['issue24']:.0f} s against {sums['paper']:.0f} s)")
+    return md_table(["part", "jobs", "process CPU [s]"], rows), line
+
+
+def learner_section(frame: pd.DataFrame, houses: list[str], heldout: list[str],
+                    cpu_jobs: list[dict] | None = None) -> str:
+    """Markdown: the per-house table of the shipped learner and the status of goals L1-L5 (L5
+    needs the grid's `cpu_jobs`, grid.grid_cpu)."""
     frame = frame[frame.controller != "optimum_bound"]
     per_house = {h: house_stats(frame, h) for h in houses + heldout}
     table = []
@@ -112,6 +145,13 @@ def learner_section(frame: pd.DataFrame, houses: list[str], heldout: list[str]) 
     header = ["house", "controller", "runs", "bill [EUR] (std)", "MMP [kW] (std)",
               "cold-draw steps (range over runs)", "L drawn below 40 C", "bill saving captured [%]",
               "MMP saving captured [%]"]
+    goals = goal_status(frame, per_house, houses, heldout)
+    cpu = []
+    if cpu_jobs:
+        cpu_table, cpu_line = cpu_budget(cpu_jobs)
+        goals.append(cpu_line)
+        cpu = ["The grid's CPU time (each job's process CPU, as measured by the run that computed "
+               "it; a cached result keeps its figure):", cpu_table]
     return "\n\n".join([
         "## Issue #24 goals: the shipped learner",
         "The project's learner (`SHIPPED_LEVERS` in ewh_control.learning.config, what the agent node "
@@ -119,4 +159,4 @@ def learner_section(frame: pd.DataFrame, houses: list[str], heldout: list[str]) 
         "pre-trained actor as the agent node runs it. Held-out houses were never used for a tuning "
         "choice.",
         md_table(header, table),
-        "\n".join(f"- {s}" for s in goal_status(frame, per_house, houses, heldout))])
+        "\n".join(f"- {s}" for s in goals), *cpu])

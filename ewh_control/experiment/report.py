@@ -306,8 +306,10 @@ def write_report(out: Path, rows: list[dict], traces: dict, houses: dict[str, Ho
         out, frame, names, best)
     sections.insert(sections.index("## Figures"), goal_section(frame, names))  # issue #15's goals
     if (frame.controller == "shipped").any():  # issue #24's goals, test and held-out houses
+        versions = out / "versions.json"
+        cpu_jobs = json.loads(versions.read_text()).get("job_cpu_s") if versions.exists() else None
         sections.insert(sections.index("## Figures"),
-                        learner_section(frame, names, list(config["grid"].get("heldout", []))))
+                        learner_section(frame, names, list(config["grid"].get("heldout", [])), cpu_jobs))
     if curves:
         figures.curves_figure(out / "learning.png", curves)
         sections += ["Pre-training learning curves.", "![learning curves](learning.png)"]

@@ -399,12 +399,14 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
                          "(--teacher-schedule FILE: the optimum CLI's schedule.csv)")
     if isinstance(progress, bool):
         progress = Progress(enabled=progress)
+    started_cpu = time.process_time()
     torch.set_num_threads(1)
     run_dir = Path(run.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = run_dir / CHECKPOINT
     budget = [stop_after_updates]
     stored = None
+    ckpt_found = ckpt.exists() or (run_dir / PRETRAINED).exists()
     if ckpt.exists():
         stored = load_checkpoint(ckpt)
         _check_compatible(ckpt, stored[1], cfg, run)
@@ -437,6 +439,9 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
                                       **{f"greedy.{k}": torch.from_numpy(v) for k, v in greedy.items()}},
                     _meta(test, cfg, run, band, test_agents))
     results = _results(test, test_agents, pretrain, cfg, greedy)
+    # The grid's CPU budget (issue #24) counts this: the process CPU of the invocation that
+    # finished the run, and whether an earlier one had started it (its share is then not in it).
+    results["cpu_s"] = {"finishing_invocation": time.process_time() - started_cpu, "resumed": ckpt_found}
     write_atomically(run_dir / RESULTS, json.dumps(results, indent=1))
     return results
 
