@@ -60,6 +60,11 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
     assert first.realised_eur == passes["margin_0"]["bill_eur"] == realise(week, first.u)[0]["bill_eur"]["total_eur"]
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
+    # block_bound False (the grid's held-out houses): the same schedule, the year LP's bound alone
+    lp_only = solve_house(week, block_bound=False)
+    assert np.array_equal(lp_only.u, first.u) and lp_only.realised_eur == first.realised_eur
+    assert lp_only.bound_eur == pytest.approx(first.bound_detail["lp_eur"], abs=1e-9)
+    assert lp_only.bound_eur < first.bound_eur and lp_only.bound_detail == {"lp_eur": lp_only.bound_eur}
 
 
 def test_mpc_with_perfect_forecasts_is_within_3_percent_of_the_optimum():

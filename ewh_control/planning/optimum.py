@@ -76,7 +76,7 @@ class ScheduleController:
 class OptimumResult:
     house: str
     u: np.ndarray                    # the schedule (policy proposals), int8 per step
-    bound_eur: float                 # proven lower bound of the bill (model, LP relaxation)
+    bound_eur: float                 # proven lower bound of the bill (LP, or Lagrangian: bound_detail)
     realised: dict                   # simulation.summarize of the schedule through the plant
     solve_s: float
     block_status: dict = field(default_factory=dict)  # status -> number of block MILPs
@@ -113,9 +113,11 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 5.0, mip_rel_gap: float = 1e-3,
                 commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 0,
                 bound_block_steps: int = BOUND_BLOCK_STEPS, bound_time_limit_s: float = 5.0,
-                second_margin_c: float | None = 0.0, progress=None) -> OptimumResult:
+                second_margin_c: float | None = 0.0, block_bound: bool = True, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months). These
-    defaults are the experiment's (`SOLVER_DEFAULTS` reads them from here)."""
+    defaults are the experiment's (`SOLVER_DEFAULTS` reads them from here). block_bound False
+    proves the year LP's bound alone, without the Lagrangian bound's block MILPs (about 90 % of a
+    house-year's CPU): for a row that needs the schedule only (the grid's held-out houses)."""
     if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
                          f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
@@ -134,8 +136,12 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     e_draw = model.draw_energy_j(house.draw_l)   # refuses draws the tank cannot deliver
     year = run_window(stamps, house.pv_w, house.load_w, e_draw, tariff, house.step_s)
     lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
-    bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps, bound_time_limit_s,
-                                       lp_eur=lp.bound_eur)
+    if block_bound:
+        bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps,
+                                           bound_time_limit_s, lp_eur=lp.bound_eur)
+    else:
+        bound = lp.bound_eur + tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+        bound_detail = {"lp_eur": bound}
 
     month = year.month
     starts = list(range(0, n, commit_steps)) + [n]
