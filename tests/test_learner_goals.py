@@ -51,9 +51,9 @@ def test_l2_needs_bill_and_mmp_strictly_below_the_best_rival_and_the_shares_at_t
 
 def _jobs(paper_s=100.0, extra_s=50.0, resumed=False):
     return [{"job": "baselines (HC, RBC; every house)", "part": "paper", "cpu_s": 10.0},
+            {"job": "training shipped", "part": "issue24", "cpu_s": extra_s - 5.0, "resumed": resumed},
             {"job": "training ppo", "part": "paper", "cpu_s": paper_s - 40.0, "resumed": False},
             {"job": "optimum", "house": "h1", "part": "paper", "cpu_s": 30.0},
-            {"job": "training shipped", "part": "issue24", "cpu_s": extra_s - 5.0, "resumed": resumed},
             {"job": "optimum", "house": "x1", "part": "issue24", "cpu_s": 5.0}]
 
 
@@ -62,13 +62,15 @@ def test_l5_is_the_cpu_of_both_parts_over_the_paper_grid_and_reaches_at_1_5x():
     assert line.endswith("reached (1.50x: 150 s against 100 s)")
     assert "| the grid before issue #24 | optimum (h1) | 30 |" in table
     assert "| **issue #24's additions** | all | **50** |" in table
+    parts = [row.split(" | ")[0] for row in table.splitlines()[2:6]]   # the paper's part first
+    assert parts == ["| the grid before issue #24"] * 3 + ["| issue #24's additions"]
     assert cpu_budget(_jobs(100.0, 51.0))[1].endswith("not reached (1.51x: 151 s against 100 s)")
     assert "training shipped (resumed: its last invocation) | 45 |" in cpu_budget(_jobs(resumed=True))[0]
 
 
 def test_l5_is_not_measured_while_a_job_has_no_cpu_figure():
     jobs = _jobs()
-    jobs[2]["cpu_s"] = None
+    jobs[3]["cpu_s"] = None   # optimum h1
     table, line = cpu_budget(jobs)
     assert "not measured (computed before the grid measured CPU: optimum h1)" in line
     assert "| the grid before issue #24 | optimum (h1) | – |" in table

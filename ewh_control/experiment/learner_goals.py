@@ -103,7 +103,7 @@ def goal_status(frame: pd.DataFrame, per_house: dict, houses: list[str], heldout
 def cpu_budget(jobs: list[dict]) -> tuple[str, str]:
     """Markdown table of the grid's CPU seconds per part and kind of job, and goal L5's line."""
     totals: dict[tuple[str, str], list] = {}
-    for j in jobs:
+    for j in sorted(jobs, key=lambda j: list(PARTS).index(j["part"])):  # stable: the grid's order within a part
         totals.setdefault((j["part"], j["job"]), []).append(j)
     rows = []
     for (part, job), group in totals.items():
