@@ -32,12 +32,9 @@ import csv
 import io
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import MISSING, asdict, dataclass, fields
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +43,7 @@ from tqdm import tqdm
 from ewh_control.atomic import write_atomically
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.experiment.executor import EXECUTORS, ExecutorError, make_executor
+from ewh_control.experiment.versions import software_versions
 from ewh_control.learning.checkpoint import CheckpointError, load_checkpoint
 from ewh_control.learning.config import SHIPPED_LEVERS
 from ewh_control.learning.env import TRACE_FIELDS, EWHVecEnv, run_controllers
@@ -389,43 +387,6 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     writer.writeheader()
     writer.writerows(rows)
     write_atomically(path, buf.getvalue())
-
-
-def cpu_model() -> dict:
-    """The CPU's name and vector extensions: OpenBLAS picks its kernels by them, and another
-    kernel rounds a product differently, so two machines can part ways on one float's last bit."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return {"cpu": platform.processor() or None, "cpu_simd": None}
-    info = dict(line.split(":", 1) for line in lines if ":" in line)
-    flags = {k.strip(): v.split() for k, v in info.items()}.get("flags", [])
-    model = next((v.strip() for k, v in info.items() if k.strip() == "model name"), None)
-    return {"cpu": model, "cpu_simd": [f for f in ("avx512f", "avx2", "fma") if f in flags]}
-
-
-def software_versions() -> dict:
-    """Python, platform, the pinned packages that shape the numbers, and the git commit."""
-    packages = ("numpy", "torch", "pvlib", "pandas", "demandlib", "matplotlib", "safetensors",
-                "ros-jazzy-rclpy")
-    out = {"python": sys.version.split()[0], "platform": platform.platform(),
-           "cpu_count": os.cpu_count(), **cpu_model()}
-    for p in packages:
-        try:
-            out[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            out[p] = None
-    try:
-        root = Path(__file__).resolve().parents[1]
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                                text=True, timeout=10)
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10)  # outputs are untracked
-        out["git_commit"] = commit.stdout.strip() or None
-        out["git_dirty"] = bool(dirty.stdout.strip()) if commit.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        out["git_commit"] = None
-    return out
 
 
 def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: TariffParams,

@@ -360,11 +360,12 @@ def _metrics(env: EWHVecEnv, row: int, p_ewh_w: np.ndarray, t_outlet_c: np.ndarr
             "cold_draw_l": float(np.sum(draw[drawn & (t_outlet_c < env.tank_params.tap_c)]))}
 
 
-def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
-             greedy: dict[str, np.ndarray]) -> dict:
+def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig, greedy: dict[str, np.ndarray],
+             cpu_s: float, resumed: bool) -> dict:
     """Per agent: its (stochastic, online-learning) test year, the greedy pre-trained actor's and
     HC's on the same house; pre-training's first and last year, and the mean PPO statistics of
-    pre-training's last year and of the test phase."""
+    pre-training's last year and of the test phase; the process CPU of the invocation that
+    finished the run (the grid's CPU budget; `resumed`: an earlier one's share is not in it)."""
     env = test.env
     e = cfg.envs_per_agent
     hc = run_controllers(env, [HysteresisController()] * env.n, test.total_steps)
@@ -379,7 +380,7 @@ def _results(test: Phase, agents: list[dict], pretrain: Phase, cfg: PPOConfig,
     def mean_stats(phase: Phase, last: int) -> dict:
         return {k: np.nanmean(np.array(v[-last:]), axis=0).tolist() for k, v in phase.stats.items()}
 
-    return {"actor": cfg.actor, "agents": out,
+    return {"actor": cfg.actor, "agents": out, "cpu_s": {"finishing_invocation": cpu_s, "resumed": resumed},
             "pretrain_mean_reward_kw_first_year": history[:per_year].mean(0).tolist(),
             "pretrain_mean_reward_kw_last_year": history[-per_year:].mean(0).tolist(),
             "pretrain_update_stats_last_year": mean_stats(pretrain, per_year),
@@ -399,14 +400,13 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
                          "(--teacher-schedule FILE: the optimum CLI's schedule.csv)")
     if isinstance(progress, bool):
         progress = Progress(enabled=progress)
-    started_cpu = time.process_time()
     torch.set_num_threads(1)
     run_dir = Path(run.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = run_dir / CHECKPOINT
     budget = [stop_after_updates]
     stored = None
-    ckpt_found = ckpt.exists() or (run_dir / PRETRAINED).exists()
+    started_cpu, resumed = time.process_time(), ckpt.exists() or (run_dir / PRETRAINED).exists()
     if ckpt.exists():
         stored = load_checkpoint(ckpt)
         _check_compatible(ckpt, stored[1], cfg, run)
@@ -423,8 +423,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
             _teach(pretrain.ppo, cfg, run, band, teacher_schedule)
         if not _run_phase(pretrain, cfg, run, band, agents, progress, budget):
             return None
-        save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(),
-                        _meta(pretrain, cfg, run, band, agents))
+        save_checkpoint(run_dir / PRETRAINED, pretrain.tensors(), _meta(pretrain, cfg, run, band, agents))
     pre_weights = {k[4:]: v for k, v in pretrain.tensors().items() if k.startswith("ppo.model.")}
     if pretrain.lagrange is not None:
         pre_weights["lagrange"] = torch.from_numpy(pretrain.lagrange.copy())
@@ -438,10 +437,7 @@ def train(cfg: PPOConfig, run: RunSpec, band: ComfortBand = ComfortBand(),
     save_checkpoint(run_dir / FINAL, {**test.tensors(),
                                       **{f"greedy.{k}": torch.from_numpy(v) for k, v in greedy.items()}},
                     _meta(test, cfg, run, band, test_agents))
-    results = _results(test, test_agents, pretrain, cfg, greedy)
-    # The grid's CPU budget (issue #24) counts this: the process CPU of the invocation that
-    # finished the run, and whether an earlier one had started it (its share is then not in it).
-    results["cpu_s"] = {"finishing_invocation": time.process_time() - started_cpu, "resumed": ckpt_found}
+    results = _results(test, test_agents, pretrain, cfg, greedy, time.process_time() - started_cpu, resumed)
     write_atomically(run_dir / RESULTS, json.dumps(results, indent=1))
     return results
 
