@@ -10,10 +10,11 @@ test house (10 seeds x 5 houses, the trainer's test phase); the project's shippe
 HC and RBC with t_RBC in {10, 11, 12, 13} h on every house (deterministic: one run each); the
 yardsticks on every house: the
 perfect-foresight optimum (realised and its proven bound, ewh_control.planning.optimum, cached
-in WORK/optimum by a hash of its inputs) and the MPC controller with each PV forecast of
-`mpc_forecasts`. Every run is metered by the tariff
+in WORK/optimum by a hash of its inputs; on the held-out houses the year LP's bound alone) and
+the MPC controller with each PV forecast of `mpc_forecasts`. Every run is metered by the tariff
 monitor's TariffMeter (capacity price 47.78 EUR/kW) and summarised by simulation.summarize, the
-launcher's own summary, so a number here means what it means after `make run`.
+launcher's own summary, so a number here means what it means after `make run`. Every job
+records its process CPU (grid_cpu: the report's goal L5, issue #24's CPU budget).
 
 Work (checkpoints, per-step traces) goes to WORK (default runs/experiment-PRESET); the report
 folder OUT gets runs.csv, config.json, versions.json, report.md and the figures. The grid's
