@@ -428,3 +428,13 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
         for pid in processes_with(ray_tmp):
             os.kill(pid, signal.SIGKILL)
         shutil.rmtree(ray_tmp, ignore_errors=True)
+
+
+def test_the_grid_proves_the_lp_bound_alone_on_held_out_houses(tmp_path):
+    """Issue #24's CPU budget: a held-out house's optimum skips the block MILPs of its bound (its
+    rows need the schedule only); a test house keeps the Lagrangian bound."""
+    preset = experiment.Preset(seeds=(0,), houses=("house1",), pretrain_years=1.0, days=1, heldout=("heldout1",))
+    test_house = experiment._house_optimum("house1", preset, tmp_path)
+    held_out = experiment._house_optimum("heldout1", preset, tmp_path)
+    assert "lagrangian_eur" in test_house.bound_detail
+    assert held_out.bound_detail == {"lp_eur": held_out.bound_eur} and held_out.bound_eur <= held_out.realised_eur

@@ -140,7 +140,7 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
         bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps,
                                            bound_time_limit_s, lp_eur=lp.bound_eur)
     else:
-        bound = lp.bound_eur + tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+        bound = lp.bound_eur + _fixed_tax_eur(stamps, tariff, house.step_s)
         bound_detail = {"lp_eur": bound}
 
     month = year.month
@@ -250,7 +250,7 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     n = len(house)
     stamps = house.start_s + house.step_s * np.arange(n)
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
-    fixed_eur = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+    fixed_eur = _fixed_tax_eur(stamps, tariff, house.step_s)
     p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
     day_steps = int(round(86400 / house.step_s))
     split = (bound_blocks(house.start_s, n, house.step_s, tariff.timezone, day_steps)
@@ -266,9 +266,11 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     return max(lp_eur, lag.bound_eur) + fixed_eur, detail
 
 
-def _covered_fraction(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:
+def _fixed_tax_eur(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:
+    """The fixed tax (Eq. 3) of the run's covered share of a year, month by month [EUR]."""
     month, _, lengths = local_months(stamps, tariff.timezone)
-    return float(np.sum(np.bincount(month, minlength=len(lengths)) * step_s / lengths)) / 12.0
+    covered = float(np.sum(np.bincount(month, minlength=len(lengths)) * step_s / lengths)) / 12.0
+    return tariff.fixed_tax_eur_per_year * covered
 
 
 def realise(house: HouseholdData, u, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
