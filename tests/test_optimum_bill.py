@@ -173,3 +173,57 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
     assert split.split_gain_eur == pytest.approx(by_days.bound_eur - whole.bound_eur + 3.0, abs=1e-6)
     with pytest.raises(ValueError, match="split_of_step must refine day_of_step"):
         bound.lagrangian_bound(prog, days, upper, split_of_step=pairs)
+
+
+def _least_peaks_by_enumeration(model, window, t0_c: float) -> np.ndarray:
+    """Each month's least peak [kW] over every on/off schedule the programme's rows allow
+    (written out here from the model: heat balance, Lindley stratification, T_b >= the comfort
+    floor, heating only from T <= T_max), found by trying all of them."""
+    import itertools
+
+    from ewh_control.planning.problem import self_heating_backup_c
+
+    e = np.asarray(window.e_draw_j, dtype=float)
+    floor_b = np.minimum(BAND.t_min_c, self_heating_backup_c(model, t0_c, 0.0, e, BAND)[1:] - 1e-6)
+    t_hi = max(BAND.t_max_c + model.heat_rise_k, t0_c)
+    net0_kw = (window.load_w - window.pv_w) / 1000.0
+    least = np.full(len(window.peak_floor_kw), np.inf)
+    for u in itertools.product((0, 1), repeat=len(e)):
+        u = np.array(u)
+        t, s = model.simulate(t0_c, 0.0, u, e)
+        if (np.any(t[1:] - model.f_top * s[1:] < floor_b - 1e-9) or np.any(t[1:] > t_hi + 1e-9)
+                or np.any(t[1:-1][u[1:] == 1] > BAND.t_max_c + 1e-9)):
+            continue
+        off = np.maximum(net0_kw + model.p_w / 1000.0 * u, 0.0)
+        for j in range(len(least)):
+            least[j] = min(least[j], max(window.peak_floor_kw[j], off[window.month == j].max()))
+    return least
+
+
+def test_least_month_peaks_are_what_every_allowed_schedule_reaches():
+    """A bath drains the tank during December's evening load: every schedule the programme allows
+    heats through part of it, so December's peak is at least the load plus the element, above
+    the household's own peak. As one block (the run's first state) `min_peaks_kw` equals the
+    least peak of all 2^12 schedules; split into blocks whose first state is free it proves
+    less, never more, and never less than the household alone."""
+    from ewh_control.planning.bound import min_peaks_kw
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.problem import programme, run_window
+
+    load = [0.4, 0.5, 2.9, 0.3, 0.6, 0.4, 0.5, 1.9, 2.2, 0.6, 0.3, 0.4]
+    draw = [0, 0, 0, 0, 0, 0, 0, 60, 60, 0, 0, 0]
+    house = _house(load_kw=load, draw_l=draw, start_s=NOV_END_S - 4 * 900)   # 6 quarters a month
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(len(house))
+    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF,
+                        house.step_s)
+    prog = programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
+    upper = np.full(prog.j, 6.0)
+    household = prog.col_lo[3 * prog.n:]
+    exact = _least_peaks_by_enumeration(model, window, 50.0)
+    one_block = min_peaks_kw(prog, np.zeros(len(house), dtype=int), upper)
+    assert one_block == pytest.approx(exact, abs=1e-6)
+    assert one_block[1] > household[1] + 1.0       # December heats through the evening load
+    assert one_block[0] == pytest.approx(household[0])
+    split = min_peaks_kw(prog, np.arange(len(house)) // 4, upper)
+    assert np.all(household - 1e-9 <= split) and np.all(split <= one_block + 1e-6)

@@ -101,15 +101,18 @@ def _partition(prog: Programme, a: csr_matrix, y: np.ndarray, block: np.ndarray)
                       months=months)
 
 
-def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int,
-                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
-    """(proven lower bound of block d's own programme priced by the partition, solved to optimality?)."""
-    n = prog.n
-    months = part.months[d]
-    cols = np.r_[np.flatnonzero(part.col_block == d), 3 * n + months]
+def _block_model(prog: Programme, csc: csc_matrix, part: _Partition, d: int):
+    """(columns, rows, matrix) of block d's own programme: its steps' u, T, s and the peaks of
+    its months, its rows without the dualised ones (so its first state is free)."""
+    cols = np.r_[np.flatnonzero(part.col_block == d), 3 * prog.n + part.months[d]]
     rows = np.flatnonzero(~part.coupling & (part.first == d))
-    sub = csr_matrix(csc[:, cols][rows])
-    cost = np.r_[part.reduced[np.flatnonzero(part.col_block == d)], part.mu[d, months]]
+    return cols, rows, csr_matrix(csc[:, cols][rows])
+
+
+def _solve_block(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int, cost,
+                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
+    """(proven lower bound of `cost` over block d's own programme, solved to optimality?)."""
+    cols, rows, sub = _block_model(prog, csc, part, d)
     integrality = np.zeros(cols.size, dtype=bool)
     integrality[: np.count_nonzero(part.block == d)] = integer      # the block's u come first
     _pass(h, cost, sub, prog.row_lo[rows], prog.row_hi[rows], col_lo[cols], col_hi[cols], integrality)
@@ -124,6 +127,45 @@ def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Part
     if not np.isfinite(value) or not (optimal or integer):
         raise RuntimeError(f"block {d}: HiGHS gave no bound ({h.modelStatusToString(status)})")
     return value, optimal
+
+
+def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int,
+                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
+    """(proven lower bound of block d's own programme priced by the partition, solved to optimality?)."""
+    cost = np.r_[part.reduced[np.flatnonzero(part.col_block == d)], part.mu[d, part.months[d]]]
+    return _solve_block(h, prog, csc, part, d, cost, col_lo, col_hi, time_limit_s, mip_rel_gap, integer)
+
+
+def min_peaks_kw(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.ndarray,
+                 time_limit_s: float = 5.0) -> np.ndarray:
+    """A proven lower bound of each month's peak p_j [kW] over every schedule the programme
+    allows: the largest, over the blocks `day_of_step` of the month, of the least peak the
+    block's own programme (first state free, u binary) can keep its steps of that month under.
+
+    Any feasible schedule restricted to a block is feasible in the block's programme, so its
+    month peak is at least each block's least one. It is what the relaxation misses: a bath that
+    drains a full tank on a summer evening makes the element heat through the evening load (house1's
+    July: at least 4.005 kW where the household alone reaches 2.602 and the year LP heats
+    fractionally to 3.401). Raised to it, the peak's floor is a valid row of the programme, so
+    its LP and Lagrangian bounds rise and the relax-and-fix blocks know the level is free. A
+    block whose MILP HiGHS cannot close yields its proven dual bound. Most blocks are solved at
+    once: a schedule at the floor (the household's own peak) exists, so the floor is optimal."""
+    n = prog.n
+    block = np.asarray(day_of_step, dtype=int)
+    a = prog.a.tocsr()
+    part = _partition(prog, a, np.zeros(a.shape[0]), block)
+    col_hi = prog.col_hi.copy()
+    col_hi[3 * n:] = np.maximum(p_upper_kw, prog.col_lo[3 * n:])
+    csc = csc_matrix(a)
+    h = _highs()
+    floors = prog.col_lo[3 * n:].copy()
+    for d in np.unique(block):
+        for i, month in enumerate(part.months[d]):
+            cost = np.zeros(np.count_nonzero(part.col_block == d) + len(part.months[d]))
+            cost[cost.size - len(part.months[d]) + i] = 1.0
+            value, _ = _solve_block(h, prog, csc, part, d, cost, prog.col_lo, col_hi, time_limit_s, 1e-6, True)
+            floors[month] = max(floors[month], value)
+    return floors
 
 
 def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.ndarray,
