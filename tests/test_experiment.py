@@ -437,4 +437,5 @@ def test_the_grid_proves_the_lp_bound_alone_on_held_out_houses(tmp_path):
     test_house = experiment._house_optimum("house1", preset, tmp_path)
     held_out = experiment._house_optimum("heldout1", preset, tmp_path)
     assert "lagrangian_eur" in test_house.bound_detail
-    assert held_out.bound_detail == {"lp_eur": held_out.bound_eur} and held_out.bound_eur <= held_out.realised_eur
+    assert set(held_out.bound_detail) == {"lp_eur", "min_peaks_kw"}
+    assert held_out.bound_detail["lp_eur"] == held_out.bound_eur <= held_out.realised_eur

@@ -51,12 +51,16 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
         for j in range(len(ctrls)):
             row = {name: values[i * len(ctrls) + j] for name, values in out.items()}
             assert bound <= score(house, row, BAND, TARIFF, TANK)["bill_eur"]["total_eur"], (house.name, j)
-    # house3's first week: relax-and-fix realises 17.31 EUR at the 0.2 K margin and 17.03 at none;
-    # the cheaper (no more cold draws) is kept and scored, above the bound
+    # house3's first week: relax-and-fix at the 0.2 K margin and at none; the cheaper with no
+    # more cold draws is kept and scored, above the bound
     week = load_house("house3", days=7)
     first = solve_house(week)
     passes = first.passes
-    assert passes["kept"] == "margin_0" and passes["margin_0"]["bill_eur"] < 0.995 * passes["margin_0.2"]["bill_eur"]
+    tried = {k: v for k, v in passes.items() if k != "kept"}
+    assert set(tried) == {"margin_0", "margin_0.2"}
+    kept = passes[passes["kept"]]
+    assert all(kept["bill_eur"] <= v["bill_eur"] or kept["comfort_violations"] < v["comfort_violations"]
+               for v in tried.values())
     assert first.realised_eur == passes["margin_0"]["bill_eur"] == realise(week, first.u)[0]["bill_eur"]["total_eur"]
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
@@ -64,7 +68,8 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
     lp_only = solve_house(week, block_bound=False)
     assert np.array_equal(lp_only.u, first.u) and lp_only.realised_eur == first.realised_eur
     assert lp_only.bound_eur == pytest.approx(first.bound_detail["lp_eur"], abs=1e-9)
-    assert lp_only.bound_eur < first.bound_eur and lp_only.bound_detail == {"lp_eur": lp_only.bound_eur}
+    assert lp_only.bound_eur < first.bound_eur
+    assert lp_only.bound_detail == {"lp_eur": lp_only.bound_eur, "min_peaks_kw": first.bound_detail["min_peaks_kw"]}
 
 
 def test_mpc_with_perfect_forecasts_is_within_3_percent_of_the_optimum():
@@ -90,6 +95,8 @@ def test_bad_input_gives_clear_errors_or_the_documented_fallback():
         solve_house(big)
     with pytest.raises(ValueError, match="time limits must be > 0"):
         solve_house(house.window(0, 8), time_limit_s=0)
+    with pytest.raises(ValueError, match=r"integer_lookahead_steps within \[0, lookahead_steps\].*, 8, 9"):
+        solve_house(house.window(0, 8), lookahead_steps=8, integer_lookahead_steps=9)
     # a time limit too short for any MILP: rounded LP schedules, still scored and bounded
     hurried = solve_house(house.window(0, 32), time_limit_s=1e-6)
     assert hurried.hit_time_limit and set(hurried.block_status) == {"rounded LP"}

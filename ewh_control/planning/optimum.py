@@ -39,13 +39,13 @@ import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
-from ewh_control.planning.bound import lagrangian_bound
+from ewh_control.planning.bound import lagrangian_bound, min_peaks_kw
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.problem import Window, local_months, plan, programme, run_window
 from ewh_sim.comfort import ComfortBand, backup_action
@@ -121,9 +121,10 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
                          f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
-    if commit_steps < 1 or lookahead_steps < 0:
-        raise ValueError(f"commit_steps must be >= 1 and lookahead_steps >= 0, got {commit_steps}, "
-                         f"{lookahead_steps}")
+    if commit_steps < 1 or lookahead_steps < 0 or not 0 <= integer_lookahead_steps <= lookahead_steps:
+        raise ValueError(f"commit_steps must be >= 1, lookahead_steps >= 0 and integer_lookahead_steps "
+                         f"within [0, lookahead_steps], got {commit_steps}, {lookahead_steps}, "
+                         f"{integer_lookahead_steps}")
     n = len(house)
     if n < MIN_STEPS:
         raise ValueError(f"house {house.name!r}: the window has {n} steps, the optimum needs at least "
@@ -134,14 +135,15 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     model = TankModel.from_params(tank)
     stamps = house.start_s + house.step_s * np.arange(n)
     e_draw = model.draw_energy_j(house.draw_l)   # refuses draws the tank cannot deliver
-    year = run_window(stamps, house.pv_w, house.load_w, e_draw, tariff, house.step_s)
+    year = year_window(house, model, band, tariff, t_init_c, bound_block_steps, bound_time_limit_s)
     lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
     if block_bound:
         bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps,
-                                           bound_time_limit_s, lp_eur=lp.bound_eur)
+                                           bound_time_limit_s, lp_eur=lp.bound_eur, year=year)
     else:
         bound = lp.bound_eur + _fixed_tax_eur(stamps, tariff, house.step_s)
         bound_detail = {"lp_eur": bound}
+    bound_detail["min_peaks_kw"] = [round(float(p), 6) for p in year.peak_floor_kw]
 
     month = year.month
     starts = list(range(0, n, commit_steps)) + [n]
@@ -149,7 +151,7 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     def relax_and_fix(margin: float) -> tuple[np.ndarray, dict, bool]:
         plant = TwoLayerTank(tank, n=1, t_init_c=t_init_c)
         u_sched = np.zeros(n, dtype=np.int8)
-        peak_so_far = np.array(year.peak_floor_kw, dtype=float)
+        peak_so_far = np.array(year.peak_floor_kw, dtype=float)   # each month's proven least peak
         statuses: dict[str, int] = {}
         hit = False
         blocks = range(len(starts) - 1)
@@ -235,7 +237,7 @@ def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_ste
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                  tariff: TariffParams = TariffParams(), t_init_c: float = 50.0,
                  block_steps: int = BOUND_BLOCK_STEPS, time_limit_s: float | None = None,
-                 lp_eur: float | None = None) -> tuple[float, dict]:
+                 lp_eur: float | None = None, year: Window | None = None) -> tuple[float, dict]:
     """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
     (no margin), the larger of its LP relaxation and its Lagrangian bound (MILPs of `block_steps`,
     two days, priced by the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of
@@ -243,13 +245,15 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time); a
     block whose MILP stops at `time_limit_s` counts its two days' MILPs instead when they prove
     more (the blocks' split, `bound.lagrangian_bound`); None is solve_house's bound_time_limit_s
-    (SOLVER_DEFAULTS), so the two cannot drift apart."""
+    (SOLVER_DEFAULTS), so the two cannot drift apart. `year`, the run's window with its proven
+    least month peaks (`year_window`), when the caller has it already."""
     if time_limit_s is None:
         time_limit_s = SOLVER_DEFAULTS["bound_time_limit_s"]
     model = TankModel.from_params(tank)
     n = len(house)
     stamps = house.start_s + house.step_s * np.arange(n)
-    year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
+    if year is None:
+        year = year_window(house, model, band, tariff, t_init_c, block_steps, time_limit_s)
     fixed_eur = _fixed_tax_eur(stamps, tariff, house.step_s)
     p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
     day_steps = int(round(86400 / house.step_s))
@@ -264,6 +268,23 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
               "day_milps_time_limit": lag.not_optimal, "split_blocks": lag.split,
               "split_gain_eur": lag.split_gain_eur, "bound_solve_s": lag.solve_s}
     return max(lp_eur, lag.bound_eur) + fixed_eur, detail
+
+
+def year_window(house: HouseholdData, model: TankModel, band: ComfortBand, tariff: TariffParams,
+                t_init_c: float, block_steps: int, time_limit_s: float) -> Window:
+    """The whole run's window, each month's peak floor raised to the least peak any schedule
+    the bound's programme (comfort at T_min, no margin) allows can keep it under
+    (`bound.min_peaks_kw` over the bound's blocks): a valid row, so the LP, the Lagrangian bound and
+    relax-and-fix (its free peak level) all start from it. House1's year: LP bound 803.59 ->
+    806.33 EUR, from June's and July's evening baths, for 11 s of CPU."""
+    n = len(house)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
+    prog = programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0)
+    p_upper_kw = float(np.max(house.load_w) + model.p_w) / 1000.0
+    floors = min_peaks_kw(prog, bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
+                          np.full(prog.j, p_upper_kw), time_limit_s)
+    return replace(year, peak_floor_kw=floors)
 
 
 def _fixed_tax_eur(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:
