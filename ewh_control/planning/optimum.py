@@ -111,7 +111,7 @@ BOUND_BLOCK_STEPS = 192   # the Lagrangian bound's blocks: two days of 15-min st
 def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                 tariff: TariffParams = TariffParams(), t_init_c: float = 50.0, margin_c: float = 0.2,
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 5.0, mip_rel_gap: float = 1e-3,
-                commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 0,
+                commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 16,
                 bound_block_steps: int = BOUND_BLOCK_STEPS, bound_time_limit_s: float = 5.0,
                 second_margin_c: float | None = 0.0, block_bound: bool = True, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months). These
