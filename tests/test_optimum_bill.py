@@ -107,8 +107,8 @@ def test_the_day_bound_cuts_its_days_in_the_afternoon():
     any partition is a proven bound, and on house1's first week this one is the tighter (the
     night's fractional trickle heating is not split between two day MILPs)."""
     from ewh_control.planning.bound import lagrangian_bound
+    from ewh_control.planning.house_bound import bound_blocks, proven_bound
     from ewh_control.planning.model import TankModel
-    from ewh_control.planning.optimum import bound_blocks, proven_bound
     from ewh_control.planning.problem import programme, run_window
     from ewh_sim.importer import load_house
 
@@ -140,8 +140,8 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
     the day blocks' own (every dualised row between the days in place); solved to the end, no
     block is split, and a partition the split does not refine is refused."""
     from ewh_control.planning import bound
+    from ewh_control.planning.house_bound import bound_blocks
     from ewh_control.planning.model import TankModel
-    from ewh_control.planning.optimum import bound_blocks
     from ewh_control.planning.problem import programme, run_window
     from ewh_sim.importer import load_house
 

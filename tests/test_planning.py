@@ -13,9 +13,10 @@ from ewh_control.control.decision import Observation
 from ewh_control.control.rules import HysteresisController, RuleBasedController
 from ewh_control.learning.env import EWHVecEnv, run_controllers
 from ewh_control.planning import optimum
+from ewh_control.planning.house_bound import proven_bound
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.mpc import MPC_SOURCES, MPCController
-from ewh_control.planning.optimum import proven_bound, realise, score, solve_house
+from ewh_control.planning.optimum import realise, score, solve_house
 from ewh_control.planning.problem import plan, run_window
 from ewh_control.scoring.summary import summarize
 from ewh_control.simulation.in_process import make_scenario, run_in_process
