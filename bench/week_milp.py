@@ -29,8 +29,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 from optimum_gap import PUBLIC, public_house  # noqa: E402
 
 from ewh_control.planning.highs import highs_lp  # noqa: E402
+from ewh_control.planning.house_bound import fixed_tax_eur  # noqa: E402
 from ewh_control.planning.model import TankModel  # noqa: E402
-from ewh_control.planning.optimum import _covered_fraction, realise, solve_house  # noqa: E402
+from ewh_control.planning.optimum import realise, solve_house  # noqa: E402
 from ewh_control.planning.problem import programme, run_window  # noqa: E402
 from ewh_sim.comfort import ComfortBand  # noqa: E402
 from ewh_sim.importer import load_house  # noqa: E402
@@ -47,7 +48,7 @@ def week_milp(house, tank: TankParams, band: ComfortBand, tariff: TariffParams, 
     stamps = house.start_s + house.step_s * np.arange(n)
     window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
     prog = programme(model, window, 50.0, 0.0, band, tariff, margin_c=0.0)
-    fixed = tariff.fixed_tax_eur_per_year * _covered_fraction(stamps, tariff, house.step_s)
+    fixed = fixed_tax_eur(stamps, tariff, house.step_s)
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
