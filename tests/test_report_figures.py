@@ -97,10 +97,11 @@ def _yard_rows(house, controller, bill, mmp):
 
 def test_report_captured_share_is_percent_of_the_hc_to_optimum_saving(tmp_path):
     rows = []
-    for house, (hc, opt, mpc) in {"h1": ((1000.0, 10.0), (900.0, 5.0), (960.0, 6.0)),
-                                  "h2": ((1000.0, 10.0), (800.0, 10.0), (900.0, 8.0))}.items():
+    for house, (hc, opt, mpc, shipped) in {"h1": ((1000.0, 10.0), (900.0, 5.0), (960.0, 6.0), (950.0, 7.5)),
+                                           "h2": ((1000.0, 10.0), (800.0, 10.0), (900.0, 8.0), (850.0, 9.0))}.items():
         rows += [_yard_rows(house, "hc", *hc), _yard_rows(house, "optimum", *opt),
-                 _yard_rows(house, "rbc10", *hc), _yard_rows(house, "mpc_persistence", *mpc)]
+                 _yard_rows(house, "rbc10", *hc), _yard_rows(house, "mpc_persistence", *mpc),
+                 _yard_rows(house, "shipped", *shipped), _yard_rows(house, "shipped_greedy", *hc)]
     frame = pd.DataFrame(rows)
     means = report.yardstick_means(frame, report.best_rbc(frame))
     table, values = report.share_table(means, ["h1", "h2"])
@@ -109,9 +110,13 @@ def test_report_captured_share_is_percent_of_the_hc_to_optimum_saving(tmp_path):
     assert values[("bill_eur", "mpc_persistence")] == [40.0, 50.0, 45.0]
     assert values[("mmp_kw", "mpc_persistence")][0] == 80.0 and np.isnan(values[("mmp_kw", "mpc_persistence")][1])
     assert values[("mmp_kw", "mpc_persistence")][2] == 80.0
-    assert "| house | best RBC bill | best RBC MMP | MPC persistence bill | MPC persistence MMP |" in table
-    assert "| h1 | 0 | 0 | 40 | 80 |" in table and "| h2 | 0 | – | 50 | – |" in table
-    assert "| mean | 0 | 0 | 45 | 80 |" in table
+    # the shipped learner (online; its greedy rows are not a column): h1 50 / 50 %, h2 75 % / undefined
+    assert values[("bill_eur", "shipped")] == [50.0, 75.0, 62.5]
+    assert ("bill_eur", "shipped_greedy") not in values
+    assert ("| house | best RBC bill | best RBC MMP | shipped bill | shipped MMP | MPC persistence bill | "
+            "MPC persistence MMP |") in table
+    assert "| h1 | 0 | 0 | 50 | 50 | 40 | 80 |" in table and "| h2 | 0 | – | 75 | – | 50 | – |" in table
+    assert "| mean | 0 | 0 | 62 | 50 | 45 | 80 |" in table
     fig = figures.share_figure(tmp_path / "share.png", values, ["h1", "h2"])
-    bars = [b.get_height() for b in fig.axes[0].patches]  # bill: best RBC's 3 bars, then MPC's
-    assert bars == [0.0, 0.0, 0.0, 40.0, 50.0, 45.0]
+    bars = [b.get_height() for b in fig.axes[0].patches]  # bill: best RBC's 3 bars, the shipped's, MPC's
+    assert bars == [0.0, 0.0, 0.0, 50.0, 75.0, 62.5, 40.0, 50.0, 45.0]

@@ -148,11 +148,11 @@ def pearson_table(runs: pd.DataFrame, houses: list[str]) -> str:
 
 def yardstick_means(frame: pd.DataFrame, best: dict[str, str]) -> pd.DataFrame:
     """Mean bill, MMP and comfort violations per (house, controller) over runs, for HC, best RBC,
-    both PPO actors, every MPC forecast and the realised optimum; each house's bound and gap."""
-    names = [c for c in ("hc", "rbc", "ppo", "expert_ppo", *YARDSTICK_LABELS)
-             if c == "rbc" or (frame.controller == c).any()]
-    runs = main_runs(frame, best)
-    runs = pd.concat([runs, frame[frame.controller.isin(list(YARDSTICK_LABELS))]])
+    both PPO actors, the shipped learner (online), every MPC forecast and the realised optimum;
+    each house's bound and gap."""
+    beside = ["shipped", *YARDSTICK_LABELS]
+    names = [c for c in ("hc", "rbc", "ppo", "expert_ppo", *beside) if c == "rbc" or (frame.controller == c).any()]
+    runs = pd.concat([main_runs(frame, best), frame[frame.controller.isin(beside)]])
     cols = ["bill_eur", "mmp_kw", "comfort_violations"]
     means = runs[runs.controller.isin(names)].astype({c: float for c in cols}).groupby(
         ["house", "controller"])[cols].mean()
