@@ -18,7 +18,7 @@ from ewh_sim.tank import TankParams
 from tariff_monitor.tariff import TariffParams
 
 BOUND_BLOCK_STEPS = 192   # the Lagrangian bound's blocks: two days of 15-min steps
-BOUND_TIME_LIMIT_S = 5.0  # wall-time limit of each block MILP (its dual bound counts whatever it)
+BOUND_TIME_LIMIT_S = 5.0  # wall-time limit of each block MILP; what HiGHS has proven by then counts
 BOUND_CUT_HOUR = 14   # local hour the Lagrangian bound's blocks start at
 
 
