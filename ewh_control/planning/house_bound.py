@@ -61,13 +61,12 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     if year is None:
         year = year_window(house, model, band, tariff, t_init_c, block_steps, time_limit_s)
     fixed_eur = fixed_tax_eur(stamps, tariff, house.step_s)
-    p_upper_kw = float(np.max(house.load_w) + tank.rated_power_w) / 1000.0
     day_steps = int(round(86400 / house.step_s))
     split = (bound_blocks(house.start_s, n, house.step_s, tariff.timezone, day_steps)
              if block_steps > day_steps and block_steps % day_steps == 0 else None)
     lag = lagrangian_bound(programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0),
                            bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
-                           np.full(len(year.peak_floor_kw), p_upper_kw), time_limit_s=time_limit_s,
+                           np.full(len(year.peak_floor_kw), _peak_upper_kw(house, model)), time_limit_s=time_limit_s,
                            split_of_step=split)
     lp_eur = lag.lp_eur if lp_eur is None else lp_eur
     detail = {"lp_eur": lp_eur + fixed_eur, "lagrangian_eur": lag.bound_eur + fixed_eur, "day_milps": lag.blocks,
@@ -87,10 +86,14 @@ def year_window(house: HouseholdData, model: TankModel, band: ComfortBand, tarif
     stamps = house.start_s + house.step_s * np.arange(n)
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), tariff, house.step_s)
     prog = programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0)
-    p_upper_kw = float(np.max(house.load_w) + model.p_w) / 1000.0
     floors = min_peaks_kw(prog, bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
-                          np.full(prog.j, p_upper_kw), time_limit_s)
+                          np.full(prog.j, _peak_upper_kw(house, model)), time_limit_s)
     return replace(year, peak_floor_kw=floors)
+
+
+def _peak_upper_kw(house: HouseholdData, model: TankModel) -> float:
+    """No month's peak [kW] can exceed the household's largest load with the element on."""
+    return float(np.max(house.load_w) + model.p_w) / 1000.0
 
 
 def fixed_tax_eur(stamps: np.ndarray, tariff: TariffParams, step_s: float) -> float:

@@ -139,8 +139,8 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     started, started_cpu = time.perf_counter(), time.process_time()
     model = TankModel.from_params(tank)
     stamps = house.start_s + house.step_s * np.arange(n)
-    e_draw = model.draw_energy_j(house.draw_l)   # refuses draws the tank cannot deliver
     year = year_window(house, model, band, tariff, t_init_c, bound_block_steps, bound_time_limit_s)
+    e_draw = year.e_draw_j   # year_window refuses draws the tank cannot deliver
     lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
     if block_bound:
         bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps,
