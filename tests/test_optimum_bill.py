@@ -227,3 +227,29 @@ def test_least_month_peaks_are_what_every_allowed_schedule_reaches():
     assert one_block[0] == pytest.approx(household[0])
     split = min_peaks_kw(prog, np.arange(len(house)) // 4, upper)
     assert np.all(household - 1e-9 <= split) and np.all(split <= one_block + 1e-6)
+
+
+def test_the_optimum_starts_its_bound_and_schedule_from_the_least_month_peaks():
+    """solve_house raises each month's peak floor to its proven least peak before the year LP and
+    relax-and-fix: on the evening-bath run December's floor is the one min_peaks_kw proves over
+    the bound's blocks (a plain window's would be the household's own), and the bound it gives
+    stays under the realised bill. (Here the LP reaches that peak by itself; on house1's July it
+    does not: docs/planning.md.)"""
+    from ewh_control.planning.bound import min_peaks_kw
+    from ewh_control.planning.house_bound import BOUND_BLOCK_STEPS, bound_blocks
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.problem import programme, run_window
+
+    load = [0.4, 0.5, 2.9, 0.3, 0.6, 0.4, 0.5, 1.9, 2.2, 0.6, 0.3, 0.4]
+    draw = [0, 0, 0, 0, 0, 0, 0, 60, 60, 0, 0, 0]
+    house = _house(load_kw=load, draw_l=draw, start_s=NOV_END_S - 4 * 900)
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(len(house))
+    plain = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
+    prog = programme(model, plain, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
+    floors = min_peaks_kw(prog, bound_blocks(house.start_s, len(house), house.step_s, TARIFF.timezone,
+                                             BOUND_BLOCK_STEPS), np.full(prog.j, 6.0))
+    result = solve_house(house, block_bound=False)
+    assert result.bound_detail["min_peaks_kw"] == pytest.approx(floors, abs=1e-6)
+    assert floors[1] > plain.peak_floor_kw[1] + 1.0
+    assert result.bound_eur <= result.realised_eur
