@@ -202,6 +202,13 @@ class TwoLayerTank:
                   "max_draw_l_per_step": params.max_draw_l_per_step}
         self._coeffs = np.array([coeffs[name] for name in tank_kernel.COEFFS], dtype=np.float64)
 
+    def copy(self) -> TwoLayerTank:
+        """An independent tank set in this one's state: a what-if run from here (the optimum's
+        polish plays two schedules from one state)."""
+        twin = TwoLayerTank(self.params, n=self.n, check_energy=self.check_energy)
+        twin.t_top_c, twin.t_bottom_c = self.t_top_c.copy(), self.t_bottom_c.copy()
+        return twin
+
     @property
     def coefficients(self) -> np.ndarray:
         """The kernel's coefficient vector (tank_kernel.COEFFS order), for callers that run

@@ -57,12 +57,17 @@ def test_bound_never_exceeds_a_realised_bill_on_the_first_days():
     week = load_house("house3", days=7)
     first = solve_house(week)
     passes = first.passes
-    tried = {k: v for k, v in passes.items() if k != "kept"}
+    tried = {k: v for k, v in passes.items() if k not in ("kept", "polish")}
     assert set(tried) == {"margin_0", "margin_0.2"}
     kept = passes[passes["kept"]]
     assert all(kept["bill_eur"] <= v["bill_eur"] or kept["comfort_violations"] < v["comfort_violations"]
                for v in tried.values())
-    assert first.realised_eur == passes["margin_0"]["bill_eur"] == realise(week, first.u)[0]["bill_eur"]["total_eur"]
+    # then the polish, used only when it realises cheaper with no more cold draws
+    polished = passes["polish"]
+    assert polished["used"] == (polished["bill_eur"] < kept["bill_eur"]
+                                and polished["comfort_violations"] <= kept["comfort_violations"])
+    final = polished if polished["used"] else kept
+    assert first.realised_eur == final["bill_eur"] == realise(week, first.u)[0]["bill_eur"]["total_eur"]
     assert first.bound_eur <= first.realised_eur
     assert first.realised["comfort_violations"] == 0
     # block_bound False (the grid's held-out houses): the same schedule, the year LP's bound alone
@@ -251,9 +256,9 @@ def test_the_commands_write_their_outputs(tmp_path):
     assert summary["bound_eur"] <= summary["realised_bill_eur"]
     schedule = (tmp_path / "opt" / "house1" / "schedule.csv").read_text().splitlines()
     assert schedule[0] == "stamp_s,u" and len(schedule) == 97
-    assert set(summary["passes"]) == {"margin_0.2", "margin_0", "kept"}
+    assert set(summary["passes"]) == {"margin_0.2", "margin_0", "kept", "polish"}
     assert optimum.main(["--house", "house1", "--days", "1", "--second-margin", "none",
-                         "--out", str(tmp_path / "one")]) == 0
+                         "--polish-time-limit", "none", "--out", str(tmp_path / "one")]) == 0
     one = json.loads((tmp_path / "one" / "summary.json").read_text())["houses"][0]
     assert one["passes"] == {"margin_0.2": summary["passes"]["margin_0.2"], "kept": "margin_0.2"}
     assert optimum.main(["--house", "house1", "--days", "1", "--time-limit", "0", "--out", str(tmp_path)]) == 2

@@ -16,7 +16,10 @@ Given the whole window's PV, load and draws (any dataset or imported file):
    from the plant's state keeps model error from accumulating. Run at the margin_c (0.2 K) comfort
    margin and once more at none (`second_margin_c`); the cheaper realised schedule with no more
    cold draws is kept (`passes`).
-3. Realised optimum: that schedule played by a controller through the vectorised env
+3. Polish (ewh_control.planning.polish): each 2-day block of the bound's partition planned
+   again as one MILP from the plant's state at its start; the polished schedule is kept when it
+   realises cheaper with no more cold draws (`passes["polish"]`).
+4. Realised optimum: that schedule played by a controller through the vectorised env
    (EWHVecEnv.run_controllers) and metered as the experiment meters every baseline.
 
 Gap = (realised - bound) / realised: it holds the model's error, the decomposition and the
@@ -50,13 +53,15 @@ import numpy as np
 from ewh_control.planning.house_bound import (
     BOUND_BLOCK_STEPS,
     BOUND_TIME_LIMIT_S,
+    bound_blocks,
     fixed_tax_eur,
     proven_bound,
     year_window,
 )
 from ewh_control.planning.model import TankModel
+from ewh_control.planning.polish import play, polish
 from ewh_control.planning.problem import Window, plan
-from ewh_sim.comfort import ComfortBand, backup_action
+from ewh_sim.comfort import ComfortBand
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams, TwoLayerTank
 from tariff_monitor.tariff import TariffParams
@@ -118,14 +123,18 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 5.0, mip_rel_gap: float = 1e-3,
                 commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 16,
                 bound_block_steps: int = BOUND_BLOCK_STEPS, bound_time_limit_s: float = BOUND_TIME_LIMIT_S,
-                second_margin_c: float | None = 0.0, block_bound: bool = True, progress=None) -> OptimumResult:
+                second_margin_c: float | None = 0.0, block_bound: bool = True,
+                polish_time_limit_s: float | None = 5.0, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months). These
     defaults are the experiment's (`SOLVER_DEFAULTS` reads them from here). block_bound False
     proves the year LP's bound alone, without the Lagrangian bound's block MILPs (about 90 % of a
-    house-year's CPU): for a row that needs the schedule only (the grid's held-out houses)."""
-    if not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0:
+    house-year's CPU): for a row that needs the schedule only (the grid's held-out houses).
+    polish_time_limit_s None skips the polish (step 3 of the module's docstring)."""
+    if (not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0
+            or not (polish_time_limit_s is None or polish_time_limit_s > 0)):
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
-                         f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}")
+                         f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}, "
+                         f"polish_time_limit_s={polish_time_limit_s!r}")
     if commit_steps < 1 or lookahead_steps < 0 or not 0 <= integer_lookahead_steps <= lookahead_steps:
         raise ValueError(f"commit_steps must be >= 1, lookahead_steps >= 0 and integer_lookahead_steps "
                          f"within [0, lookahead_steps], got {commit_steps}, {lookahead_steps}, "
@@ -186,13 +195,8 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
             status = "no plan (H)" if block is None else block.status
             statuses[status] = statuses.get(status, 0) + 1
             hit |= status != "optimal"
-            block_u = np.zeros(hi - lo, dtype=np.int8) if block is None else block.u
-            for k in range(lo, hi):
-                u_sched[k] = block_u[k - lo]
-                u = backup_action(plant.t_backup_c, block_u[k - lo], band)
-                p = plant.step(u, min(house.draw_l[k], tank.max_draw_l_per_step)).p_el_w[0]
-                off_kw = max(0.0, (house.load_w[k] + p - house.pv_w[k]) / 1000.0)
-                peak_so_far[month[k]] = max(peak_so_far[month[k]], off_kw)
+            u_sched[lo:hi] = 0 if block is None else block.u[: hi - lo]
+            np.maximum.at(peak_so_far, month[lo:hi], play(plant, house, tank, band, u_sched[lo:hi], lo)[0])
         return u_sched, statuses, hit
 
     # Relax-and-fix at margin_c, then (second_margin_c) once more at another margin: the model's
@@ -207,8 +211,22 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                                         "comfort_violations": real_try["comfort_violations"]}
         if kept is None or (real_try["bill_eur"]["total_eur"] < kept[0]["bill_eur"]["total_eur"]
                             and real_try["comfort_violations"] <= kept[0]["comfort_violations"]):
-            kept = (real_try, trace_try, u_try, status_try, hit_try, f"margin_{margin:g}")
-    realised, trace, u_sched, statuses, hit, passes["kept"] = kept
+            kept = (real_try, trace_try, u_try, status_try, hit_try, f"margin_{margin:g}", margin)
+    realised, trace, u_sched, statuses, hit, passes["kept"], kept_margin = kept
+    if polish_time_limit_s is not None:
+        # 4. Polish (ewh_control.planning.polish): each 2-day block of the bound's partition planned
+        # again as one MILP from the plant's state; kept when the whole run, realised, is cheaper
+        # with no more cold draws (house1's year: EUR, house3's: 929.16 -> 926.51 EUR).
+        u_pol, detail = polish(house, u_sched, model, year,
+                               bound_blocks(house.start_s, n, house.step_s, tariff.timezone, bound_block_steps),
+                               tank, band, tariff, t_init_c, kept_margin, polish_time_limit_s, progress=progress)
+        real_pol, trace_pol = realise(house, u_pol, tank, band, tariff, t_init_c)
+        used = (real_pol["bill_eur"]["total_eur"] < realised["bill_eur"]["total_eur"]
+                and real_pol["comfort_violations"] <= realised["comfort_violations"])
+        passes["polish"] = {"bill_eur": real_pol["bill_eur"]["total_eur"], "mmp_kw": real_pol["mmp_kw"],
+                            "comfort_violations": real_pol["comfort_violations"], **detail, "used": used}
+        if used:
+            realised, trace, u_sched = real_pol, trace_pol, u_pol
     return OptimumResult(house=house.name, u=u_sched, bound_eur=bound, realised=realised,
                          solve_s=time.perf_counter() - started, block_status=statuses,
                          calibration=calibration(model, house, trace["u"], tank, t_init_c),
@@ -288,7 +306,7 @@ SOLVER_DEFAULTS = {name: p.default for name, p in inspect.signature(solve_house)
 
 
 # The modules the optimum runs (the MPC's own, mpc.py and forecasts.py, do not change it).
-OPTIMUM_SOURCES = ("bound.py", "highs.py", "house_bound.py", "model.py", "optimum.py", "problem.py")
+OPTIMUM_SOURCES = ("bound.py", "highs.py", "house_bound.py", "model.py", "optimum.py", "polish.py", "problem.py")
 
 
 def cache_key(house: HouseholdData, tank: TankParams, band: ComfortBand, tariff: TariffParams,
@@ -373,13 +391,13 @@ def solve_many(houses: list[HouseholdData], cache: Path | None, jobs: int = 2, o
     return results
 
 
-def _margin_or_none(text: str) -> float | None:
+def _float_or_none(text: str) -> float | None:
     if text.strip().lower() == "none":
         return None
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected K or 'none', got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a number or 'none', got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -398,9 +416,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bound-time-limit", type=float, default=d["bound_time_limit_s"],
                         help="solver seconds per 2-day MILP of the Lagrangian bound (its proven dual bound counts)")
     parser.add_argument("--margin", type=float, default=d["margin_c"], help="K kept above T_min on the backup sensor")
-    parser.add_argument("--second-margin", type=_margin_or_none, default=d["second_margin_c"],
+    parser.add_argument("--second-margin", type=_float_or_none, default=d["second_margin_c"],
                         help="K of the second relax-and-fix pass (the cheaper with no more cold draws is kept); "
                              "'none': one pass only")
+    parser.add_argument("--polish-time-limit", type=_float_or_none, default=d["polish_time_limit_s"],
+                        help="solver seconds per 2-day MILP of the polish; 'none': no polish")
     parser.add_argument("--jobs", type=int, default=2, help="houses solved at once (worker processes)")
     parser.add_argument("--cache", type=Path, help="cache of solved houses (default OUT/cache); "
                                                     "a house whose inputs did not change is not solved again")
@@ -415,7 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         houses = {h.name: h for h in (load_house(name, days=args.days) for name in args.house)}
         settings = dict(margin_c=args.margin, time_limit_s=args.time_limit,
                         block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
-                        bound_time_limit_s=args.bound_time_limit, second_margin_c=args.second_margin)
+                        bound_time_limit_s=args.bound_time_limit, second_margin_c=args.second_margin,
+                        polish_time_limit_s=args.polish_time_limit)
 
         def done(result: OptimumResult) -> None:
             write_outputs(args.out, result, houses[result.house])
