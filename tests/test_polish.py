@@ -15,8 +15,8 @@ from tariff_monitor.tariff import TariffParams
 BAND, TANK, TARIFF = ComfortBand(), TankParams(), TariffParams()
 
 
-def _setup(days: int):
-    house = load_house("house1", days=days)
+def _setup(days: int, name: str = "house1"):
+    house = load_house(name, days=days)
     model = TankModel.from_params(TANK)
     stamps = house.start_s + house.step_s * np.arange(len(house))
     year = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
@@ -66,3 +66,19 @@ def test_tank_copy_is_independent():
     tank.step(1, 0.0)
     assert twin.t_bottom_c[0] == 50.0 and tank.t_bottom_c[0] > 50.0
     assert twin.copy().t_top_c[0] == 50.0
+
+
+
+def test_a_polished_run_is_never_dearer_or_colder_than_its_input():
+    """Each replacement is judged on the whole run that follows it, so whatever schedule comes
+    in (here random ones on house5, whose draws outrun them), the polished run realises no dearer
+    and with no more cold draws."""
+    house, model, year, days = _setup(4, "house5")
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        given = (rng.random(len(house)) < (0.03, 0.1, 0.4)[seed]).astype(np.int8)
+        before, _ = realise(house, given, TANK, BAND, TARIFF)
+        u, _ = polish(house, given, model, year, days, TANK, BAND, TARIFF, 50.0, 0.2, 2.0)
+        after, _ = realise(house, u, TANK, BAND, TARIFF)
+        assert after["bill_eur"]["total_eur"] <= before["bill_eur"]["total_eur"] + 1e-9
+        assert after["comfort_violations"] <= before["comfort_violations"]

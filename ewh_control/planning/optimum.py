@@ -216,7 +216,7 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     if polish_time_limit_s is not None:
         # 4. Polish (ewh_control.planning.polish): each 2-day block of the bound's partition planned
         # again as one MILP from the plant's state; kept when the whole run, realised, is cheaper
-        # with no more cold draws (house1's year: EUR, house3's: 929.16 -> 926.51 EUR).
+        # with no more cold draws (house1's year: 832.11 -> 829.92 EUR, house3's: 929.16 -> 925.06).
         u_pol, detail = polish(house, u_sched, model, year,
                                bound_blocks(house.start_s, n, house.step_s, tariff.timezone, bound_block_steps),
                                tank, band, tariff, t_init_c, kept_margin, polish_time_limit_s, progress=progress)
