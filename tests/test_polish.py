@@ -5,7 +5,7 @@ import numpy as np
 from ewh_control.planning.house_bound import bound_blocks
 from ewh_control.planning.model import TankModel
 from ewh_control.planning.optimum import realise
-from ewh_control.planning.polish import play, polish
+from ewh_control.planning.polish import play, polish, replaces
 from ewh_control.planning.problem import run_window
 from ewh_sim.comfort import ComfortBand
 from ewh_sim.importer import load_house
@@ -70,9 +70,8 @@ def test_tank_copy_is_independent():
 
 
 def test_a_polished_run_is_never_dearer_or_colder_than_its_input():
-    """Each replacement is judged on the whole run that follows it, so whatever schedule comes
-    in (here random ones on house5, whose draws outrun them), the polished run realises no dearer
-    and with no more cold draws."""
+    """Whatever schedule comes in (here random ones on house5, whose draws outrun them), the
+    polished run realises no dearer and with no more cold draws."""
     house, model, year, days = _setup(4, "house5")
     for seed in range(3):
         rng = np.random.default_rng(seed)
@@ -82,3 +81,14 @@ def test_a_polished_run_is_never_dearer_or_colder_than_its_input():
         after, _ = realise(house, u, TANK, BAND, TARIFF)
         assert after["bill_eur"]["total_eur"] <= before["bill_eur"]["total_eur"] + 1e-9
         assert after["comfort_violations"] <= before["comfort_violations"]
+
+
+def test_a_plan_replaces_a_block_by_comfort_first_then_cost():
+    """(cold draws over the input's count, cold draws, cost [EUR]): a plan that runs over the
+    input's cold draws by less wins at any cost; else it must be no colder and cheaper."""
+    assert replaces((0, 2, 30.0), (1, 3, 20.0))
+    assert not replaces((1, 3, 20.0), (0, 2, 30.0))
+    assert replaces((0, 1, 19.9), (0, 1, 20.0)) and replaces((0, 0, 19.9), (0, 1, 20.0))
+    assert not replaces((0, 2, 19.0), (0, 1, 20.0))
+    assert not replaces((0, 1, 20.0), (0, 1, 20.0))
+    assert not replaces((2, 4, 19.0), (2, 3, 20.0)) and replaces((2, 3, 19.0), (2, 3, 20.0))
