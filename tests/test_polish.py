@@ -45,7 +45,7 @@ def test_polish_makes_a_poor_schedule_cheaper_and_no_colder():
     assert detail["blocks"] == len(np.unique(days)) and detail["replaced"] >= 1
     assert after["bill_eur"]["total_eur"] < before["bill_eur"]["total_eur"] - 0.05
     assert after["comfort_violations"] <= before["comfort_violations"]
-    again, detail_again = polish(house, u, model, year, days, TANK, BAND, TARIFF, 50.0, 0.0, 5.0)
+    again, _ = polish(house, u, model, year, days, TANK, BAND, TARIFF, 50.0, 0.0, 5.0)
     assert realise(house, again, TANK, BAND, TARIFF)[0]["bill_eur"]["total_eur"] <= after["bill_eur"]["total_eur"]
 
 
@@ -70,8 +70,11 @@ def test_tank_copy_is_independent():
 
 
 def test_a_polished_run_is_never_dearer_or_colder_than_its_input():
-    """Whatever schedule comes in (here random ones on house5, whose draws outrun them), the
-    polished run realises no dearer and with no more cold draws."""
+    """On a run of a few days, where a block and the next are most of it, the two-block
+    judgement holds for the whole run: random schedules on house5 (whose draws outrun them)
+    come out no dearer and with no more cold draws. Over a year it need not (house5's polished
+    year was dearer and colder), which is why solve_house keeps a polish only when it realises
+    cheaper with no more cold draws (test_planning)."""
     house, model, year, days = _setup(4, "house5")
     for seed in range(3):
         rng = np.random.default_rng(seed)
