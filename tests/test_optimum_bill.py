@@ -160,8 +160,8 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
     solve = bound._block_bound
 
     def stopped_early(h, prog, csc, part, d, *args):
-        value, optimal = solve(h, prog, csc, part, d, *args)
-        return (value - 1.0, False) if part is pairs_seen[0] else (value, optimal)
+        value, optimal, best = solve(h, prog, csc, part, d, *args)
+        return (value - 1.0, False, best) if part is pairs_seen[0] else (value, optimal, best)
 
     pairs_seen = []
     partition = bound._partition
@@ -173,6 +173,48 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
     assert split.split_gain_eur == pytest.approx(by_days.bound_eur - whole.bound_eur + 3.0, abs=1e-6)
     with pytest.raises(ValueError, match="split_of_step must refine day_of_step"):
         bound.lagrangian_bound(prog, days, upper, split_of_step=pairs)
+
+
+def test_the_bound_solves_again_the_stopped_blocks_with_the_largest_open_gaps(monkeypatch):
+    """With every block's first MILP taken as stopped early (block d proving 1 + d EUR too little,
+    its best schedule 1 EUR above the exact value: open 2 + d EUR), `refine_blocks` 1 solves again
+    only the block with the largest open gap and gains its 1 + d EUR; refining all of them restores the exact bound;
+    a second solve that proves less than the first never lowers the bound."""
+    from ewh_control.planning import bound
+    from ewh_control.planning.house_bound import bound_blocks
+    from ewh_control.planning.model import TankModel
+    from ewh_control.planning.problem import programme, run_window
+    from ewh_sim.importer import load_house
+
+    house = load_house("house1", days=4)
+    n = len(house)
+    model = TankModel(TANK)
+    stamps = house.start_s + house.step_s * np.arange(n)
+    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
+    prog = programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
+    upper = np.full(window.peak_floor_kw.size, float(house.load_w.max() + TANK.rated_power_w) / 1000)
+    pairs = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192)
+    exact = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0)
+    assert exact.not_optimal == exact.refined == 0 and exact.blocks == 3
+    solve = bound._block_bound
+
+    def first_pass_stops(h, prog, csc, part, d, col_lo, col_hi, time_limit_s, *args):
+        value, optimal, best = solve(h, prog, csc, part, d, col_lo, col_hi, time_limit_s, *args)
+        if time_limit_s == 60.0:
+            return value - 1.0 - d, False, value + 1.0
+        return (value - 5.0, False, best) if worse_again else (value, optimal, best)
+
+    monkeypatch.setattr(bound, "_block_bound", first_pass_stops)
+    worse_again = False
+    stopped = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0)
+    one = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, refine_blocks=1, refine_time_limit_s=61.0)
+    every = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, refine_blocks=5, refine_time_limit_s=61.0)
+    assert stopped.bound_eur == pytest.approx(exact.bound_eur - 6.0, abs=1e-6)      # 1 + 2 + 3 EUR short
+    assert one.refined == 1 and one.refine_gain_eur == pytest.approx(3.0, abs=1e-6)  # block 2: open 4 EUR
+    assert every.refined == 3 and every.bound_eur == pytest.approx(exact.bound_eur, abs=1e-6)
+    worse_again = True
+    assert bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, refine_blocks=3,
+                                  refine_time_limit_s=61.0).bound_eur == pytest.approx(stopped.bound_eur, abs=1e-9)
 
 
 def _least_peaks_by_enumeration(model, window, t0_c: float) -> np.ndarray:

@@ -39,6 +39,9 @@ class LagrangianBound:
     solve_s: float
     split: int = 0        # of those, blocks whose finer split (`split_of_step`) counted instead
     split_gain_eur: float = 0.0   # what the splits added to the bound
+    refined: int = 0      # of those, blocks solved again at `refine_time_limit_s` (largest open gaps first)
+    refine_gain_eur: float = 0.0  # what solving them again added to the bound
+    refine_gains_eur: tuple = ()  # ... per refined block, in the order solved (largest open gap first)
 
 
 def _highs(quiet: bool = True) -> highspy.Highs:
@@ -110,8 +113,10 @@ def _block_model(prog: Programme, csc: csc_matrix, part: _Partition, d: int):
 
 
 def _solve_block(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int, cost,
-                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
-    """(proven lower bound of `cost` over block d's own programme, solved to optimality?)."""
+                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float,
+                 integer: bool) -> tuple[float, bool, float]:
+    """(proven lower bound of `cost` over block d's own programme, solved to optimality?, the best
+    schedule's value HiGHS found: inf if none)."""
     cols, rows, sub = _block_model(prog, csc, part, d)
     integrality = np.zeros(cols.size, dtype=bool)
     integrality[: np.count_nonzero(part.block == d)] = integer      # the block's u come first
@@ -123,15 +128,18 @@ def _solve_block(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Part
     info = h.getInfo()
     optimal = status == highspy.HighsModelStatus.kOptimal
     value = float(info.mip_dual_bound) if integer else float(info.objective_function_value)
+    feasible = info.primal_solution_status == int(highspy.SolutionStatus.kSolutionStatusFeasible)
+    best = float(info.objective_function_value) if optimal or feasible else np.inf
     h.clearModel()
     if not np.isfinite(value) or not (optimal or integer):
         raise RuntimeError(f"block {d}: HiGHS gave no bound ({h.modelStatusToString(status)})")
-    return value, optimal
+    return value, optimal, best
 
 
-def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int,
-                 col_lo, col_hi, time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool]:
-    """(proven lower bound of block d's own programme priced by the partition, solved to optimality?)."""
+def _block_bound(h: highspy.Highs, prog: Programme, csc: csc_matrix, part: _Partition, d: int, col_lo, col_hi,
+                 time_limit_s: float, mip_rel_gap: float, integer: bool) -> tuple[float, bool, float]:
+    """(proven lower bound of block d's own programme priced by the partition, solved to optimality?,
+    the best schedule's value found)."""
     cost = np.r_[part.reduced[np.flatnonzero(part.col_block == d)], part.mu[d, part.months[d]]]
     return _solve_block(h, prog, csc, part, d, cost, col_lo, col_hi, time_limit_s, mip_rel_gap, integer)
 
@@ -163,14 +171,15 @@ def min_peaks_kw(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.ndarra
         for i, month in enumerate(part.months[d]):
             cost = np.zeros(np.count_nonzero(part.col_block == d) + len(part.months[d]))
             cost[cost.size - len(part.months[d]) + i] = 1.0
-            value, _ = _solve_block(h, prog, csc, part, d, cost, prog.col_lo, col_hi, time_limit_s, 1e-6, True)
+            value = _solve_block(h, prog, csc, part, d, cost, prog.col_lo, col_hi, time_limit_s, 1e-6, True)[0]
             floors[month] = max(floors[month], value)
     return floors
 
 
 def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.ndarray,
                      time_limit_s: float = 5.0, mip_rel_gap: float = 1e-6, integer: bool = True,
-                     split_of_step: np.ndarray | None = None) -> LagrangianBound:
+                     split_of_step: np.ndarray | None = None, refine_blocks: int = 0,
+                     refine_time_limit_s: float = 30.0) -> LagrangianBound:
     """L(y*) of the programme (columns u, T, s per step, p_j per month) split into the blocks
     `day_of_step` (non-decreasing block index per step), y* the LP's duals.
 
@@ -208,8 +217,9 @@ def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.nd
     gain = 0.0
     days = np.unique(coarse.block)
     args = (col_lo, col_hi, time_limit_s, mip_rel_gap, integer)
+    open_eur = {}   # stopped block -> its best schedule's value minus what it proves
     for d in days:
-        value, optimal = _block_bound(h, prog, csc, coarse, d, *args)
+        value, optimal, best = _block_bound(h, prog, csc, coarse, d, *args)
         not_optimal += not optimal
         if not optimal and fine is not None:
             inner = fine.coupling & ~coarse.coupling & (coarse.first == d)   # rows between its finer blocks
@@ -219,7 +229,13 @@ def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.nd
                 split_blocks += 1
                 gain += split_value - value
                 value = split_value
+        if not optimal:
+            open_eur[d] = (best - value, value)
         total += value
-    return LagrangianBound(bound_eur=total + prog.constant, lp_eur=lp_value + prog.constant, blocks=days.size,
-                           not_optimal=not_optimal, solve_s=time.perf_counter() - started, split=split_blocks,
-                           split_gain_eur=gain)
+    refined = sorted(open_eur, key=lambda d: -open_eur[d][0])[:max(refine_blocks, 0)]
+    gains = tuple(max(_block_bound(h, prog, csc, coarse, d, col_lo, col_hi, refine_time_limit_s, mip_rel_gap,
+                                   integer)[0] - open_eur[d][1], 0.0) for d in refined)
+    return LagrangianBound(bound_eur=total + sum(gains) + prog.constant, lp_eur=lp_value + prog.constant,
+                           blocks=days.size, not_optimal=not_optimal, solve_s=time.perf_counter() - started,
+                           split=split_blocks, split_gain_eur=gain, refined=len(refined),
+                           refine_gain_eur=float(sum(gains)), refine_gains_eur=gains)

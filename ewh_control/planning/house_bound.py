@@ -20,6 +20,8 @@ from tariff_monitor.tariff import TariffParams
 BOUND_BLOCK_STEPS = 192   # the Lagrangian bound's blocks: two days of 15-min steps
 BOUND_TIME_LIMIT_S = 5.0  # wall-time limit of each block MILP; what HiGHS has proven by then counts
 BOUND_CUT_HOUR = 14   # local hour the Lagrangian bound's blocks start at
+BOUND_REFINE_BLOCKS = 24        # stopped blocks solved again, largest open gap first (bound.lagrangian_bound)
+BOUND_REFINE_TIME_LIMIT_S = 30.0  # ... each with this wall-time limit
 
 
 def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_steps: int = 96,
@@ -45,14 +47,16 @@ def bound_blocks(start_s: float, n: int, step_s: float, timezone: str, block_ste
 def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
                  tariff: TariffParams = TariffParams(), t_init_c: float = 50.0,
                  block_steps: int = BOUND_BLOCK_STEPS, time_limit_s: float = BOUND_TIME_LIMIT_S,
-                 lp_eur: float | None = None, year: Window | None = None) -> tuple[float, dict]:
+                 lp_eur: float | None = None, year: Window | None = None, refine_blocks: int = BOUND_REFINE_BLOCKS,
+                 refine_time_limit_s: float = BOUND_REFINE_TIME_LIMIT_S) -> tuple[float, dict]:
     """(bound [EUR], its parts) of a house's run: the run's programme with comfort at T_min itself
     (no margin), the larger of its LP relaxation and its Lagrangian bound (MILPs of `block_steps`,
     two days, priced by the LP's duals, ewh_control.planning.bound), plus the fixed tax (Eq. 3) of
     the covered share. Two-day blocks see heat carried over a night in whole element-quarters, which
     day blocks price at the LP's fractions (house4's year: 921.60 -> 922.90 EUR, 2.5x the time); a
     block whose MILP stops at `time_limit_s` counts its two days' MILPs instead when they prove
-    more (the blocks' split, `bound.lagrangian_bound`); the default is solve_house's too. `year`,
+    more (the blocks' split, `bound.lagrangian_bound`), and the `refine_blocks` of those with the
+    largest open gaps are solved again at `refine_time_limit_s`; the defaults are solve_house's too. `year`,
     the run's window with its proven least month peaks (`year_window`), when the caller has it
     already."""
     model = TankModel.from_params(tank)
@@ -67,11 +71,13 @@ def proven_bound(house: HouseholdData, tank: TankParams = TankParams(), band: Co
     lag = lagrangian_bound(programme(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0),
                            bound_blocks(house.start_s, n, house.step_s, tariff.timezone, block_steps),
                            np.full(len(year.peak_floor_kw), _peak_upper_kw(house, model)), time_limit_s=time_limit_s,
-                           split_of_step=split)
+                           split_of_step=split, refine_blocks=refine_blocks, refine_time_limit_s=refine_time_limit_s)
     lp_eur = lag.lp_eur if lp_eur is None else lp_eur
     detail = {"lp_eur": lp_eur + fixed_eur, "lagrangian_eur": lag.bound_eur + fixed_eur, "day_milps": lag.blocks,
               "day_milps_time_limit": lag.not_optimal, "split_blocks": lag.split,
-              "split_gain_eur": lag.split_gain_eur, "bound_solve_s": lag.solve_s}
+              "split_gain_eur": lag.split_gain_eur, "refined_blocks": lag.refined,
+              "refine_gain_eur": lag.refine_gain_eur, "refine_gains_eur": [round(g, 6) for g in lag.refine_gains_eur],
+              "bound_solve_s": lag.solve_s}
     return max(lp_eur, lag.bound_eur) + fixed_eur, detail
 
 

@@ -52,6 +52,8 @@ import numpy as np
 
 from ewh_control.planning.house_bound import (
     BOUND_BLOCK_STEPS,
+    BOUND_REFINE_BLOCKS,
+    BOUND_REFINE_TIME_LIMIT_S,
     BOUND_TIME_LIMIT_S,
     bound_blocks,
     fixed_tax_eur,
@@ -123,6 +125,8 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                 time_limit_s: float = 3600.0, block_time_limit_s: float = 5.0, mip_rel_gap: float = 1e-3,
                 commit_steps: int = 16, lookahead_steps: int = 96, integer_lookahead_steps: int = 16,
                 bound_block_steps: int = BOUND_BLOCK_STEPS, bound_time_limit_s: float = BOUND_TIME_LIMIT_S,
+                bound_refine_blocks: int = BOUND_REFINE_BLOCKS,
+                bound_refine_time_limit_s: float = BOUND_REFINE_TIME_LIMIT_S,
                 second_margin_c: float | None = 0.0, block_bound: bool = True,
                 polish_time_limit_s: float | None = 5.0, progress=None) -> OptimumResult:
     """The realised optimum and the proven bound of one house's run (<= 12 months). These
@@ -131,10 +135,13 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     house-year's CPU): for a row that needs the schedule only (the grid's held-out houses).
     polish_time_limit_s None skips the polish (step 3 of the module's docstring)."""
     if (not time_limit_s > 0 or not block_time_limit_s > 0 or not bound_time_limit_s > 0
-            or not (polish_time_limit_s is None or polish_time_limit_s > 0)):
+            or not bound_refine_time_limit_s > 0 or not (polish_time_limit_s is None or polish_time_limit_s > 0)):
         raise ValueError(f"solver time limits must be > 0 s, got time_limit_s={time_limit_s!r}, "
                          f"block_time_limit_s={block_time_limit_s!r}, bound_time_limit_s={bound_time_limit_s!r}, "
+                         f"bound_refine_time_limit_s={bound_refine_time_limit_s!r}, "
                          f"polish_time_limit_s={polish_time_limit_s!r}")
+    if bound_refine_blocks < 0:
+        raise ValueError(f"bound_refine_blocks must be >= 0, got {bound_refine_blocks!r}")
     if commit_steps < 1 or lookahead_steps < 0 or not 0 <= integer_lookahead_steps <= lookahead_steps:
         raise ValueError(f"commit_steps must be >= 1, lookahead_steps >= 0 and integer_lookahead_steps "
                          f"within [0, lookahead_steps], got {commit_steps}, {lookahead_steps}, "
@@ -153,7 +160,9 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
     lp = plan(model, year, t_init_c, 0.0, band, tariff, margin_c=0.0, integer=False)
     if block_bound:
         bound, bound_detail = proven_bound(house, tank, band, tariff, t_init_c, bound_block_steps,
-                                           bound_time_limit_s, lp_eur=lp.bound_eur, year=year)
+                                           bound_time_limit_s, lp_eur=lp.bound_eur, year=year,
+                                           refine_blocks=bound_refine_blocks,
+                                           refine_time_limit_s=bound_refine_time_limit_s)
     else:
         bound = lp.bound_eur + fixed_tax_eur(stamps, tariff, house.step_s)
         bound_detail = {"lp_eur": bound}
@@ -209,20 +218,18 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
         real_try, trace_try = realise(house, u_try, tank, band, tariff, t_init_c)
         passes[f"margin_{margin:g}"] = {"bill_eur": real_try["bill_eur"]["total_eur"], "mmp_kw": real_try["mmp_kw"],
                                         "comfort_violations": real_try["comfort_violations"]}
-        if kept is None or (real_try["bill_eur"]["total_eur"] < kept[0]["bill_eur"]["total_eur"]
-                            and real_try["comfort_violations"] <= kept[0]["comfort_violations"]):
+        if kept is None or _better(real_try, kept[0]):
             kept = (real_try, trace_try, u_try, status_try, hit_try, f"margin_{margin:g}", margin)
     realised, trace, u_sched, statuses, hit, passes["kept"], kept_margin = kept
     if polish_time_limit_s is not None:
         # 4. Polish (ewh_control.planning.polish): each 2-day block of the bound's partition planned
         # again as one MILP from the plant's state; kept when the whole run, realised, is cheaper
-        # with no more cold draws (house1's year: 832.11 -> 829.92 EUR, house3's: 929.16 -> 925.06).
+        # with no more cold draws (house1's year: 832.11 -> 829.72 EUR, house3's: 929.16 -> 924.88).
         u_pol, detail = polish(house, u_sched, model, year,
                                bound_blocks(house.start_s, n, house.step_s, tariff.timezone, bound_block_steps),
                                tank, band, tariff, t_init_c, kept_margin, polish_time_limit_s, progress=progress)
         real_pol, trace_pol = realise(house, u_pol, tank, band, tariff, t_init_c)
-        used = (real_pol["bill_eur"]["total_eur"] < realised["bill_eur"]["total_eur"]
-                and real_pol["comfort_violations"] <= realised["comfort_violations"])
+        used = _better(real_pol, realised)
         passes["polish"] = {"bill_eur": real_pol["bill_eur"]["total_eur"], "mmp_kw": real_pol["mmp_kw"],
                             "comfort_violations": real_pol["comfort_violations"], **detail, "used": used}
         if used:
@@ -232,6 +239,12 @@ def solve_house(house: HouseholdData, tank: TankParams = TankParams(), band: Com
                          calibration=calibration(model, house, trace["u"], tank, t_init_c),
                          hit_time_limit=hit, cpu_s=time.process_time() - started_cpu, trace=trace,
                          bound_detail=bound_detail, passes=passes)
+
+
+def _better(new: dict, now: dict) -> bool:
+    """Whether realised run `new` (a `score` summary) replaces `now`: cheaper with no more cold draws."""
+    return (new["bill_eur"]["total_eur"] < now["bill_eur"]["total_eur"]
+            and new["comfort_violations"] <= now["comfort_violations"])
 
 
 def realise(house: HouseholdData, u, tank: TankParams = TankParams(), band: ComfortBand = ComfortBand(),
@@ -415,6 +428,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mip-gap", type=float, default=d["mip_rel_gap"], help="relative MILP gap HiGHS stops at")
     parser.add_argument("--bound-time-limit", type=float, default=d["bound_time_limit_s"],
                         help="solver seconds per 2-day MILP of the Lagrangian bound (its proven dual bound counts)")
+    parser.add_argument("--bound-refine-blocks", type=int, default=d["bound_refine_blocks"],
+                        help="bound MILPs stopped at their limit solved again, largest open gap first")
+    parser.add_argument("--bound-refine-time-limit", type=float, default=d["bound_refine_time_limit_s"],
+                        help="solver seconds of each of those second solves")
     parser.add_argument("--margin", type=float, default=d["margin_c"], help="K kept above T_min on the backup sensor")
     parser.add_argument("--second-margin", type=_float_or_none, default=d["second_margin_c"],
                         help="K of the second relax-and-fix pass (the cheaper with no more cold draws is kept); "
@@ -435,7 +452,8 @@ def main(argv: list[str] | None = None) -> int:
         houses = {h.name: h for h in (load_house(name, days=args.days) for name in args.house)}
         settings = dict(margin_c=args.margin, time_limit_s=args.time_limit,
                         block_time_limit_s=args.block_time_limit, mip_rel_gap=args.mip_gap,
-                        bound_time_limit_s=args.bound_time_limit, second_margin_c=args.second_margin,
+                        bound_time_limit_s=args.bound_time_limit, bound_refine_blocks=args.bound_refine_blocks,
+                        bound_refine_time_limit_s=args.bound_refine_time_limit, second_margin_c=args.second_margin,
                         polish_time_limit_s=args.polish_time_limit)
 
         def done(result: OptimumResult) -> None:

@@ -17,9 +17,9 @@ house2's polished year had 19 against 18). A plan that runs over that count by l
 current schedule replaces it at any cost. Counting them to the run's end instead, with the rest of
 the current schedule played after the plan, rejects most replacements: that schedule was planned
 for the old state, and near T_min a small mismatch in the layers costs it a cold draw until its
-own blocks are planned again (house1: 67 blocks replaced, 831.86 EUR, against 103 and 829.92).
+own blocks are planned again (house1: 67 blocks replaced, 831.86 EUR, against 104 and 829.72).
 The caller keeps the polished schedule only when its whole run, realised, is cheaper with no
-more cold draws (house1's year: 832.11 -> 829.92 EUR, 0 cold draws).
+more cold draws (house1's year: 832.11 -> 829.72 EUR, 0 cold draws).
 """
 
 from __future__ import annotations
