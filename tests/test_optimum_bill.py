@@ -134,12 +134,9 @@ def test_the_day_bound_cuts_its_days_in_the_afternoon():
     assert detail["lagrangian_eur"] - fixed >= days.bound_eur - 1e-6
 
 
-def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkeypatch):
-    """A block split into its days is the bound of another partition with the same duals: with
-    every 2-day block's MILP taken as stopped early 1 EUR below its proof, the bound is exactly
-    the day blocks' own (every dualised row between the days in place); solved to the end, no
-    block is split, and a partition the split does not refine is refused."""
-    from ewh_control.planning import bound
+def _house1_four_days():
+    """house1's first four days as the bound's programme (comfort at T_min, no margin): (programme,
+    each month peak's upper bound [kW], the day blocks, the 2-day blocks) of `house_bound`."""
     from ewh_control.planning.house_bound import bound_blocks
     from ewh_control.planning.model import TankModel
     from ewh_control.planning.problem import programme, run_window
@@ -152,8 +149,18 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
     window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
     prog = programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
     upper = np.full(window.peak_floor_kw.size, float(house.load_w.max() + TANK.rated_power_w) / 1000)
-    days = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone)
-    pairs = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192)
+    return (prog, upper, bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone),
+            bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192))
+
+
+def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkeypatch):
+    """A block split into its days is the bound of another partition with the same duals: with
+    every 2-day block's MILP taken as stopped early 1 EUR below its proof, the bound is exactly
+    the day blocks' own (every dualised row between the days in place); solved to the end, no
+    block is split, and a partition the split does not refine is refused."""
+    from ewh_control.planning import bound
+
+    prog, upper, days, pairs = _house1_four_days()
     by_days = bound.lagrangian_bound(prog, days, upper, time_limit_s=60.0)
     whole = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0, split_of_step=days)
     assert whole.not_optimal == whole.split == 0 and whole.bound_eur >= by_days.bound_eur - 1e-9
@@ -178,22 +185,11 @@ def test_a_bound_block_stopped_early_counts_its_days_when_they_prove_more(monkey
 def test_the_bound_solves_again_the_stopped_blocks_with_the_largest_open_gaps(monkeypatch):
     """With every block's first MILP taken as stopped early (block d proving 1 + d EUR too little,
     its best schedule 1 EUR above the exact value: open 2 + d EUR), `refine_blocks` 1 solves again
-    only the block with the largest open gap and gains its 1 + d EUR; refining all of them restores the exact bound;
-    a second solve that proves less than the first never lowers the bound."""
+    only the block with the largest open gap and gains its 1 + d EUR; refining all of them restores
+    the exact bound; a second solve that proves less than the first never lowers the bound."""
     from ewh_control.planning import bound
-    from ewh_control.planning.house_bound import bound_blocks
-    from ewh_control.planning.model import TankModel
-    from ewh_control.planning.problem import programme, run_window
-    from ewh_sim.importer import load_house
 
-    house = load_house("house1", days=4)
-    n = len(house)
-    model = TankModel(TANK)
-    stamps = house.start_s + house.step_s * np.arange(n)
-    window = run_window(stamps, house.pv_w, house.load_w, model.draw_energy_j(house.draw_l), TARIFF, house.step_s)
-    prog = programme(model, window, 50.0, 0.0, BAND, TARIFF, margin_c=0.0)
-    upper = np.full(window.peak_floor_kw.size, float(house.load_w.max() + TANK.rated_power_w) / 1000)
-    pairs = bound_blocks(house.start_s, n, house.step_s, TARIFF.timezone, block_steps=192)
+    prog, upper, _, pairs = _house1_four_days()
     exact = bound.lagrangian_bound(prog, pairs, upper, time_limit_s=60.0)
     assert exact.not_optimal == exact.refined == 0 and exact.blocks == 3
     solve = bound._block_bound
