@@ -86,9 +86,6 @@ class Preset:
     # house-years of LPs, ~12 min of CPU, to a grid whose PPO part is ~11 (docs/planning.md)
     mpc_forecasts: tuple[str, ...] = ("persistence",)
     optimum: bool = True  # the perfect-foresight optimum and its bound
-    # the bound's stopped block MILPs solved again (optimum.solve_house's bound_refine_blocks):
-    # None the default, 0 for a quick look (a house-month's blocks stop only on a loaded machine)
-    bound_refine_blocks: int | None = None
     # Houses no tuning choice ever saw (issue #24): the shipped learner and every baseline and
     # yardstick run there too; the paper's actors stay on `houses`.
     heldout: tuple[str, ...] = ()
@@ -106,8 +103,7 @@ PRESETS = {
                    pretrain_years=15.0, heldout=HELDOUT_HOUSES),
     # Two seeds, two houses, four weeks of data pre-trained 8 times: seconds, for a quick look and
     # the test suite; the numbers mean little.
-    "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28,
-                    bound_refine_blocks=0),
+    "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28),
 }
 
 
@@ -218,8 +214,6 @@ def _house_optimum(house: str, preset: Preset, work: str | Path):
     from ewh_control.planning.optimum import solve_cached
 
     settings = {"block_bound": False} if house in preset.heldout else {}
-    if preset.bound_refine_blocks is not None:
-        settings["bound_refine_blocks"] = preset.bound_refine_blocks
     return solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR, **settings)
 
 
@@ -398,13 +392,10 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: TariffParams,
                 tank: TankParams) -> dict:
-    optimum_settings = dict(SOLVER_DEFAULTS)
-    if preset.bound_refine_blocks is not None:
-        optimum_settings["bound_refine_blocks"] = preset.bound_refine_blocks
     return {"preset": preset_name, "grid": asdict(preset),
             "ppo": {c: asdict(actor_config(c, preset)) for c in ACTORS},
             "band": asdict(band), "tariff": asdict(tariff), "tank": asdict(tank),
-            "train_house": "training", "forecast": "perfect", "optimum": optimum_settings,
+            "train_house": "training", "forecast": "perfect", "optimum": dict(SOLVER_DEFAULTS),
             "mpc": {f.name: f.default for f in fields(MPCController)   # band, tank: the grid's own
                     if f.name not in ("pv_forecast", "house") and f.default is not MISSING}}
 
