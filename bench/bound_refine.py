@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import time
+from itertools import accumulate
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,11 +50,8 @@ def main() -> int:
         print(f"{name}: bound {before:.2f} -> {bound:.2f} EUR (+{d['refine_gain_eur']:.2f}: {d['refined_blocks']} of "
               f"{d['day_milps_time_limit']} blocks stopped at {args.bound_time_limit:g} s solved again at "
               f"{args.refine_time_limit:g} s), LP {d['lp_eur']:.2f}, {cpu:.0f} s CPU{gaps}")
-        cumulative, total = [], 0.0
-        for gain in d["refine_gains_eur"]:
-            total += gain
-            cumulative.append(f"{total:.2f}")
-        print(f"  gain after each refined block [EUR]: {' '.join(cumulative)}", flush=True)
+        cumulative = " ".join(f"{g:.2f}" for g in accumulate(d["refine_gains_eur"]))
+        print(f"  gain after each refined block [EUR]: {cumulative}", flush=True)
     return 0
 
 

@@ -262,6 +262,8 @@ def test_the_commands_write_their_outputs(tmp_path):
     one = json.loads((tmp_path / "one" / "summary.json").read_text())["houses"][0]
     assert one["passes"] == {"margin_0.2": summary["passes"]["margin_0.2"], "kept": "margin_0.2"}
     assert optimum.main(["--house", "house1", "--days", "1", "--time-limit", "0", "--out", str(tmp_path)]) == 2
+    assert optimum.main(["--house", "house1", "--days", "1", "--bound-refine-blocks", "-1",
+                         "--out", str(tmp_path)]) == 2
     assert compare.main(["--house", "house1", "--days", "1", "--forecast", "persistence", "--skip-baselines",
                          "--out", str(tmp_path / "cmp")]) == 0
     lines = (tmp_path / "cmp" / "compare.csv").read_text().splitlines()

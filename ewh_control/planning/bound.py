@@ -39,9 +39,16 @@ class LagrangianBound:
     solve_s: float
     split: int = 0        # of those, blocks whose finer split (`split_of_step`) counted instead
     split_gain_eur: float = 0.0   # what the splits added to the bound
-    refined: int = 0      # of those, blocks solved again at `refine_time_limit_s` (largest open gaps first)
-    refine_gain_eur: float = 0.0  # what solving them again added to the bound
-    refine_gains_eur: tuple = ()  # ... per refined block, in the order solved (largest open gap first)
+    refine_gains_eur: tuple = ()  # of those, what each block solved again at `refine_time_limit_s`
+    #                               added to the bound, in the order solved (largest open gap first)
+
+    @property
+    def refined(self) -> int:
+        return len(self.refine_gains_eur)
+
+    @property
+    def refine_gain_eur(self) -> float:
+        return float(sum(self.refine_gains_eur))
 
 
 def _highs(quiet: bool = True) -> highspy.Highs:
@@ -237,5 +244,4 @@ def lagrangian_bound(prog: Programme, day_of_step: np.ndarray, p_upper_kw: np.nd
                                    integer)[0] - open_eur[d][1], 0.0) for d in refined)
     return LagrangianBound(bound_eur=total + sum(gains) + prog.constant, lp_eur=lp_value + prog.constant,
                            blocks=days.size, not_optimal=not_optimal, solve_s=time.perf_counter() - started,
-                           split=split_blocks, split_gain_eur=gain, refined=len(refined),
-                           refine_gain_eur=float(sum(gains)), refine_gains_eur=gains)
+                           split=split_blocks, split_gain_eur=gain, refine_gains_eur=gains)
