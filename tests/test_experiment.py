@@ -71,7 +71,8 @@ def test_report_files_exist_and_are_linked(grid):
     goals = report.split("## Issue #24 goals")[1]   # the shipped learner's, online and greedy
     assert "shipped, online" in goals and "shipped, greedy" in goals
     assert all(f"- L{i} " in goals for i in range(1, 5))
-    assert json.loads((out / "config.json").read_text())["preset"] == "quick"
+    config = json.loads((out / "config.json").read_text())
+    assert config["preset"] == "quick" and config["optimum"]["bound_refine_blocks"] == 0
     versions = json.loads((out / "versions.json").read_text())   # what a re-run is compared on
     assert {"cpu", "cpu_simd", "numpy", "torch", "git_commit"} <= versions.keys()
     # L5: every job's CPU, measured by the run that computed it; quick has no held-out houses
@@ -432,10 +433,15 @@ def test_ray_grid_through_ctrl_c_resume_and_a_killed_worker_gives_the_local_rows
 
 def test_the_grid_proves_the_lp_bound_alone_on_held_out_houses(tmp_path):
     """Issue #24's CPU budget: a held-out house's optimum skips the block MILPs of its bound (its
-    rows need the schedule only); a test house keeps the Lagrangian bound."""
-    preset = experiment.Preset(seeds=(0,), houses=("house1",), pretrain_years=1.0, days=1, heldout=("heldout1",))
+    rows need the schedule only); a test house keeps the Lagrangian bound. The preset's own
+    optimum settings reach the solver of both."""
+    preset = experiment.Preset(seeds=(0,), houses=("house1",), pretrain_years=1.0, days=1, heldout=("heldout1",),
+                               optimum_settings=(("bound_refine_blocks", 0),))
     test_house = experiment._house_optimum("house1", preset, tmp_path)
     held_out = experiment._house_optimum("heldout1", preset, tmp_path)
     assert "lagrangian_eur" in test_house.bound_detail
     assert set(held_out.bound_detail) == {"lp_eur", "min_peaks_kw"}
     assert held_out.bound_detail["lp_eur"] == held_out.bound_eur <= held_out.realised_eur
+    stored = [json.loads(p.read_text())["settings"] for p in (tmp_path / experiment.OPTIMUM_DIR).rglob("*.json")]
+    assert [s["bound_refine_blocks"] for s in stored] == [0, 0]
+    assert sorted(s["block_bound"] for s in stored) == [False, True]

@@ -86,6 +86,8 @@ class Preset:
     # house-years of LPs, ~12 min of CPU, to a grid whose PPO part is ~11 (docs/planning.md)
     mpc_forecasts: tuple[str, ...] = ("persistence",)
     optimum: bool = True  # the perfect-foresight optimum and its bound
+    # solve_house settings over its defaults, e.g. the quick look's bound solves no block again
+    optimum_settings: tuple[tuple[str, object], ...] = ()
     # Houses no tuning choice ever saw (issue #24): the shipped learner and every baseline and
     # yardstick run there too; the paper's actors stay on `houses`.
     heldout: tuple[str, ...] = ()
@@ -103,7 +105,8 @@ PRESETS = {
                    pretrain_years=15.0, heldout=HELDOUT_HOUSES),
     # Two seeds, two houses, four weeks of data pre-trained 8 times: seconds, for a quick look and
     # the test suite; the numbers mean little.
-    "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28),
+    "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28,
+                    optimum_settings=(("bound_refine_blocks", 0),)),
 }
 
 
@@ -213,7 +216,7 @@ def _house_optimum(house: str, preset: Preset, work: str | Path):
     block MILPs that take ~90 % of a house-year's CPU (issue #24's CPU budget)."""
     from ewh_control.planning.optimum import solve_cached
 
-    settings = {"block_bound": False} if house in preset.heldout else {}
+    settings = dict(preset.optimum_settings, **({"block_bound": False} if house in preset.heldout else {}))
     return solve_cached(builtin_house(house, days=preset.days), Path(work) / OPTIMUM_DIR, **settings)
 
 
@@ -395,7 +398,8 @@ def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: Tar
     return {"preset": preset_name, "grid": asdict(preset),
             "ppo": {c: asdict(actor_config(c, preset)) for c in ACTORS},
             "band": asdict(band), "tariff": asdict(tariff), "tank": asdict(tank),
-            "train_house": "training", "forecast": "perfect", "optimum": dict(SOLVER_DEFAULTS),
+            "train_house": "training", "forecast": "perfect",
+            "optimum": {**SOLVER_DEFAULTS, **dict(preset.optimum_settings)},
             "mpc": {f.name: f.default for f in fields(MPCController)   # band, tank: the grid's own
                     if f.name not in ("pv_forecast", "house") and f.default is not MISSING}}
 
