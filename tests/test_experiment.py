@@ -148,15 +148,15 @@ def test_comfort_violations_in_runs_csv_are_each_traces_cold_draws(grid):
             greedy = tensors["greedy.t_outlet_c"].numpy()[j * per_agent]   # the *_greedy rows
             cold = (draws[agent["house"]] > 0) & (greedy < t_min)
             expected[(agent["house"], f"{controller}_greedy", str(run))] = int(cold.sum())
-    from ewh_control.planning.optimum import solve_cached
-
-    for h in PRESET.houses:
-        traces = {"optimum": solve_cached(builtin_house(h, days=PRESET.days), work / "optimum").trace}
+    cached = sorted((work / experiment.OPTIMUM_DIR).iterdir())
+    for h in PRESET.houses:   # the grid's own optimum, read back from its cache (nothing solved)
+        traces = {"optimum": experiment._house_optimum(h, PRESET, work).trace}
         for f in PRESET.mpc_forecasts:
             with np.load(experiment._mpc_path(h, f, PRESET, work)) as z:
                 traces[f"mpc_{f}"] = {"t_outlet_c": z["t_outlet_c"]}
         for c, trace in traces.items():
             expected[(h, c, "0")] = int(np.sum((draws[h] > 0) & (trace["t_outlet_c"] < t_min)))
+    assert sorted((work / experiment.OPTIMUM_DIR).iterdir()) == cached
     got = {(r["house"], r["controller"], r["run"]): int(r["comfort_violations"]) for r in rows
            if r["controller"] != "optimum_bound"}
     assert got == expected
