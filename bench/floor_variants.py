@@ -8,8 +8,10 @@ Each variant is the shipped checkpoint with only its floor's parameters changed
 it as they run the shipped one. draw_l 0 holds T_min + raise whenever the net load is within the
 guard, whether or not the hour drew water before.
 
-Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300] [--houses house1 ...] [--variants NAME ...]
-(prints two markdown tables; asserts nothing)
+Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300 | 0] [--houses house1 ...] [--variants NAME ...]
+    [--per-house]
+(prints two markdown tables; asserts nothing). The adaptive raise's variants (comfort_floor_adapt_*)
+run on the built-in houses only: the compiled fleet year refuses them.
 """
 
 import argparse
@@ -50,7 +52,15 @@ VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
             **{f"peaks 2 h, 20 L mean of 7 days, any of {hours} h ahead": {"comfort_floor_draw_hours": hours}
                for hours in (2, 3, 4)},
             **{f"peaks 2 h, 20 L mean of 7 days, ahead of the backup below T_min + {k:g} K":
-               {"comfort_floor_preempt_c": k} for k in (1.0, 2.0, 3.0)}}
+               {"comfort_floor_preempt_c": k} for k in (1.0, 2.0, 3.0)},
+            # each house its own draw margin (comfort_floor_adapt_*): from 3 K, 0.5 K per cold draw of
+            # the agent's, 0.8 x 0.5 K back per cold draw of HC's tank on the same draws
+            **{f"adaptive draw raise from 3 K (target {target:g} x HC), peaks at {peak:g} K":
+               {"comfort_floor_raise_c": peak, "comfort_floor_adapt_step_c": 0.5,
+                "comfort_floor_adapt_start_c": 3.0, "comfort_floor_adapt_target": target}
+               for target, peak in ((1.0, 7.0), (0.8, 7.0), (0.8, 6.0), (0.8, 5.0))},
+            **{f"fixed {k:g} K": {"comfort_floor_raise_c": k} for k in (3.0, 5.0)}}
+ADAPTIVE = {name for name, changes in VARIANTS.items() if changes.get("comfort_floor_adapt_step_c")}
 
 
 def variant_checkpoint(folder: Path, changes: dict) -> str:
@@ -70,7 +80,7 @@ def fleet_rows(n: int, checkpoints: dict[str, str]) -> list[str]:
             for name, m in runs.items()]
 
 
-def house_rows(houses: list[str], checkpoints: dict[str, str]) -> list[str]:
+def house_rows(houses: list[str], checkpoints: dict[str, str], per_house: bool = False) -> list[str]:
     def year(house: str, controller: str, **params) -> tuple[float, float, int]:
         scenario = make_scenario(house=house, controller=controller, controller_params=params)
         r = run_in_process(scenario)
@@ -84,7 +94,9 @@ def house_rows(houses: list[str], checkpoints: dict[str, str]) -> list[str]:
     for name, values in runs.items():
         v = np.array(values)
         worse = int(np.sum(v[:, 2] > hc[:, 2]))
-        rows.append(f"| {name} | {v[:, 0].mean():.2f} | {v[:, 1].mean():.3f} | {v[:, 2].sum():.0f} | {worse} |")
+        cells = [f"{b:.2f} / {m:.3f} / {c:.0f}" for b, m, c in v] if per_house else []
+        rows.append(" | ".join([f"| {name}", f"{v[:, 0].mean():.2f}", f"{v[:, 1].mean():.3f}", f"{v[:, 2].sum():.0f}",
+                                f"{worse}", *cells]) + " |")
     return rows
 
 
@@ -94,15 +106,20 @@ def main() -> None:
     p.add_argument("--houses", nargs="+", default=[f"house{i}" for i in range(1, 6)] + list(HELDOUT_HOUSES))
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), metavar="NAME",
                    help=f"floors to run beside HC (default all: {', '.join(repr(v) for v in VARIANTS)})")
+    p.add_argument("--per-house", action="store_true", help="also each house's bill / MMP / cold-draw steps")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         checkpoints = {name: variant_checkpoint(Path(tmp), VARIANTS[name]) for name in args.variants}
-        print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
-        print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
-        print("\n".join(fleet_rows(args.fleet_houses, checkpoints)), flush=True)
+        fleet = {name: path for name, path in checkpoints.items() if name not in ADAPTIVE}
+        if args.fleet_houses and fleet:  # the compiled fleet year has no adaptive raise (fleet_sim)
+            print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
+            print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
+            print("\n".join(fleet_rows(args.fleet_houses, fleet)), flush=True)
         print(f"\n{', '.join(args.houses)}, one year each (mean bill and MMP, cold-draw steps summed):\n")
-        print("| controller | bill [EUR] | MMP [kW] | cold-draw steps | houses colder than HC |\n|---|---|---|---|---|")
-        print("\n".join(house_rows(args.houses, checkpoints)))
+        head = ["controller", "bill [EUR]", "MMP [kW]", "cold-draw steps", "houses colder than HC"]
+        head += [f"{h}: bill / MMP / cold" for h in args.houses] if args.per_house else []
+        print("| " + " | ".join(head) + " |\n" + "|---" * len(head) + "|")
+        print("\n".join(house_rows(args.houses, checkpoints, args.per_house)))
 
 
 if __name__ == "__main__":

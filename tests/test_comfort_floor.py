@@ -9,6 +9,7 @@ import pytest
 
 from ewh_control.control.comfort_floor import ComfortFloor, FloorParams, tap_litres_drawn
 from ewh_control.learning.env import EWHVecEnv, comfort_floor
+from ewh_sim.comfort import ComfortBand, backup_action
 from ewh_sim.household import HouseholdData
 from ewh_sim.tank import TankParams, TwoLayerTank
 
@@ -209,3 +210,45 @@ def test_with_draw_hours_a_draw_two_hours_ahead_calls_for_the_floor_now():
     assert [floors[h].u([47.0], 45.0, [0.0]).tolist() for h in (1, 3)] == [[0], [1]]
     with pytest.raises(ValueError, match="draw_hours must be 1..12, got 13"):
         ComfortFloor(1, FloorParams(raise_c=5.0, draw_hours=13), TANK)
+
+
+def test_the_adaptive_raise_moves_on_the_agents_cold_draws_against_hcs():
+    """Two 48 C tanks; house 0's agent heats to T_max (55 C), house 1's idles as HC does between
+    the limits; then both draw 120 L. From 48 C that draw runs the outlet below T_min (HC's tank,
+    and house 1's), from 55 C it does not (house 0's): house 0's raise falls by target x step,
+    house 1's rises by step and falls by target x step. The floor only reads mu and T_b."""
+    band = ComfortBand()
+    params = FloorParams(raise_c=7.0, draw_l=20.0, adapt_step_c=0.5, adapt_target=0.8)
+    floor = ComfortFloor(2, params, TANK, band)
+    plant = TwoLayerTank(TANK, n=2, t_init_c=48.0)
+    u = np.zeros(2, dtype=np.int8)
+    outlet = None
+    for k in range(12):
+        floor.observe(k, plant.t_mean_c, u, t_backup_c=plant.t_backup_c)
+        u = backup_action(plant.t_backup_c, np.array([1, 0]), band)
+        outlet = plant.step(u, np.full(2, 120.0 if k == 10 else 0.0)).t_outlet_c
+        if k == 10:
+            assert outlet[0] >= band.t_min_c > outlet[1]  # the premise: 55 C holds, 48 C does not
+            assert plant.t_bottom_c[1] > band.t_min_c - 20  # (house 1 and HC: the same tank)
+    np.testing.assert_allclose(floor.draw_raise_c, [7.0 - 0.4, 7.0 + 0.5 - 0.4])
+    # the draw trigger holds each house's own raise; no draw is expected here, so it stays off
+    assert not floor.u(plant.t_backup_c, band.t_min_c, np.zeros(2)).any()
+    saved = floor.get_state()
+    again = ComfortFloor(2, params, TANK, band)
+    again.set_state(saved)
+    np.testing.assert_array_equal(again.draw_raise_c, floor.draw_raise_c)
+    np.testing.assert_array_equal(again.hc.t_top_c, floor.hc.t_top_c)
+
+
+def test_the_adaptive_raise_stays_within_its_range_and_needs_t_b():
+    params = FloorParams(raise_c=1.0, adapt_step_c=2.0, adapt_target=0.01, adapt_min_c=0.5, adapt_max_c=3.0)
+    floor = ComfortFloor(1, params, TANK)
+    with pytest.raises(ValueError, match="needs T_b"):
+        floor.observe(0, [50.0], [0])
+    with pytest.raises(ValueError, match="adapt_min_c <= its start"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, adapt_step_c=1.0, adapt_max_c=3.0), TANK)
+    plant = TwoLayerTank(TANK, n=1, t_init_c=46.0)
+    for k in range(6):   # an 80 L draw every step from a cold tank: each draw cold, +2 K - 0.02 K
+        floor.observe(k, plant.t_mean_c, [0], t_backup_c=plant.t_backup_c)
+        plant.step(np.zeros(1, dtype=np.int8), np.full(1, 80.0))
+    assert floor.draw_raise_c[0] == 3.0

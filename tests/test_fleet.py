@@ -292,6 +292,14 @@ def test_the_comfort_floors_variants_run_alike_in_the_fleet(tmp_path, floor):
     assert metrics["ewh_kwh"].sum() != shipped["ewh_kwh"].sum()
 
 
+def test_the_fleet_refuses_a_floor_whose_raise_adapts(tmp_path):
+    """The compiled year has no model tanks for the adaptive raise: refused, not run as fixed."""
+    variant = tmp_path / "adaptive.safetensors"
+    with_config(fleet_sim.SHIPPED_POLICY, variant, comfort_floor_adapt_step_c=0.5)
+    with pytest.raises(ValueError, match="adaptive raise"):
+        fleet_sim.actor_arrays(str(variant))
+
+
 def test_the_shipped_learners_comfort_floor_acts_in_the_fleet(monkeypatch):
     """The batched year runs the shipped actor's comfort floor (the scalar equality above holds
     with it): switched off, the same houses heat less and draw colder."""

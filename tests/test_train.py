@@ -274,20 +274,21 @@ def test_pretraining_keeps_the_expert_hours_one_output_layer_and_the_test_year_p
         assert torch.equal(w, w[:, :1].expand_as(w)) == shared, name
 
 
-@pytest.mark.parametrize("peak_hours", [0, 3])
-def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path, peak_hours):
+@pytest.mark.parametrize("floor", [{}, {"comfort_floor_peak_hours": 3},
+                                   {"comfort_floor_adapt_step_c": 1.0, "comfort_floor_adapt_start_c": 3.0}])
+def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path, floor):
     """A checkpoint trained with the comfort floor, its actor then silenced (asks for heat never,
     so every heating is the floor's or the backup's): the `ppo` controller (numpy, greedy, its own
     draw estimate from the readings) decides as the trainer's greedy run, one for one, and the
-    floor heats where the actor alone would not."""
+    floor heats where the actor alone would not; so with the peak trigger and with the adaptive
+    raise (its models of the agent's and HC's tanks run on the readings alike)."""
     from ewh_control.learning.env import EWHVecEnv, run_controllers
     from ewh_control.learning.policy import PPOController
     from ewh_control.learning.train import greedy_traces
     from ewh_sim.comfort import ComfortBand
     from ewh_sim.datasets import builtin_house
 
-    cfg = dataclasses.replace(CFG, comfort_floor_raise_c=8.0, comfort_floor_draw_l=5.0,
-                              comfort_floor_peak_hours=peak_hours)
+    cfg = dataclasses.replace(CFG, comfort_floor_raise_c=8.0, comfort_floor_draw_l=5.0, **floor)
     run = RunSpec(run_dir=str(tmp_path), seeds=(0,), test_houses=("house5",), days=3)
     train(cfg, run, progress=False)
     tensors, meta = load_checkpoint(tmp_path / PRETRAINED)
@@ -300,8 +301,11 @@ def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_control
     greedy = {r: greedy_traces(dataclasses.replace(cfg, comfort_floor_raise_c=r), run, ComfortBand(),
                                agents, weights, n) for r in (8.0, 0.0)}
     env = EWHVecEnv([builtin_house("house5", days=3)])
-    trace = run_controllers(env, [PPOController(checkpoint=str(silenced))], n)
+    agent = PPOController(checkpoint=str(silenced))
+    trace = run_controllers(env, [agent], n)
     np.testing.assert_array_equal(trace["u"], greedy[8.0]["u"])
+    if floor.get("comfort_floor_adapt_step_c"):
+        assert agent._floor.draw_raise_c[0] != 3.0  # the raise moved: the comparison saw it move
     floor_only = (greedy[8.0]["u"] == 1) & (greedy[0.0]["u"] == 0)
     assert floor_only[:, 96:].sum() >= 4 and not floor_only[:, :96].any()  # from day 2 on
 

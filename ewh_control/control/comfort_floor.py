@@ -31,6 +31,17 @@ With `preempt_c` (beside `peak_hours`) the floor also heats whenever T_b is with
 T_min and heating now tops no peak: the backup H would heat within the hour anyway (the next
 draw, or the losses, take T_b to T_min), and then at whatever load the house has, e.g. on the
 evening's peak after a holiday whose low load a day ago left the peak trigger silent.
+
+Each house its own margin (`adapt_step_c`, issue #24): how far above T_min the tank must be
+before a draw depends on the house (the size and spacing of its draws), and a margin that keeps
+one house as warm as HC wastes heat in another. With `adapt_step_c` the draw trigger's raise is
+per house and moves by dual ascent on the agent's own comfort against HC's: two tank models run
+on the estimated draws, one restarted from the readings each step with the agent's command (the
+agent's own outlet temperature) and one free-running under HC (what HC's tank would have done
+with the same water); after each estimated draw the raise grows by `adapt_step_c` if the agent's
+outlet fell below T_min and shrinks by `adapt_target` x `adapt_step_c` if HC's did, within
+[`adapt_min_c`, `adapt_max_c`], from `adapt_start_c` (or `raise_c`). The peak trigger keeps
+`raise_c`: the pre-heating ahead of the month's peaks does not depend on the draws.
 """
 
 from __future__ import annotations
@@ -39,11 +50,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ewh_sim.tank import TankParams, heat_capacity_j_per_k
+from ewh_sim.comfort import ComfortBand, backup_action
+from ewh_sim.tank import TankParams, TwoLayerTank, heat_capacity_j_per_k
 from tariff_monitor.tariff import TariffParams
 
 QUARTERS_PER_DAY = 96
 HOUR_STEPS = 4
+ADAPT_DRAW_L = 1.0  # an estimated draw of at least this many litres is a draw to the adaptive raise
 PEAK_FLOOR_W = TariffParams().peak_floor_kw * 1000.0  # Eq. 1: a month's peak counts at least this
 
 
@@ -65,7 +78,8 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 @dataclass(frozen=True)
 class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
-    _draw_hours / _preempt_c."""
+    _draw_hours / _preempt_c / _adapt_step_c / _adapt_target / _adapt_min_c / _adapt_max_c /
+    _adapt_margin_c / _adapt_start_c."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
@@ -75,6 +89,17 @@ class FloorParams:
     day_ago: bool = False      # a day ago's litres of the coming hour call for the floor too
     draw_hours: int = 1        # the coming hours whose draws call for the floor (each hour alone)
     preempt_c: float = 0.0     # K above T_min under which it heats wherever that tops no peak (0: off)
+    adapt_step_c: float = 0.0  # K the draw trigger's raise moves per cold draw, own or HC's (0: fixed raise)
+    adapt_target: float = 1.0  # the agent's cold draws aimed at, per cold draw of HC's
+    adapt_min_c: float = 0.0   # K: the adaptive raise's range
+    adapt_max_c: float = 12.0
+    adapt_margin_c: float = 0.0  # K: a draw whose outlet is below T_min + this counts as cold to it
+    adapt_start_c: float = -1.0  # K: the draw trigger's first raise (< 0: raise_c)
+
+    @property
+    def draw_start_c(self) -> float:
+        """The draw trigger's raise at the start [K]: adapt_start_c with the adaptive raise."""
+        return self.adapt_start_c if self.adapt_step_c > 0 and self.adapt_start_c >= 0 else self.raise_c
 
 
 class ComfortFloor:
@@ -84,14 +109,20 @@ class ComfortFloor:
     slot holds the estimate of one numbered step, so a gap in the readings leaves holes (read as
     no draw) instead of shifting the day."""
 
-    def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams()) -> None:
+    def __init__(self, n: int, params: FloorParams, tank: TankParams = TankParams(),
+                 band: ComfortBand = ComfortBand()) -> None:
         if params.draw_days < 1:
             raise ValueError(f"the comfort floor's draw_days must be >= 1, got {params.draw_days}")
         if params.preempt_c > 0 and params.peak_hours == 0:
             raise ValueError("the comfort floor's preempt_c needs peak_hours > 0 (the month's peak it keeps under)")
         if not 1 <= params.draw_hours <= 12:
             raise ValueError(f"the comfort floor's draw_hours must be 1..12, got {params.draw_hours}")
-        self.params, self.tank = params, tank
+        if params.adapt_step_c < 0 or (params.adapt_step_c > 0 and
+                                       not 0 <= params.adapt_min_c <= params.draw_start_c <= params.adapt_max_c):
+            raise ValueError("the comfort floor's adaptive raise needs adapt_step_c >= 0 and 0 <= adapt_min_c "
+                             f"<= its start <= adapt_max_c, got {params.adapt_step_c}, {params.adapt_min_c}, "
+                             f"{params.draw_start_c}, {params.adapt_max_c}")
+        self.params, self.tank, self.band = params, tank, band
         self.slots = QUARTERS_PER_DAY * params.draw_days
         self.drawn_l = np.zeros((n, self.slots))                     # slot step % slots
         self.slot_step = np.full(self.slots, -1, dtype=np.int64)     # the step each slot holds
@@ -102,11 +133,20 @@ class ComfortFloor:
         self.net_step = np.full(QUARTERS_PER_DAY, -1, dtype=np.int64)
         self.month_peak_w = np.zeros(n)
         self.month = np.full(n, -1, dtype=np.int64)  # each house's local month (year * 12 + month - 1) of `step`
+        # adapt_step_c: the draw trigger's raise per house, T_b at the last step's start, HC's tank
+        self.draw_raise_c = np.full(n, params.draw_start_c)
+        self.last_tb_c = np.full(n, np.nan)
+        if params.adapt_step_c > 0:
+            self.own = TwoLayerTank(tank, n=n)
+            self.hc = TwoLayerTank(tank, n=n)
+            self.hc_u = np.zeros(n, dtype=np.int8)
+            self.hc_started = False
 
-    def observe(self, step: int, t_mean_c, u_prev, net_load_w=None, month=-1) -> None:
+    def observe(self, step: int, t_mean_c, u_prev, net_load_w=None, month=-1, t_backup_c=None) -> None:
         """The readings at the start of step `step`: mu now and the command applied during the step
         before (its draw is estimated only if that step's start was observed too); with peak_hours
-        also this step's net load P_D - P_PV [W] and its local month (mdp.month_calendar's key)."""
+        also this step's net load P_D - P_PV [W] and its local month (mdp.month_calendar's key);
+        with adapt_step_c also T_b now [C]."""
         p = self.params
         if p.raise_c <= 0:
             return
@@ -116,6 +156,8 @@ class ComfortFloor:
             slot = (step - 1) % self.slots
             self.drawn_l[:, slot] = np.nan_to_num(tap_litres_drawn(self.last_mu_c, mu, u_prev, self.tank))
             self.slot_step[slot] = step - 1
+            if p.adapt_step_c > 0:
+                self._adapt(self.drawn_l[:, slot], u_prev)
         if p.peak_hours > 0:
             if net_load_w is None:
                 raise ValueError("the comfort floor's peak_hours needs each step's net load and month")
@@ -129,6 +171,34 @@ class ComfortFloor:
             self.net_w[:, step % QUARTERS_PER_DAY] = np.asarray(net_load_w, dtype=float)
             self.net_step[step % QUARTERS_PER_DAY] = step
         self.last_mu_c, self.step = mu.copy(), step
+        if p.adapt_step_c > 0:
+            if t_backup_c is None:
+                raise ValueError("the comfort floor's adapt_step_c needs T_b with each reading")
+            self.last_tb_c = np.asarray(t_backup_c, dtype=float).copy()
+            if not self.hc_started:  # HC's tank starts where the agent's is at the first reading
+                self._set_layers(self.hc, mu, self.last_tb_c)
+                self.hc_started = True
+
+    def _set_layers(self, tank: TwoLayerTank, t_mean_c, t_backup_c) -> None:
+        """A model tank at the readings: T_b is the bottom layer, mu gives the top (ewh_sim.tank)."""
+        f = self.tank.top_volume_fraction
+        tank.t_bottom_c = np.array(t_backup_c, dtype=float)
+        tank.t_top_c = (np.asarray(t_mean_c, dtype=float) - (1.0 - f) * tank.t_bottom_c) / f
+
+    def _adapt(self, litres, u_prev) -> None:
+        """The step just past drew `litres` (estimated): run it through the agent's tank (from the
+        last readings, the command it had) and HC's (Eq. 10 on HC's own T_b), and move the raise."""
+        p, t_min = self.params, self.band.t_min_c + self.params.adapt_margin_c
+        litres = np.minimum(litres, self.tank.max_draw_l_per_step)
+        self._set_layers(self.own, self.last_mu_c, self.last_tb_c)
+        own_out = self.own.step(np.asarray(u_prev, dtype=np.int8), litres).t_outlet_c
+        self.hc_u = backup_action(self.hc.t_backup_c, self.hc_u, self.band)
+        hc_out = self.hc.step(self.hc_u, litres).t_outlet_c
+        drew = litres >= ADAPT_DRAW_L
+        own_cold = drew & (own_out < t_min)
+        hc_cold = drew & (hc_out < t_min)
+        moved = self.draw_raise_c + p.adapt_step_c * (own_cold - p.adapt_target * hc_cold)
+        self.draw_raise_c = np.clip(moved, p.adapt_min_c, p.adapt_max_c)
 
     def expected_l(self) -> np.ndarray:
         """Tap litres of the coming hour, the mean over the last draw_days days: steps k-96d ..
@@ -170,18 +240,17 @@ class ComfortFloor:
         p = self.params
         if p.raise_c <= 0:
             return np.zeros(self.drawn_l.shape[0], dtype=np.int8)
-        low = np.asarray(t_backup_c, dtype=float) < t_min_c + p.raise_c
+        t_b = np.asarray(t_backup_c, dtype=float)
         net = np.asarray(net_load_w, dtype=float)
-        want = (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
+        heat = (t_b < t_min_c + self.draw_raise_c) & (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
         if p.peak_hours == 0:
-            return (low & want).astype(np.int8)
+            return heat.astype(np.int8)
         level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)
         element_w = self.tank.rated_power_w
         fits = net + element_w <= level_w           # heating now does not top the month's peak
-        want |= fits & (self.peak_ahead_w() + element_w > level_w)
-        heat = low & want
+        heat |= (t_b < t_min_c + p.raise_c) & fits & (self.peak_ahead_w() + element_w > level_w)
         if p.preempt_c > 0:  # ahead of the backup H, which would heat soon, wherever the load is then
-            heat |= fits & (np.asarray(t_backup_c, dtype=float) < t_min_c + p.preempt_c)
+            heat |= fits & (t_b < t_min_c + p.preempt_c)
         return heat.astype(np.int8)
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -190,6 +259,10 @@ class ComfortFloor:
         if self.params.peak_hours > 0:
             out.update(net_w=self.net_w.copy(), net_step=self.net_step.copy(),
                        month_peak_w=self.month_peak_w.copy(), month=self.month.copy())
+        if self.params.adapt_step_c > 0:
+            out.update(draw_raise_c=self.draw_raise_c.copy(), last_tb_c=self.last_tb_c.copy(),
+                       hc_top_c=self.hc.t_top_c.copy(), hc_bottom_c=self.hc.t_bottom_c.copy(),
+                       hc_u=self.hc_u.copy(), hc_started=np.array([self.hc_started]))
         return out
 
     def set_state(self, saved: dict[str, np.ndarray]) -> None:
@@ -205,3 +278,10 @@ class ComfortFloor:
             self.net_step = np.array(saved["net_step"], dtype=np.int64)
             self.month_peak_w = np.array(saved["month_peak_w"], dtype=float)
             self.month = np.array(saved["month"], dtype=np.int64)
+        if self.params.adapt_step_c > 0:
+            self.draw_raise_c = np.array(saved["draw_raise_c"], dtype=float)
+            self.last_tb_c = np.array(saved["last_tb_c"], dtype=float)
+            self.hc.t_top_c = np.array(saved["hc_top_c"], dtype=float)
+            self.hc.t_bottom_c = np.array(saved["hc_bottom_c"], dtype=float)
+            self.hc_u = np.array(saved["hc_u"], dtype=np.int8)
+            self.hc_started = bool(saved["hc_started"][0])

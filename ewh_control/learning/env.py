@@ -124,7 +124,7 @@ class EWHVecEnv:
         self.mu_history_c = np.repeat(self.tank.t_mean_c[:, None], 4, axis=1)
         self.month_peak_w = np.zeros(self.n)  # the month's highest offtake so far
         self.peak_month = np.full(self.n, -1, dtype=np.int64)
-        self.floor = ComfortFloor(self.n, self.floor_params, self.tank_params)
+        self.floor = ComfortFloor(self.n, self.floor_params, self.tank_params, self.band)
         self._observe_floor(np.zeros(self.n))
         return self.state()
 
@@ -133,9 +133,9 @@ class EWHVecEnv:
         i = self.data_index
         if self.floor_params.peak_hours > 0:
             self.floor.observe(self.k, self.tank.t_mean_c, u_prev, self.load_w[:, i] - self.pv_w[:, i],
-                               self.month[:, i])
+                               self.month[:, i], t_backup_c=self.tank.t_backup_c)
         else:
-            self.floor.observe(self.k, self.tank.t_mean_c, u_prev)
+            self.floor.observe(self.k, self.tank.t_mean_c, u_prev, t_backup_c=self.tank.t_backup_c)
 
     @property
     def data_index(self) -> int:

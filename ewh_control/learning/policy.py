@@ -13,6 +13,7 @@ import numpy as np
 from ewh_control.control.comfort_floor import ComfortFloor
 from ewh_control.control.decision import Observation
 from ewh_control.learning.mdp import local_quarter, month_calendar
+from ewh_sim.comfort import ComfortBand
 from ewh_sim.tank import TankParams
 
 POLICIES = Path(__file__).resolve().parent / "policies"
@@ -85,7 +86,8 @@ class PPOController:
                 policy = load_numpy_policy(self.checkpoint, agent=self.agent)
                 object.__setattr__(self, "_policy", policy)
                 object.__setattr__(self, "_floor", ComfortFloor(
-                    1, policy.floor, TankParams(rated_power_w=self.rated_power_w, volume_l=self.volume_l)))
+                    1, policy.floor, TankParams(rated_power_w=self.rated_power_w, volume_l=self.volume_l),
+                    ComfortBand(t_min_c=policy.t_min_c, t_max_c=policy.t_max_c)))
         except (CheckpointError, OSError) as err:
             raise ValueError(f"parameter checkpoint: {err}") from None
         try:
@@ -114,9 +116,11 @@ class PPOController:
         step = round(obs.stamp_s / floor.tank.step_s)
         if floor.params.peak_hours > 0:  # the month's peak: the agent's own net load and commands
             floor.observe(step, np.array([obs.t_mean_c]), np.array([obs.u_prev]),
-                          np.array([obs.load_w - obs.pv_w]), month_calendar(obs.stamp_s, self.timezone)[0])
+                          np.array([obs.load_w - obs.pv_w]), month_calendar(obs.stamp_s, self.timezone)[0],
+                          t_backup_c=np.array([obs.t_backup_c]))
         else:
-            floor.observe(step, np.array([obs.t_mean_c]), np.array([obs.u_prev]))
+            floor.observe(step, np.array([obs.t_mean_c]), np.array([obs.u_prev]),
+                          t_backup_c=np.array([obs.t_backup_c]))
         return int(floor.u(np.array([obs.t_backup_c]), self._policy.t_min_c,
                            np.array([obs.load_w - obs.pv_w]))[0])
 
