@@ -73,6 +73,7 @@ def test_report_files_exist_and_are_linked(grid):
     assert all(f"- L{i} " in goals for i in range(1, 5))
     config = json.loads((out / "config.json").read_text())
     assert config["preset"] == "quick" and config["optimum"]["bound_refine_blocks"] == 0
+    assert "optimum_settings" not in config["grid"]   # in "optimum": a work dir of before still matches
     versions = json.loads((out / "versions.json").read_text())   # what a re-run is compared on
     assert {"cpu", "cpu_simd", "numpy", "torch", "git_commit"} <= versions.keys()
     # L5: every job's CPU, measured by the run that computed it; quick has no held-out houses

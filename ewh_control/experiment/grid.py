@@ -395,7 +395,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 def grid_config(preset_name: str, preset: Preset, band: ComfortBand, tariff: TariffParams,
                 tank: TankParams) -> dict:
-    return {"preset": preset_name, "grid": asdict(preset),
+    return {"preset": preset_name, "grid": {k: v for k, v in asdict(preset).items() if k != "optimum_settings"},
             "ppo": {c: asdict(actor_config(c, preset)) for c in ACTORS},
             "band": asdict(band), "tariff": asdict(tariff), "tank": asdict(tank),
             "train_house": "training", "forecast": "perfect",
