@@ -79,7 +79,7 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
     _draw_hours / _preempt_c / _adapt_step_c / _adapt_target / _adapt_min_c / _adapt_max_c /
-    _adapt_margin_c / _adapt_start_c."""
+    _adapt_start_c."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
@@ -93,7 +93,6 @@ class FloorParams:
     adapt_target: float = 1.0  # the agent's cold draws aimed at, per cold draw of HC's
     adapt_min_c: float = 0.0   # K: the adaptive raise's range
     adapt_max_c: float = 12.0
-    adapt_margin_c: float = 0.0  # K: a draw whose outlet is below T_min + this counts as cold to it
     adapt_start_c: float = -1.0  # K: the draw trigger's first raise (< 0: raise_c)
 
     @property
@@ -188,7 +187,7 @@ class ComfortFloor:
     def _adapt(self, litres, u_prev) -> None:
         """The step just past drew `litres` (estimated): run it through the agent's tank (from the
         last readings, the command it had) and HC's (Eq. 10 on HC's own T_b), and move the raise."""
-        p, t_min = self.params, self.band.t_min_c + self.params.adapt_margin_c
+        p, t_min = self.params, self.band.t_min_c
         litres = np.minimum(litres, self.tank.max_draw_l_per_step)
         self._set_layers(self.own, self.last_mu_c, self.last_tb_c)
         own_out = self.own.step(np.asarray(u_prev, dtype=np.int8), litres).t_outlet_c

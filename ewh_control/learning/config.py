@@ -90,13 +90,11 @@ class PPOConfig:
     # Each house its own margin: the draw trigger's raise moves by dual ascent on the agent's cold
     # draws against those of HC's tank run on the same estimated draws (control.comfort_floor): +step
     # per own cold draw, -target x step per HC's, within [min, max] K, from comfort_floor_adapt_start_c
-    # (< 0: comfort_floor_raise_c, which the peak trigger keeps); 0 keeps the raise fixed. A draw
-    # counts as cold to it below T_min + comfort_floor_adapt_margin_c.
+    # (< 0: comfort_floor_raise_c, which the peak trigger keeps); 0 keeps the raise fixed.
     comfort_floor_adapt_step_c: float = 0.0
     comfort_floor_adapt_target: float = 1.0
     comfort_floor_adapt_min_c: float = 0.0
     comfort_floor_adapt_max_c: float = 12.0
-    comfort_floor_adapt_margin_c: float = 0.0
     comfort_floor_adapt_start_c: float = -1.0
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
@@ -110,8 +108,7 @@ class PPOConfig:
                            self.comfort_floor_day_ago, self.comfort_floor_draw_hours,
                            self.comfort_floor_preempt_c, self.comfort_floor_adapt_step_c,
                            self.comfort_floor_adapt_target, self.comfort_floor_adapt_min_c,
-                           self.comfort_floor_adapt_max_c, self.comfort_floor_adapt_margin_c,
-                           self.comfort_floor_adapt_start_c)
+                           self.comfort_floor_adapt_max_c, self.comfort_floor_adapt_start_c)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -143,9 +140,8 @@ class PPOConfig:
         if self.comfort_floor_adapt_step_c and not (
                 0 < self.comfort_floor_adapt_step_c <= 5 and 0 < self.comfort_floor_adapt_target <= 10
                 and 0 <= self.comfort_floor_adapt_min_c <= self.floor.draw_start_c <= self.comfort_floor_adapt_max_c
-                <= 30 and 0 <= self.comfort_floor_adapt_margin_c <= 10):
-            raise ValueError("comfort_floor_adapt_step_c must be 0..5 K with comfort_floor_adapt_target 0..10, "
-                             "comfort_floor_adapt_margin_c 0..10 K and "
+                <= 30):
+            raise ValueError("comfort_floor_adapt_step_c must be 0..5 K with comfort_floor_adapt_target 0..10 and "
                              "0 <= comfort_floor_adapt_min_c <= its start <= comfort_floor_adapt_max_c "
                              f"<= 30 K, got {self.comfort_floor_adapt_step_c}, {self.comfort_floor_adapt_target}, "
                              f"{self.comfort_floor_adapt_min_c}, {self.floor.draw_start_c}, "
