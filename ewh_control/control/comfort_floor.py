@@ -139,7 +139,6 @@ class ComfortFloor:
             self.own = TwoLayerTank(tank, n=n)
             self.hc = TwoLayerTank(tank, n=n)
             self.hc_u = np.zeros(n, dtype=np.int8)
-            self.hc_started = False
 
     def observe(self, step: int, t_mean_c, u_prev, net_load_w=None, month=-1, t_backup_c=None) -> None:
         """The readings at the start of step `step`: mu now and the command applied during the step
@@ -173,10 +172,10 @@ class ComfortFloor:
         if p.adapt_step_c > 0:
             if t_backup_c is None:
                 raise ValueError("the comfort floor's adapt_step_c needs T_b with each reading")
+            first = np.isnan(self.last_tb_c).all()
             self.last_tb_c = np.asarray(t_backup_c, dtype=float).copy()
-            if not self.hc_started:  # HC's tank starts where the agent's is at the first reading
+            if first:  # HC's tank starts where the agent's is at the first reading
                 self._set_layers(self.hc, mu, self.last_tb_c)
-                self.hc_started = True
 
     def _set_layers(self, tank: TwoLayerTank, t_mean_c, t_backup_c) -> None:
         """A model tank at the readings: T_b is the bottom layer, mu gives the top (ewh_sim.tank)."""
@@ -261,7 +260,7 @@ class ComfortFloor:
         if self.params.adapt_step_c > 0:
             out.update(draw_raise_c=self.draw_raise_c.copy(), last_tb_c=self.last_tb_c.copy(),
                        hc_top_c=self.hc.t_top_c.copy(), hc_bottom_c=self.hc.t_bottom_c.copy(),
-                       hc_u=self.hc_u.copy(), hc_started=np.array([self.hc_started]))
+                       hc_u=self.hc_u.copy())
         return out
 
     def set_state(self, saved: dict[str, np.ndarray]) -> None:
@@ -283,4 +282,3 @@ class ComfortFloor:
             self.hc.t_top_c = np.array(saved["hc_top_c"], dtype=float)
             self.hc.t_bottom_c = np.array(saved["hc_bottom_c"], dtype=float)
             self.hc_u = np.array(saved["hc_u"], dtype=np.int8)
-            self.hc_started = bool(saved["hc_started"][0])
