@@ -103,10 +103,11 @@ class Preset:
 PRESETS = {
     "full": Preset(seeds=tuple(range(10)), houses=tuple(f"house{i}" for i in range(1, 6)),
                    pretrain_years=15.0, heldout=HELDOUT_HOUSES),
-    # Two seeds, two houses, four weeks of data pre-trained 8 times: seconds, for a quick look and
-    # the test suite; the numbers mean little.
+    # Two seeds, two houses, four weeks pre-trained 8 times, for a quick look and the test suite
+    # (the numbers mean little): its optimum plans once, unpolished, on 2-s bound blocks (70 s).
     "quick": Preset(seeds=(0, 1), houses=("house1", "house2"), pretrain_years=8.0, days=28,
-                    optimum_settings=(("bound_refine_blocks", 0),)),
+                    optimum_settings=(("bound_refine_blocks", 0), ("bound_time_limit_s", 2.0),
+                                      ("second_margin_c", None), ("polish_time_limit_s", None))),
 }
 
 
