@@ -11,7 +11,8 @@ guard, whether or not the hour drew water before.
 Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300 | 0] [--houses house1 ...] [--variants NAME ...]
     [--per-house]
 (prints two markdown tables; asserts nothing). The adaptive raise's variants (comfort_floor_adapt_*)
-run on the built-in houses only: the compiled fleet year refuses them.
+and the draw volumes' (comfort_floor_volume_margin_c) run on the built-in houses only: the
+compiled fleet year refuses them.
 """
 
 import argparse
@@ -59,8 +60,19 @@ VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
                {"comfort_floor_raise_c": peak, "comfort_floor_adapt_step_c": 0.5,
                 "comfort_floor_adapt_start_c": 3.0, "comfort_floor_adapt_target": target}
                for target, peak in ((1.0, 7.0), (0.8, 7.0), (0.8, 6.0), (0.8, 5.0))},
-            **{f"fixed {k:g} K": {"comfort_floor_raise_c": k} for k in (3.0, 5.0)}}
-ADAPTIVE = {name for name, changes in VARIANTS.items() if changes.get("comfort_floor_adapt_step_c")}
+            **{f"fixed {k:g} K": {"comfort_floor_raise_c": k} for k in (3.0, 5.0)},
+            # the draw's size (comfort_floor_volume_margin_c): heat while the tank could not deliver
+            # the coming hour's largest litres of the last 7 days with its last litre >= T_min + margin
+            **{f"draw volumes, last litre at T_min + {k:g} K": {"comfort_floor_volume_margin_c": k}
+               for k in (0.0, 1.0, 2.0, 3.0)},
+            **{f"draw volumes, T_min + {k:g} K, from {litres:g} L": {"comfort_floor_volume_margin_c": k,
+                                                                     "comfort_floor_draw_l": litres}
+               for k, litres in ((1.0, 10.0), (2.0, 10.0), (1.0, 30.0))},
+            **{f"draw volumes, T_min + {k:g} K, any of {hours} h ahead": {"comfort_floor_volume_margin_c": k,
+                                                                          "comfort_floor_draw_hours": hours}
+               for k, hours in ((1.0, 2), (2.0, 2))}}
+MODEL_TANKS = {name for name, changes in VARIANTS.items()  # the compiled fleet year refuses these (fleet_sim)
+               if changes.get("comfort_floor_adapt_step_c") or changes.get("comfort_floor_volume_margin_c", -1) >= 0}
 
 
 def variant_checkpoint(folder: Path, changes: dict) -> str:
@@ -110,8 +122,8 @@ def main() -> None:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         checkpoints = {name: variant_checkpoint(Path(tmp), VARIANTS[name]) for name in args.variants}
-        fleet = {name: path for name, path in checkpoints.items() if name not in ADAPTIVE}
-        if args.fleet_houses and fleet:  # the compiled fleet year has no adaptive raise (fleet_sim)
+        fleet = {name: path for name, path in checkpoints.items() if name not in MODEL_TANKS}
+        if args.fleet_houses and fleet:
             print(f"Fleet houses 0..{args.fleet_houses - 1} (seed 0), one year, means over the houses:\n")
             print("| controller | bill [EUR] | MMP [kW] | cold-draw steps |\n|---|---|---|---|")
             print("\n".join(fleet_rows(args.fleet_houses, fleet)), flush=True)

@@ -155,16 +155,17 @@ def test_the_env_runs_the_floor_from_the_tanks_own_readings():
 
 
 def _observe_draws(floor: ComfortFloor, drawn: dict[int, float], steps: int) -> None:
-    """Readings of mu for steps 0 .. steps of a 200 L tank, element off, losing heat as the tank
-    does and 0.15 K per tap litre of `drawn` (step -> L)."""
+    """Readings of mu for steps 0 .. steps of 200 L tanks, element off, losing heat as the tank
+    does and 0.15 K per tap litre of `drawn` (step -> L, one figure or one per house)."""
     per_litre_k = 30.0 / 200.0
-    mu = 55.0
+    n = floor.drawn_l.shape[0]
+    mu, off = np.full(n, 55.0), np.zeros(n)
     for k in range(steps):
-        floor.observe(k, [mu], [0])
+        floor.observe(k, mu, off)
         loss = (TANK.ua_top_w_per_k + TANK.ua_bottom_w_per_k) * (mu - TANK.ambient_c) * TANK.step_s \
             / (200 * 0.988 * 4181.0)
-        mu -= loss + drawn.get(k, 0.0) * per_litre_k
-    floor.observe(steps, [mu], [0])
+        mu = mu - loss - np.asarray(drawn.get(k, 0.0)) * per_litre_k
+    floor.observe(steps, mu, off)
 
 
 def test_over_several_days_the_forecast_is_the_hours_mean_draw():
@@ -210,6 +211,31 @@ def test_with_draw_hours_a_draw_two_hours_ahead_calls_for_the_floor_now():
     assert [floors[h].u([47.0], 45.0, [0.0]).tolist() for h in (1, 3)] == [[0], [1]]
     with pytest.raises(ValueError, match="draw_hours must be 1..12, got 13"):
         ComfortFloor(1, FloorParams(raise_c=5.0, draw_hours=13), TANK)
+
+
+def test_with_volume_margin_the_floor_heats_for_the_largest_recent_draw_the_tank_could_not_deliver():
+    """draw_days 3: house 0 drew 30 L in the coming hour a day ago, house 1 30 L a day ago and
+    120 L two days ago. Read now at mu 48 C, T_b 46 C (top 52 C), the tank delivers 30 L with its
+    last litre above T_min but not 120 L (the premise, on the plant's own model): only house 1's
+    floor heats, though a raise on T_b alone would treat both alike. With a 5 K margin the last
+    of house 0's 30 L is short of T_min + 5 K too."""
+    k = 3 * 96 + 4
+    drawn = {k - 96: [15.0, 15.0], k - 95: [15.0, 15.0], k - 192: [0.0, 60.0], k - 191: [0.0, 60.0]}
+    t_b = np.full(2, 46.0)
+    heats = {}
+    for margin in (0.0, 5.0):
+        floor = ComfortFloor(2, FloorParams(raise_c=5.0, draw_l=20.0, draw_days=3, volume_margin_c=margin), TANK)
+        _observe_draws(floor, drawn, k)
+        floor.observe(k, [48.0, 48.0], [0, 0])   # a second reading of step k replaces the first
+        np.testing.assert_allclose(floor.largest_l(), [30.0, 120.0], atol=0.2)
+        heats[margin] = floor.u(t_b, 45.0, np.zeros(2)).tolist()
+    model = TwoLayerTank(TANK, n=2)
+    model.t_bottom_c, model.t_top_c = t_b.copy(), np.full(2, 52.0)
+    model.step(np.zeros(2, dtype=np.int8), np.array([30.0, 120.0]))
+    assert 45.0 + 5.0 > model.t_top_c[0] >= 45.0 > model.t_top_c[1]   # the premise
+    assert heats == {0.0: [0, 1], 5.0: [1, 1]}
+    with pytest.raises(ValueError, match="choose one"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, adapt_step_c=0.5, volume_margin_c=0.0), TANK)
 
 
 def test_the_adaptive_raise_moves_on_the_agents_cold_draws_against_hcs():

@@ -292,11 +292,13 @@ def test_the_comfort_floors_variants_run_alike_in_the_fleet(tmp_path, floor):
     assert metrics["ewh_kwh"].sum() != shipped["ewh_kwh"].sum()
 
 
-def test_the_fleet_refuses_a_floor_whose_raise_adapts(tmp_path):
-    """The compiled year has no model tanks for the adaptive raise: refused, not run as fixed."""
-    variant = tmp_path / "adaptive.safetensors"
-    with_config(fleet_sim.SHIPPED_POLICY, variant, comfort_floor_adapt_step_c=0.5)
-    with pytest.raises(ValueError, match="adaptive raise"):
+@pytest.mark.parametrize("lever", [{"comfort_floor_adapt_step_c": 0.5}, {"comfort_floor_volume_margin_c": 0.0}])
+def test_the_fleet_refuses_a_floor_that_runs_model_tanks(tmp_path, lever):
+    """The compiled year has no model tanks for the adaptive raise or the draw volumes' trigger:
+    refused, not run as a fixed raise."""
+    variant = tmp_path / "variant.safetensors"
+    with_config(fleet_sim.SHIPPED_POLICY, variant, **lever)
+    with pytest.raises(ValueError, match="adaptive raise or its draw volumes"):
         fleet_sim.actor_arrays(str(variant))
 
 

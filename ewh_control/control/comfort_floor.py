@@ -42,6 +42,14 @@ with the same water); after each estimated draw the raise grows by `adapt_step_c
 outlet fell below T_min and shrinks by `adapt_target` x `adapt_step_c` if HC's did, within
 [`adapt_min_c`, `adapt_max_c`], from `adapt_start_c` (or `raise_c`). The peak trigger keeps
 `raise_c`: the pre-heating ahead of the month's peaks does not depend on the draws.
+
+The draw's size (`volume_margin_c`, issue #24): a fixed raise holds the same heat before a 10 L
+hand wash as before a 120 L bath. With `volume_margin_c` >= 0 the draw trigger instead heats while
+the tank, as read now (T_b the bottom layer, mu the top), could not deliver the largest litres any
+of the coming `draw_hours` hours took on one of the last `draw_days` days with its last litre at
+or above T_min + volume_margin_c: one step of the plant's own two-layer model, element off, that
+hour's litres drawn at once. A house of small draws then keeps a small margin, one of baths a
+large one, from the volumes it draws every day rather than the few cold draws of a year.
 """
 
 from __future__ import annotations
@@ -79,7 +87,7 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
     _draw_hours / _preempt_c / _adapt_step_c / _adapt_target / _adapt_min_c / _adapt_max_c /
-    _adapt_start_c."""
+    _adapt_start_c / _volume_margin_c."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
@@ -94,6 +102,7 @@ class FloorParams:
     adapt_min_c: float = 0.0   # K: the adaptive raise's range
     adapt_max_c: float = 12.0
     adapt_start_c: float = -1.0  # K: the draw trigger's first raise (< 0: raise_c)
+    volume_margin_c: float = -1.0  # K: heat for the largest recent draw at T_min + this (< 0: off; module doc)
 
     @property
     def draw_start_c(self) -> float:
@@ -121,6 +130,9 @@ class ComfortFloor:
             raise ValueError("the comfort floor's adaptive raise needs adapt_step_c >= 0 and 0 <= adapt_min_c "
                              f"<= its start <= adapt_max_c, got {params.adapt_step_c}, {params.adapt_min_c}, "
                              f"{params.draw_start_c}, {params.adapt_max_c}")
+        if params.volume_margin_c >= 0 and params.adapt_step_c > 0:
+            raise ValueError("the comfort floor's volume_margin_c and adapt_step_c both set the draw trigger: "
+                             "choose one")
         self.params, self.tank, self.band = params, tank, band
         self.slots = QUARTERS_PER_DAY * params.draw_days
         self.drawn_l = np.zeros((n, self.slots))                     # slot step % slots
@@ -135,8 +147,9 @@ class ComfortFloor:
         # adapt_step_c: the draw trigger's raise per house, T_b at the last step's start, HC's tank
         self.draw_raise_c = np.full(n, params.draw_start_c)
         self.last_tb_c = np.full(n, np.nan)
-        if params.adapt_step_c > 0:
+        if params.adapt_step_c > 0 or params.volume_margin_c >= 0:
             self.own = TwoLayerTank(tank, n=n)
+        if params.adapt_step_c > 0:
             self.hc = TwoLayerTank(tank, n=n)
             self.hc_u = np.zeros(n, dtype=np.int8)
 
@@ -214,6 +227,27 @@ class ComfortFloor:
             best = np.maximum(best, hour)
         return best
 
+    def largest_l(self) -> np.ndarray:
+        """The largest tap litres one of the coming draw_hours hours took on one of the last
+        draw_days days (hour h, day d: steps k-96d+4h .. k-96d+4h+3 for the step k about to run)."""
+        p = self.params
+        best = np.zeros(self.drawn_l.shape[0])
+        for h in range(p.draw_hours):
+            for d in range(1, p.draw_days + 1):
+                best = np.maximum(best, self._litres(self.step + HOUR_STEPS * h - QUARTERS_PER_DAY * d
+                                                     + np.arange(HOUR_STEPS)))
+        return best
+
+    def short_of(self, litres, t_backup_c) -> np.ndarray:
+        """True where the tank as read now (the last mu, T_b) could not deliver `litres` at the
+        tap with its last litre at or above T_min + volume_margin_c: the top layer after the
+        litres drawn in one step, element off, is under it. (The step's outlet, a mean over the
+        draw, would pass an hour whose later steps run cold when it draws over several.)"""
+        litres = np.minimum(np.asarray(litres, dtype=float), self.tank.max_draw_l_per_step)
+        self._set_layers(self.own, self.last_mu_c, t_backup_c)
+        self.own.step(np.zeros(len(litres), dtype=np.int8), litres)
+        return (litres > 0) & (self.own.t_top_c < self.band.t_min_c + self.params.volume_margin_c)
+
     def _litres(self, steps: np.ndarray) -> np.ndarray:
         """The estimated litres of these steps, summed (one not held counts as no draw)."""
         slots = steps % self.slots
@@ -240,7 +274,12 @@ class ComfortFloor:
             return np.zeros(self.drawn_l.shape[0], dtype=np.int8)
         t_b = np.asarray(t_backup_c, dtype=float)
         net = np.asarray(net_load_w, dtype=float)
-        heat = (t_b < t_min_c + self.draw_raise_c) & (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
+        if p.volume_margin_c >= 0:
+            need_l = self.largest_l()
+            heat = (need_l >= p.draw_l) & self.short_of(need_l, t_b)
+        else:
+            heat = (t_b < t_min_c + self.draw_raise_c) & (self.expected_l() >= p.draw_l)
+        heat &= net <= p.guard_kw * 1000.0
         if p.peak_hours == 0:
             return heat.astype(np.int8)
         level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)

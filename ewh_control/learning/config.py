@@ -96,6 +96,11 @@ class PPOConfig:
     comfort_floor_adapt_min_c: float = 0.0
     comfort_floor_adapt_max_c: float = 12.0
     comfort_floor_adapt_start_c: float = -1.0
+    # The draw's size: with comfort_floor_volume_margin_c >= 0 [K] the draw trigger heats while the
+    # tank as read could not deliver the largest litres of the coming comfort_floor_draw_hours hours
+    # on one of the last comfort_floor_draw_days days at T_min + this margin, instead of holding
+    # T_min + comfort_floor_raise_c (which the peak trigger keeps); < 0: off.
+    comfort_floor_volume_margin_c: float = -1.0
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
     teacher_epochs: int = 0
@@ -108,7 +113,8 @@ class PPOConfig:
                            self.comfort_floor_day_ago, self.comfort_floor_draw_hours,
                            self.comfort_floor_preempt_c, self.comfort_floor_adapt_step_c,
                            self.comfort_floor_adapt_target, self.comfort_floor_adapt_min_c,
-                           self.comfort_floor_adapt_max_c, self.comfort_floor_adapt_start_c)
+                           self.comfort_floor_adapt_max_c, self.comfort_floor_adapt_start_c,
+                           self.comfort_floor_volume_margin_c)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -146,6 +152,10 @@ class PPOConfig:
                              f"<= 30 K, got {self.comfort_floor_adapt_step_c}, {self.comfort_floor_adapt_target}, "
                              f"{self.comfort_floor_adapt_min_c}, {self.floor.draw_start_c}, "
                              f"{self.comfort_floor_adapt_max_c}")
+        if self.comfort_floor_volume_margin_c >= 0 and (self.comfort_floor_volume_margin_c > 10
+                                                        or self.comfort_floor_adapt_step_c):
+            raise ValueError("comfort_floor_volume_margin_c must be < 0 (off) or 0..10 K, and not with "
+                             f"comfort_floor_adapt_step_c, got {self.comfort_floor_volume_margin_c}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
