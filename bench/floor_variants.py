@@ -61,8 +61,8 @@ VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
                 "comfort_floor_adapt_start_c": 3.0, "comfort_floor_adapt_target": target}
                for target, peak in ((1.0, 7.0), (0.8, 7.0), (0.8, 6.0), (0.8, 5.0))},
             **{f"fixed {k:g} K": {"comfort_floor_raise_c": k} for k in (3.0, 5.0)},
-            # the draw's size (comfort_floor_volume_margin_c): heat while the tank could not deliver
-            # the coming hour's largest litres of the last 7 days with its last litre >= T_min + margin
+            # the draw's size (comfort_floor_volume_margin_c): in the shipped floor's hours, heat while
+            # the tank could not deliver the hour's largest litres of the last 7 days, last litre >= T_min + margin
             **{f"draw volumes, last litre at T_min + {k:g} K": {"comfort_floor_volume_margin_c": k}
                for k in (0.0, 1.0, 2.0, 3.0)},
             **{f"draw volumes, T_min + {k:g} K, from {litres:g} L": {"comfort_floor_volume_margin_c": k,

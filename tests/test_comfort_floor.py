@@ -215,16 +215,17 @@ def test_with_draw_hours_a_draw_two_hours_ahead_calls_for_the_floor_now():
 
 def test_with_volume_margin_the_floor_heats_for_the_largest_recent_draw_the_tank_could_not_deliver():
     """draw_days 3: house 0 drew 30 L in the coming hour a day ago, house 1 30 L a day ago and
-    120 L two days ago. Read now at mu 48 C, T_b 46 C (top 52 C), the tank delivers 30 L with its
-    last litre above T_min but not 120 L (the premise, on the plant's own model): only house 1's
-    floor heats, though a raise on T_b alone would treat both alike. With a 5 K margin the last
-    of house 0's 30 L is short of T_min + 5 K too."""
+    120 L two days ago; both hours expect a draw (means 10 and 50 L, draw_l 5 L). Read now at mu
+    48 C, T_b 46 C (top 52 C), the tank delivers 30 L with its last litre above T_min but not
+    120 L (the premise, on the plant's own model): only house 1's floor heats, where a 5 K raise
+    on T_b would heat both. With a 5 K margin the last of house 0's 30 L is short of T_min + 5 K
+    too."""
     k = 3 * 96 + 4
     drawn = {k - 96: [15.0, 15.0], k - 95: [15.0, 15.0], k - 192: [0.0, 60.0], k - 191: [0.0, 60.0]}
     t_b = np.full(2, 46.0)
     heats = {}
     for margin in (0.0, 5.0):
-        floor = ComfortFloor(2, FloorParams(raise_c=5.0, draw_l=20.0, draw_days=3, volume_margin_c=margin), TANK)
+        floor = ComfortFloor(2, FloorParams(raise_c=5.0, draw_l=5.0, draw_days=3, volume_margin_c=margin), TANK)
         _observe_draws(floor, drawn, k)
         floor.observe(k, [48.0, 48.0], [0, 0])   # a second reading of step k replaces the first
         np.testing.assert_allclose(floor.largest_l(), [30.0, 120.0], atol=0.2)
@@ -234,6 +235,9 @@ def test_with_volume_margin_the_floor_heats_for_the_largest_recent_draw_the_tank
     model.step(np.zeros(2, dtype=np.int8), np.array([30.0, 120.0]))
     assert 45.0 + 5.0 > model.t_top_c[0] >= 45.0 > model.t_top_c[1]   # the premise
     assert heats == {0.0: [0, 1], 5.0: [1, 1]}
+    raised = ComfortFloor(2, FloorParams(raise_c=5.0, draw_l=5.0, draw_days=3), TANK)
+    _observe_draws(raised, drawn, k)
+    assert raised.u(t_b, 45.0, np.zeros(2)).tolist() == [1, 1]
     with pytest.raises(ValueError, match="choose one"):
         ComfortFloor(1, FloorParams(raise_c=5.0, adapt_step_c=0.5, volume_margin_c=0.0), TANK)
 

@@ -44,11 +44,12 @@ outlet fell below T_min and shrinks by `adapt_target` x `adapt_step_c` if HC's d
 `raise_c`: the pre-heating ahead of the month's peaks does not depend on the draws.
 
 The draw's size (`volume_margin_c`, issue #24): a fixed raise holds the same heat before a 10 L
-hand wash as before a 120 L bath. With `volume_margin_c` >= 0 the draw trigger instead heats while
-the tank, as read now (T_b the bottom layer, mu the top), could not deliver the largest litres any
-of the coming `draw_hours` hours took on one of the last `draw_days` days with its last litre at
-or above T_min + volume_margin_c: one step of the plant's own two-layer model, element off, that
-hour's litres drawn at once. A house of small draws then keeps a small margin, one of baths a
+hand wash as before a 120 L bath. With `volume_margin_c` >= 0 the draw trigger, in the same hours
+(those the forecast above calls for), heats while the tank as read now (T_b the bottom layer, mu
+the top) could not deliver the largest litres any of the coming `draw_hours` hours took on one of
+the last `draw_days` days with its last litre at or above T_min + volume_margin_c, instead of
+while T_b < T_min + raise: one step of the plant's own two-layer model, element off, that hour's
+litres drawn at once. A house of small draws then keeps a small margin, one of baths a
 large one, from the volumes it draws every day rather than the few cold draws of a year.
 """
 
@@ -274,12 +275,8 @@ class ComfortFloor:
             return np.zeros(self.drawn_l.shape[0], dtype=np.int8)
         t_b = np.asarray(t_backup_c, dtype=float)
         net = np.asarray(net_load_w, dtype=float)
-        if p.volume_margin_c >= 0:
-            need_l = self.largest_l()
-            heat = (need_l >= p.draw_l) & self.short_of(need_l, t_b)
-        else:
-            heat = (t_b < t_min_c + self.draw_raise_c) & (self.expected_l() >= p.draw_l)
-        heat &= net <= p.guard_kw * 1000.0
+        short = self.short_of(self.largest_l(), t_b) if p.volume_margin_c >= 0 else t_b < t_min_c + self.draw_raise_c
+        heat = short & (net <= p.guard_kw * 1000.0) & (self.expected_l() >= p.draw_l)
         if p.peak_hours == 0:
             return heat.astype(np.int8)
         level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)

@@ -96,10 +96,10 @@ class PPOConfig:
     comfort_floor_adapt_min_c: float = 0.0
     comfort_floor_adapt_max_c: float = 12.0
     comfort_floor_adapt_start_c: float = -1.0
-    # The draw's size: with comfort_floor_volume_margin_c >= 0 [K] the draw trigger heats while the
-    # tank as read could not deliver the largest litres of the coming comfort_floor_draw_hours hours
-    # on one of the last comfort_floor_draw_days days at T_min + this margin, instead of holding
-    # T_min + comfort_floor_raise_c (which the peak trigger keeps); < 0: off.
+    # The draw's size: with comfort_floor_volume_margin_c >= 0 [K] the draw trigger (in the hours
+    # above) heats while the tank as read could not deliver the largest litres of the coming
+    # comfort_floor_draw_hours hours on one of the last comfort_floor_draw_days days at T_min + this
+    # margin, instead of holding T_min + comfort_floor_raise_c (which the peak trigger keeps); < 0: off.
     comfort_floor_volume_margin_c: float = -1.0
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
