@@ -70,9 +70,15 @@ VARIANTS = {"shipped (7 K, 20 L mean of 7 days, 1.5 kW, peaks 2 h)": {},
                for k, litres in ((1.0, 10.0), (2.0, 10.0), (1.0, 30.0))},
             **{f"draw volumes, T_min + {k:g} K, any of {hours} h ahead": {"comfort_floor_volume_margin_c": k,
                                                                           "comfort_floor_draw_hours": hours}
-               for k, hours in ((1.0, 2), (2.0, 2))}}
+               for k, hours in ((1.0, 2), (2.0, 2))},
+            **{f"peak volumes, T_b at T_min + {k:g} K": {"comfort_floor_peak_volume_margin_c": k}
+               for k in (0.0, 1.0, 2.0)},
+            **{f"draw volumes at T_min + {d:g} K, peak volumes at + {k:g} K":
+               {"comfort_floor_volume_margin_c": d, "comfort_floor_peak_volume_margin_c": k}
+               for d, k in ((0.0, 0.0), (0.0, 1.0), (1.0, 1.0), (2.0, 1.0))}}
 MODEL_TANKS = {name for name, changes in VARIANTS.items()  # the compiled fleet year refuses these (fleet_sim)
-               if changes.get("comfort_floor_adapt_step_c") or changes.get("comfort_floor_volume_margin_c", -1) >= 0}
+               if changes.get("comfort_floor_adapt_step_c") or changes.get("comfort_floor_volume_margin_c", -1) >= 0
+               or changes.get("comfort_floor_peak_volume_margin_c", -1) >= 0}
 
 
 def variant_checkpoint(folder: Path, changes: dict) -> str:

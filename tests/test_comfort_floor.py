@@ -113,6 +113,36 @@ def test_the_peak_floors_month_peak_is_the_agents_own_and_restarts_each_month():
         floor.observe(109, [60.0], [0])
 
 
+def test_with_peak_volume_margin_the_floor_heats_ahead_of_a_peak_only_for_the_draws_within_it():
+    """Yesterday's 3 kW peak at steps 14-15 (the hours ahead of step 105); house 0 drew 40 L in
+    those hours, house 1 nothing. Read now at mu 50 C, T_b 47 C (top 56 C): 40 L drawn would take
+    T_b under T_min (the premise, on the plant's own model), so the backup H would heat on the
+    peak: house 0 heats now; house 1's tank rides through on T_b 47 C and does not, where the
+    5 K raise of the peak trigger heats both."""
+    def floor(peak_volume_margin_c: float) -> ComfortFloor:
+        f = ComfortFloor(2, FloorParams(raise_c=5.0, draw_l=1e9, peak_hours=2,
+                                        peak_volume_margin_c=peak_volume_margin_c), TANK)
+        mu = np.full(2, 60.0)
+        for k in range(105):
+            f.observe(k, mu, [0, 0], [3000.0 if k in (14, 15) else 200.0] * 2, 0)
+            loss_k = (TANK.ua_top_w_per_k + TANK.ua_bottom_w_per_k) * (mu - TANK.ambient_c) * TANK.step_s \
+                / (200 * 0.988 * 4181.0)
+            mu = mu - loss_k - (np.array([20.0, 0.0]) * 30.0 / 200.0 if k in (14, 15) else 0.0)
+        f.observe(105, [50.0, 50.0], [0, 0], [50.0, 50.0], 0)
+        return f
+
+    np.testing.assert_allclose(floor(0.0).window_l(), [40.0, 0.0], atol=0.1)
+    model = TwoLayerTank(TANK, n=2)
+    model.t_bottom_c, model.t_top_c = np.full(2, 47.0), np.full(2, 56.0)
+    model.step(np.zeros(2, dtype=np.int8), np.array([40.0, 0.0]))
+    assert model.t_bottom_c[0] < 45.0 < model.t_bottom_c[1]   # the premise
+    t_b = np.full(2, 47.0)
+    assert floor(0.0).u(t_b, 45.0, [50.0, 50.0]).tolist() == [1, 0]
+    assert floor(-1.0).u(t_b, 45.0, [50.0, 50.0]).tolist() == [1, 1]
+    with pytest.raises(ValueError, match="peak_volume_margin_c needs peak_hours"):
+        ComfortFloor(1, FloorParams(raise_c=5.0, peak_volume_margin_c=0.0), TANK)
+
+
 def test_the_floor_heats_ahead_of_the_backup_where_that_tops_no_peak():
     """preempt_c 2 K, a day ago 0.05 kW all day (no peak ahead: 2.45 kW with the element stays under
     the month's peak so far, Eq. 1's 2.5 kW floor): at T_b 46.5 C (under 45 + 2) heat now at 0.05 kW

@@ -292,7 +292,8 @@ def test_the_comfort_floors_variants_run_alike_in_the_fleet(tmp_path, floor):
     assert metrics["ewh_kwh"].sum() != shipped["ewh_kwh"].sum()
 
 
-@pytest.mark.parametrize("lever", [{"comfort_floor_adapt_step_c": 0.5}, {"comfort_floor_volume_margin_c": 0.0}])
+@pytest.mark.parametrize("lever", [{"comfort_floor_adapt_step_c": 0.5}, {"comfort_floor_volume_margin_c": 0.0},
+                                   {"comfort_floor_peak_volume_margin_c": 1.0}])
 def test_the_fleet_refuses_a_floor_that_runs_model_tanks(tmp_path, lever):
     """The compiled year has no model tanks for the adaptive raise or the draw volumes' trigger:
     refused, not run as a fixed raise."""

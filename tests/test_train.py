@@ -276,7 +276,8 @@ def test_pretraining_keeps_the_expert_hours_one_output_layer_and_the_test_year_p
 
 @pytest.mark.parametrize("floor", [{}, {"comfort_floor_peak_hours": 3},
                                    {"comfort_floor_adapt_step_c": 1.0, "comfort_floor_adapt_start_c": 3.0},
-                                   {"comfort_floor_volume_margin_c": 2.0, "comfort_floor_draw_days": 2}])
+                                   {"comfort_floor_volume_margin_c": 2.0, "comfort_floor_draw_days": 2,
+                                    "comfort_floor_peak_hours": 2, "comfort_floor_peak_volume_margin_c": 1.0}])
 def test_the_comfort_floor_runs_alike_in_the_trainer_and_the_agent_nodes_controller(tmp_path, floor):
     """A checkpoint trained with the comfort floor, its actor then silenced (asks for heat never,
     so every heating is the floor's or the backup's): the `ppo` controller (numpy, greedy, its own

@@ -50,7 +50,11 @@ the top) could not deliver the largest litres any of the coming `draw_hours` hou
 the last `draw_days` days with its last litre at or above T_min + volume_margin_c, instead of
 while T_b < T_min + raise: one step of the plant's own two-layer model, element off, that hour's
 litres drawn at once. A house of small draws then keeps a small margin, one of baths a
-large one, from the volumes it draws every day rather than the few cold draws of a year.
+large one, from the volumes it draws every day rather than the few cold draws of a year. With
+`peak_volume_margin_c` >= 0 the peak trigger, likewise, heats while the largest litres the coming
+`peak_hours` took together on one of those days would take T_b under T_min +
+peak_volume_margin_c (the backup H would then heat on the peak), instead of while
+T_b < T_min + raise: a tank that rides through the peak hours on its own heat is left alone.
 """
 
 from __future__ import annotations
@@ -88,7 +92,7 @@ def tap_litres_drawn(t_mean_before_c, t_mean_after_c, u, tank: TankParams) -> np
 class FloorParams:
     """PPOConfig.comfort_floor_raise_c / _draw_l / _guard_kw / _peak_hours / _draw_days / _day_ago /
     _draw_hours / _preempt_c / _adapt_step_c / _adapt_target / _adapt_min_c / _adapt_max_c /
-    _adapt_start_c / _volume_margin_c."""
+    _adapt_start_c / _volume_margin_c / _peak_volume_margin_c."""
 
     raise_c: float = 0.0       # K above T_min; 0 switches the floor off
     draw_l: float = 20.0       # tap litres the coming hour drew (mean over draw_days) that call for the floor
@@ -104,6 +108,7 @@ class FloorParams:
     adapt_max_c: float = 12.0
     adapt_start_c: float = -1.0  # K: the draw trigger's first raise (< 0: raise_c)
     volume_margin_c: float = -1.0  # K: heat for the largest recent draw at T_min + this (< 0: off; module doc)
+    peak_volume_margin_c: float = -1.0  # K: ride the peak hours' largest recent draws on T_b >= T_min + this
 
     @property
     def draw_start_c(self) -> float:
@@ -131,6 +136,8 @@ class ComfortFloor:
             raise ValueError("the comfort floor's adaptive raise needs adapt_step_c >= 0 and 0 <= adapt_min_c "
                              f"<= its start <= adapt_max_c, got {params.adapt_step_c}, {params.adapt_min_c}, "
                              f"{params.draw_start_c}, {params.adapt_max_c}")
+        if params.peak_volume_margin_c >= 0 and params.peak_hours == 0:
+            raise ValueError("the comfort floor's peak_volume_margin_c needs peak_hours > 0")
         if params.volume_margin_c >= 0 and params.adapt_step_c > 0:
             raise ValueError("the comfort floor's volume_margin_c and adapt_step_c both set the draw trigger: "
                              "choose one")
@@ -148,7 +155,7 @@ class ComfortFloor:
         # adapt_step_c: the draw trigger's raise per house, T_b at the last step's start, HC's tank
         self.draw_raise_c = np.full(n, params.draw_start_c)
         self.last_tb_c = np.full(n, np.nan)
-        if params.adapt_step_c > 0 or params.volume_margin_c >= 0:
+        if params.adapt_step_c > 0 or params.volume_margin_c >= 0 or params.peak_volume_margin_c >= 0:
             self.own = TwoLayerTank(tank, n=n)
         if params.adapt_step_c > 0:
             self.hc = TwoLayerTank(tank, n=n)
@@ -239,15 +246,33 @@ class ComfortFloor:
                                                      + np.arange(HOUR_STEPS)))
         return best
 
+    def window_l(self) -> np.ndarray:
+        """The largest tap litres the coming peak_hours hours took together on one of the last
+        draw_days days (day d: steps k-96d .. k-96d+4 peak_hours-1 for the step k about to run)."""
+        p = self.params
+        window = HOUR_STEPS * p.peak_hours
+        return np.max([self._litres(self.step - QUARTERS_PER_DAY * d + np.arange(window))
+                       for d in range(1, p.draw_days + 1)], axis=0)
+
     def short_of(self, litres, t_backup_c) -> np.ndarray:
         """True where the tank as read now (the last mu, T_b) could not deliver `litres` at the
         tap with its last litre at or above T_min + volume_margin_c: the top layer after the
         litres drawn in one step, element off, is under it. (The step's outlet, a mean over the
         draw, would pass an hour whose later steps run cold when it draws over several.)"""
+        return self._after_draw(litres, t_backup_c).t_top_c < self.band.t_min_c + self.params.volume_margin_c
+
+    def backup_after(self, litres, t_backup_c) -> np.ndarray:
+        """True where the tank as read now would, after `litres` drawn with the element off, have
+        T_b below T_min + peak_volume_margin_c: the backup H (Eq. 10) would then heat."""
+        return self._after_draw(litres, t_backup_c).t_bottom_c < self.band.t_min_c + self.params.peak_volume_margin_c
+
+    def _after_draw(self, litres, t_backup_c) -> TwoLayerTank:
+        """The model tank set at the readings (the last mu, T_b), after `litres` drawn at the tap
+        in one step with the element off."""
         litres = np.minimum(np.asarray(litres, dtype=float), self.tank.max_draw_l_per_step)
         self._set_layers(self.own, self.last_mu_c, t_backup_c)
         self.own.step(np.zeros(len(litres), dtype=np.int8), litres)
-        return (litres > 0) & (self.own.t_top_c < self.band.t_min_c + self.params.volume_margin_c)
+        return self.own
 
     def _litres(self, steps: np.ndarray) -> np.ndarray:
         """The estimated litres of these steps, summed (one not held counts as no draw)."""
@@ -282,7 +307,8 @@ class ComfortFloor:
         level_w = np.maximum(self.month_peak_w, PEAK_FLOOR_W)
         element_w = self.tank.rated_power_w
         fits = net + element_w <= level_w           # heating now does not top the month's peak
-        heat |= (t_b < t_min_c + p.raise_c) & fits & (self.peak_ahead_w() + element_w > level_w)
+        low = self.backup_after(self.window_l(), t_b) if p.peak_volume_margin_c >= 0 else t_b < t_min_c + p.raise_c
+        heat |= low & fits & (self.peak_ahead_w() + element_w > level_w)
         if p.preempt_c > 0:  # ahead of the backup H, which would heat soon, wherever the load is then
             heat |= fits & (t_b < t_min_c + p.preempt_c)
         return heat.astype(np.int8)

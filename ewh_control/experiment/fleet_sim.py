@@ -84,10 +84,11 @@ def kernel_actor(p):
         wq = np.repeat(w2[0, :, 0][None, None, :], 96, axis=0)
         bq = np.repeat(b2[0, 0][None, :], 96, axis=0)
         mix = np.ones((96, 1), np.float32)
-    if p.floor.adapt_step_c > 0 or p.floor.volume_margin_c >= 0:
+    if p.floor.adapt_step_c > 0 or p.floor.volume_margin_c >= 0 or p.floor.peak_volume_margin_c >= 0:
         raise ValueError("the fleet kernel does not run the comfort floor's adaptive raise or its draw "
-                         "volumes (comfort_floor_adapt_step_c > 0, comfort_floor_volume_margin_c >= 0): "
-                         "run such a checkpoint house by house (ewh_control.simulation.in_process)")
+                         "volumes (comfort_floor_adapt_step_c > 0, comfort_floor_volume_margin_c or "
+                         "_peak_volume_margin_c >= 0): run such a checkpoint house by house "
+                         "(ewh_control.simulation.in_process)")
     arrays = [np.ascontiguousarray(a, dtype=np.float32) for a in (w0, b0, w1, b1, wq, bq, mix)]
     floor = np.array([p.floor.raise_c, p.floor.draw_l, p.floor.guard_kw * 1000.0, p.floor.peak_hours,
                       PEAK_FLOOR_W, p.floor.draw_days, p.floor.day_ago,

@@ -99,8 +99,11 @@ class PPOConfig:
     # The draw's size: with comfort_floor_volume_margin_c >= 0 [K] the draw trigger (in the hours
     # above) heats while the tank as read could not deliver the largest litres of the coming
     # comfort_floor_draw_hours hours on one of the last comfort_floor_draw_days days at T_min + this
-    # margin, instead of holding T_min + comfort_floor_raise_c (which the peak trigger keeps); < 0: off.
+    # margin, instead of holding T_min + comfort_floor_raise_c; with
+    # comfort_floor_peak_volume_margin_c >= 0 [K] the peak trigger heats while those days' largest
+    # litres of the coming peak hours would take T_b under T_min + this margin; < 0: off.
     comfort_floor_volume_margin_c: float = -1.0
+    comfort_floor_peak_volume_margin_c: float = -1.0
     # Teacher (learning.teacher): before PPO's pre-training, this many epochs of behaviour cloning
     # of the actor on the perfect-foresight optimum's schedule of the training year; 0 = from scratch.
     teacher_epochs: int = 0
@@ -114,7 +117,7 @@ class PPOConfig:
                            self.comfort_floor_preempt_c, self.comfort_floor_adapt_step_c,
                            self.comfort_floor_adapt_target, self.comfort_floor_adapt_min_c,
                            self.comfort_floor_adapt_max_c, self.comfort_floor_adapt_start_c,
-                           self.comfort_floor_volume_margin_c)
+                           self.comfort_floor_volume_margin_c, self.comfort_floor_peak_volume_margin_c)
 
     def __post_init__(self) -> None:
         if self.actor not in ACTOR_KINDS:
@@ -156,6 +159,10 @@ class PPOConfig:
                                                         or self.comfort_floor_adapt_step_c):
             raise ValueError("comfort_floor_volume_margin_c must be < 0 (off) or 0..10 K, and not with "
                              f"comfort_floor_adapt_step_c, got {self.comfort_floor_volume_margin_c}")
+        if self.comfort_floor_peak_volume_margin_c >= 0 and (self.comfort_floor_peak_volume_margin_c > 10
+                                                             or not self.comfort_floor_peak_hours):
+            raise ValueError("comfort_floor_peak_volume_margin_c must be < 0 (off) or 0..10 K, with "
+                             f"comfort_floor_peak_hours > 0, got {self.comfort_floor_peak_volume_margin_c}")
         if not 0 <= self.comfort_floor_peak_hours <= 23:
             raise ValueError(f"comfort_floor_peak_hours must be 0..23, got {self.comfort_floor_peak_hours}")
         for name in ("comfort_target_ratio", "comfort_lambda_lr", "comfort_lambda_max"):
