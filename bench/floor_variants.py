@@ -11,8 +11,8 @@ guard, whether or not the hour drew water before.
 Usage: .venv/bin/python bench/floor_variants.py [--fleet-houses 300 | 0] [--houses house1 ...] [--variants NAME ...]
     [--per-house]
 (prints two markdown tables; asserts nothing). The adaptive raise's variants (comfort_floor_adapt_*)
-and the draw volumes' (comfort_floor_volume_margin_c) run on the built-in houses only: the
-compiled fleet year refuses them.
+and the draw volumes' (comfort_floor_volume_margin_c, _peak_volume_margin_c) run on the built-in
+houses only: the compiled fleet year refuses them.
 """
 
 import argparse

@@ -155,6 +155,15 @@ def test_the_defaults_are_the_papers_mdp():
                     {"comfort_floor_preempt_c": 8.0, "comfort_floor_raise_c": 7.0, "comfort_floor_peak_hours": 2}):
         with pytest.raises(ValueError, match="comfort_floor_preempt_c must be 0..comfort_floor_raise_c"):
             PPOConfig(**preempt)
+    assert (cfg.floor.volume_margin_c, cfg.floor.peak_volume_margin_c) == (-1.0, -1.0)  # off: the raise
+    for volume in ({"comfort_floor_volume_margin_c": 11.0},
+                   {"comfort_floor_volume_margin_c": 1.0, "comfort_floor_adapt_step_c": 0.5}):
+        with pytest.raises(ValueError, match="comfort_floor_volume_margin_c must be < 0 .off. or 0..10 K"):
+            PPOConfig(**volume)
+    for peak in ({"comfort_floor_peak_volume_margin_c": 1.0},   # no peak trigger
+                 {"comfort_floor_peak_volume_margin_c": 11.0, "comfort_floor_peak_hours": 2}):
+        with pytest.raises(ValueError, match="comfort_floor_peak_volume_margin_c must be < 0 .off. or 0..10 K"):
+            PPOConfig(**peak)
 
 
 @pytest.mark.parametrize("actor", ["expert", "fc"])
