@@ -225,26 +225,26 @@ class ComfortFloor:
         draw); with day_ago the larger of that mean and the d = 1 hour's own litres. With
         draw_hours H, the largest such figure of the coming H hours (hour h: steps k-96d+4h ..)."""
         p = self.params
-        days = np.arange(1, p.draw_days + 1)
         best = np.full(self.drawn_l.shape[0], -np.inf)
         for h in range(p.draw_hours):
-            steps = (self.step + HOUR_STEPS * h - QUARTERS_PER_DAY * days[:, None] + np.arange(HOUR_STEPS)).ravel()
-            hour = self._litres(steps) / p.draw_days
+            steps = self._hour_steps(h)
+            hour = self._litres(steps.ravel()) / p.draw_days
             if p.day_ago:
-                hour = np.maximum(hour, self._litres(steps[:HOUR_STEPS]))
+                hour = np.maximum(hour, self._litres(steps[0]))
             best = np.maximum(best, hour)
         return best
 
     def largest_l(self) -> np.ndarray:
         """The largest tap litres one of the coming draw_hours hours took on one of the last
-        draw_days days (hour h, day d: steps k-96d+4h .. k-96d+4h+3 for the step k about to run)."""
-        p = self.params
-        best = np.zeros(self.drawn_l.shape[0])
-        for h in range(p.draw_hours):
-            for d in range(1, p.draw_days + 1):
-                best = np.maximum(best, self._litres(self.step + HOUR_STEPS * h - QUARTERS_PER_DAY * d
-                                                     + np.arange(HOUR_STEPS)))
-        return best
+        draw_days days (the hours and days of expected_l)."""
+        return np.max([self._litres(day) for h in range(self.params.draw_hours) for day in self._hour_steps(h)],
+                      axis=0)
+
+    def _hour_steps(self, h: int) -> np.ndarray:
+        """Hour h of the coming ones on each of the last draw_days days, (draw_days, 4): row d-1
+        holds steps k-96d+4h .. k-96d+4h+3 for the step k about to run."""
+        days = np.arange(1, self.params.draw_days + 1)
+        return self.step + HOUR_STEPS * h - QUARTERS_PER_DAY * days[:, None] + np.arange(HOUR_STEPS)
 
     def window_l(self) -> np.ndarray:
         """The largest tap litres the coming peak_hours hours took together on one of the last
